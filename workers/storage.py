@@ -1,0 +1,74 @@
+"""Dataset root access through pyarrow filesystems, with atomic writes.
+
+A root is a local path or any pyarrow filesystem URI (``s3://bucket/x``,
+``gs://...``, ``file:///...``). Workers never assume a shared local disk: every
+read and write goes through the ``Root`` they were given.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow.fs as pafs
+
+
+@dataclass(frozen=True)
+class Root:
+    """A dataset root: a pyarrow filesystem plus the base path inside it."""
+
+    uri: str
+    fs: pafs.FileSystem
+    base: str
+
+    @classmethod
+    def open(cls, uri: str | os.PathLike[str]) -> "Root":
+        text = os.fspath(uri)
+        if "://" not in text:
+            local = Path(text).expanduser().resolve()
+            local.mkdir(parents=True, exist_ok=True)
+            return cls(uri=str(local), fs=pafs.LocalFileSystem(), base=str(local))
+        fs, base = pafs.FileSystem.from_uri(text)
+        fs.create_dir(base, recursive=True)
+        return cls(uri=text, fs=fs, base=base.rstrip("/"))
+
+    def path(self, relative: str) -> str:
+        """Absolute path inside the filesystem of a root-relative path."""
+        return f"{self.base}/{relative.lstrip('/')}"
+
+    def exists(self, relative: str) -> bool:
+        return self.fs.get_file_info(self.path(relative)).type != pafs.FileType.NotFound
+
+    def read_bytes(self, relative: str) -> bytes:
+        with self.fs.open_input_stream(self.path(relative)) as stream:
+            return stream.read()
+
+    def write_bytes_atomic(self, relative: str, data: bytes) -> None:
+        """Write ``data`` under a temporary name in the same folder, then rename.
+
+        A reader never sees a half-written file; a crash leaves at most a
+        ``.tmp-*`` file that the next writer of the same name ignores.
+        """
+        final = self.path(relative)
+        folder = final.rsplit("/", 1)[0]
+        self.fs.create_dir(folder, recursive=True)
+        tmp = f"{folder}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[1]}"
+        with self.fs.open_output_stream(tmp) as out:
+            out.write(data)
+        self.fs.move(tmp, final)
+
+    def list(self, relative_dir: str, suffix: str = "") -> list[str]:
+        """Root-relative paths of the files directly in a folder, sorted."""
+        selector = pafs.FileSelector(self.path(relative_dir), allow_not_found=True)
+        names = []
+        for info in self.fs.get_file_info(selector):
+            name = info.base_name
+            if info.type == pafs.FileType.File and not name.startswith(".tmp-") and name.endswith(suffix):
+                names.append(f"{relative_dir.rstrip('/')}/{name}")
+        return sorted(names)
+
+    def delete(self, relative: str) -> None:
+        if self.exists(relative):
+            self.fs.delete_file(self.path(relative))
