@@ -11,8 +11,12 @@ import os
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pyarrow.fs as pafs
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 
 @dataclass(frozen=True)
@@ -72,3 +76,28 @@ class Root:
     def delete(self, relative: str) -> None:
         if self.exists(relative):
             self.fs.delete_file(self.path(relative))
+
+    def write_table_atomic(self, relative: str, table: "pa.Table") -> bytes:
+        """Write a Parquet file atomically; returns its bytes (for checksums).
+
+        Options are fixed so that the same table gives the same bytes.
+        """
+        data = parquet_bytes(table)
+        self.write_bytes_atomic(relative, data)
+        return data
+
+    def read_table(self, relative: str) -> "pa.Table":
+        import pyarrow.parquet as pq
+
+        with self.fs.open_input_file(self.path(relative)) as handle:
+            return pq.read_table(handle)
+
+
+def parquet_bytes(table: "pa.Table") -> bytes:
+    """Serialise a table to Parquet deterministically (no timestamps, fixed options)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd", use_dictionary=True, write_statistics=True)
+    return sink.getvalue().to_pybytes()

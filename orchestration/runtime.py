@@ -1,0 +1,64 @@
+"""Ray runtime: attach to a cluster, or start an embedded one on loopback.
+
+With an address (``--address`` or ``RAY_ADDRESS``) the caller's cluster is
+used as it is. Without one, an embedded Ray is started that listens on
+127.0.0.1 only: a Ray head on a network address lets anyone who reaches it run
+code (DESIGN §6), and tests here must stay on loopback anyway.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+LOOPBACK = "127.0.0.1"
+#: Ray registers its node under the machine's network address unless this is
+#: "0" before Ray starts; with it, Ray uses 127.0.0.1 (and refuses other nodes).
+_LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+
+
+@dataclass(frozen=True)
+class RaySession:
+    address: str | None
+    embedded: bool
+    cpus: float
+
+
+def cluster_address(explicit: str | None) -> str | None:
+    """The cluster to attach to: the explicit one, else ``RAY_ADDRESS``, else none."""
+    return explicit or os.environ.get("RAY_ADDRESS") or None
+
+
+def start_ray(address: str | None, workers: int | None) -> RaySession:
+    """Initialise Ray for this driver and describe the session.
+
+    ``address=None`` starts a private embedded instance (``address="local"``,
+    so a stale ``/tmp/ray/ray_current_cluster`` is never picked up), sized by
+    ``workers`` CPUs, without dashboard, on loopback.
+    """
+    import ray
+
+    if ray.is_initialized():
+        return RaySession(address=address, embedded=address is None, cpus=ray.cluster_resources().get("CPU", 0.0))
+    if address:
+        ray.init(address=address, log_to_driver=False)
+        return RaySession(address=address, embedded=False, cpus=ray.cluster_resources().get("CPU", 0.0))
+    os.environ.update(_LOOPBACK_ENV)
+    cpus = workers or os.cpu_count() or 1
+    ray.init(
+        address="local",
+        num_cpus=cpus,
+        include_dashboard=False,
+        log_to_driver=False,
+        _node_ip_address=LOOPBACK,
+        # The embedded mode is for one laptop: keep Ray's own overhead small.
+        object_store_memory=512 * 1024 * 1024,
+    )
+    return RaySession(address=None, embedded=True, cpus=float(cpus))
+
+
+def stop_ray(session: RaySession) -> None:
+    import ray
+
+    if ray.is_initialized():
+        ray.shutdown()

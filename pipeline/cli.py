@@ -1,0 +1,268 @@
+"""The ``ugg-pipeline`` command line.
+
+Heavy packages (torch, ray, sapien, pybullet, coacd, trimesh, pyarrow) are
+imported inside the commands, so ``ugg-pipeline --help`` starts instantly.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import click
+
+EXIT_BAD_INPUT = 2
+EXIT_STRICT_ERRORS = 3
+
+
+@dataclass
+class CliContext:
+    quiet: bool
+    debug: bool
+
+    def say(self, message: str) -> None:
+        if not self.quiet:
+            click.echo(message, err=True)
+
+
+def _parse_scales(text: str | None) -> tuple[float, ...]:
+    from ugg.conventions import SCALES
+
+    if not text:
+        return SCALES
+    try:
+        scales = tuple(float(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise click.BadParameter(f"'{text}' is not a comma-separated list of numbers", param_hint="--scales") from None
+    if not scales or any(not 0.0 < s < 1.0 for s in scales):
+        raise click.BadParameter("scales are object radii in metres, each in (0, 1)", param_hint="--scales")
+    return scales
+
+
+def _executor(kind: str, address: str | None, workers: int | None, ctx: CliContext):
+    """The executor for a command: inline in this process, or Ray (embedded or cluster)."""
+    from orchestration.executors import InlineExecutor, RayExecutor
+
+    if kind == "inline":
+        return InlineExecutor(), None
+    from orchestration.runtime import cluster_address, start_ray
+
+    session = start_ray(cluster_address(address), workers)
+    where = f"Ray cluster {session.address}" if not session.embedded else f"embedded Ray on 127.0.0.1 ({session.cpus:g} CPUs)"
+    ctx.say(f"executor: {where}")
+    return RayExecutor(), session
+
+
+class _Progress:
+    """A rich progress bar on stderr, or nothing with --quiet."""
+
+    def __init__(self, description: str, quiet: bool):
+        self._quiet = quiet
+        self._description = description
+        self._progress = None
+        self._task = None
+
+    def __enter__(self) -> "_Progress":
+        if not self._quiet:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._progress = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=Console(stderr=True),
+                transient=False,
+            )
+            self._progress.__enter__()
+            self._task = self._progress.add_task(self._description, total=None)
+        return self
+
+    def update(self, done: int, total: int) -> None:
+        if self._progress is not None:
+            self._progress.update(self._task, completed=done, total=total)
+
+    def __exit__(self, *exc) -> None:
+        if self._progress is not None:
+            self._progress.__exit__(*exc)
+
+
+workers_option = click.option(
+    "--workers", type=click.IntRange(min=1), default=None, help="CPUs of the embedded Ray (default: all of this machine)."
+)
+address_option = click.option(
+    "--address",
+    default=None,
+    metavar="ADDR",
+    help="Attach to this Ray cluster (default: $RAY_ADDRESS, else start an embedded Ray on 127.0.0.1).",
+)
+executor_option = click.option(
+    "--executor",
+    type=click.Choice(["ray", "inline"]),
+    default="ray",
+    show_default=True,
+    help="'inline' runs every stage in this process, one item at a time (debugging).",
+)
+root_option = click.option(
+    "--root", required=True, metavar="ROOT", help="Dataset root: a local folder or a pyarrow filesystem URI (s3://...)."
+)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--quiet", "-q", is_flag=True, help="No progress bars or summaries on stderr (for scripts).")
+@click.option("--debug", is_flag=True, help="Show full tracebacks on errors.")
+@click.pass_context
+def cli(click_ctx: click.Context, quiet: bool, debug: bool) -> None:
+    """Generate, label and learn from dexterous ShadowHand grasps (UGG).
+
+    Objects are normalised and decomposed with CoACD, candidate grasps are
+    sampled from a generator, labelled by six-direction gravity trials in
+    SAPIEN or PyBullet, and written as Parquet shards under ROOT.
+    """
+    click_ctx.obj = CliContext(quiet=quiet, debug=debug)
+
+
+@cli.command()
+def version() -> None:
+    """Print the versions of this package, its schema and its engines."""
+    from pipeline.versions import package_versions
+    from schemas.version import SCHEMA_VERSION
+
+    versions = package_versions()
+    click.echo(f"ugg-pipeline {versions.pop('ugg-pipeline')} (schema {SCHEMA_VERSION})")
+    for name, value in versions.items():
+        click.echo(f"  {name} {value}")
+
+
+@cli.group()
+def objects() -> None:
+    """Build and inspect the object catalogue."""
+
+
+@objects.command("add")
+@click.argument("source")
+@root_option
+@click.option("--scales", default=None, metavar="S1,S2,...", help="Object scales in metres (default: 0.06,0.08,0.1,0.12,0.15).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Base seed of the point clouds.")
+@click.option("--coacd-timeout", type=click.FloatRange(min=0.1), default=None, help="Seconds CoACD may spend on one mesh before the convex-hull fallback.")
+@click.option("--strict", is_flag=True, help="Exit non-zero when any mesh was quarantined.")
+@workers_option
+@address_option
+@executor_option
+@click.pass_obj
+def objects_add(
+    ctx: CliContext,
+    source: str,
+    root: str,
+    scales: str | None,
+    seed: int,
+    coacd_timeout: float | None,
+    strict: bool,
+    workers: int | None,
+    address: str | None,
+    executor: str,
+) -> None:
+    """Prepare and decompose the meshes of SOURCE into the catalogue.
+
+    SOURCE is 'builtin[:N]' (meshes shipped with pybullet_data), a mesh file or
+    folder (.obj .stl .ply .off .glb, recursive), or 'dexgraspnet:DIR'
+    (DexGraspNet's meshdata/<code>/coacd/decomposed.obj, used as they are).
+    Bad meshes are quarantined under ROOT/errors/objects/ and the rest go on.
+    """
+    import dataclasses
+
+    from pipeline.catalogue import add_objects
+    from workers.decompose import CoacdParams
+
+    parsed_scales = _parse_scales(scales)
+    coacd_params = CoacdParams() if coacd_timeout is None else dataclasses.replace(CoacdParams(), timeout_s=coacd_timeout)
+    runner, session = _executor(executor, address, workers, ctx)
+    try:
+        with _Progress("prepare-decompose", ctx.quiet) as progress:
+            report = add_objects(
+                root,
+                source,
+                executor=runner,
+                scales=parsed_scales,
+                point_base_seed=seed,
+                coacd_params=coacd_params,
+                on_progress=progress.update,
+            )
+    finally:
+        if session is not None:
+            from orchestration.runtime import stop_ray
+
+            stop_ray(session)
+    ctx.say(
+        f"objects: {report.requested} requested, {report.cached} cached, {report.prepared} prepared "
+        f"({report.decomposed} decomposed, {report.fallbacks} convex-hull fallbacks), "
+        f"{len(report.errors)} quarantined; {report.rows_written} rows written"
+    )
+    for error in report.errors:
+        ctx.say(f"warning: quarantined {error.input}: {error.reason}")
+    if report.errors and strict:
+        raise SystemExit(EXIT_STRICT_ERRORS)
+
+
+@objects.command("list")
+@root_option
+@click.option("--json", "as_json", is_flag=True, help="Print JSON lines instead of a table.")
+def objects_list(root: str, as_json: bool) -> None:
+    """List the catalogued objects, one line per object."""
+    import json
+
+    from pipeline.catalogue import list_objects
+
+    entries = list_objects(root)
+    if as_json:
+        for entry in entries:
+            click.echo(json.dumps(entry))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{len(entries)} objects in {root}")
+    for column in ("object_id", "name", "scales", "parts", "method", "watertight", "source"):
+        table.add_column(column)
+    for e in entries:
+        table.add_row(
+            e["object_id"],
+            e["name"],
+            ",".join(f"{s:g}" for s in e["scales"]),
+            str(e["parts_count"]),
+            e["parts_method"],
+            "yes" if e["watertight"] else "no",
+            e["source"],
+        )
+    Console().print(table)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: one-line errors for users, tracebacks with --debug."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    try:
+        cli.main(args=args, prog_name="ugg-pipeline", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        raise SystemExit(exc.exit_code) from None
+    except click.ClickException as exc:
+        exc.show()
+        raise SystemExit(EXIT_BAD_INPUT) from None
+    except click.exceptions.Abort:
+        click.echo("aborted", err=True)
+        raise SystemExit(130) from None
+    except (ValueError, FileNotFoundError, NotADirectoryError, PermissionError) as exc:
+        if debug:
+            raise
+        click.echo(f"error: {exc}", err=True)
+        raise SystemExit(EXIT_BAD_INPUT) from None
+    except Exception as exc:
+        if debug:
+            raise
+        click.echo(f"error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
+        raise SystemExit(1) from None
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,161 @@
+"""The object catalogue stage: mesh file → normalised mesh, convex parts, point clouds.
+
+``PrepareObjectStage.process(source)`` prepares one mesh (DESIGN §3), stores the
+normalised mesh under ``cache/meshes/`` and its convex parts under
+``cache/coacd/`` (both content-addressed by ``object_id``), samples a seeded
+point cloud per scale and returns the catalogue rows. A bad mesh raises
+:class:`ugg.objects.mesh.MeshError` naming the file; the executor turns it into
+an ``errors`` row and the run goes on.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyarrow as pa
+
+from orchestration.executors import Resources
+from schemas import OBJECTS
+from schemas.layout import COACD_CACHE, MESH_CACHE, OBJECTS_DIR, OBJECTS_PART
+from ugg.conventions import N_POINTS, SCALES
+from ugg.objects.sources import MeshSource
+from workers.storage import Root
+
+
+@dataclass(frozen=True)
+class CatalogueEntry:
+    """One prepared object: its rows (one per scale) and how its parts were made."""
+
+    object_id: str
+    source: str
+    name: str
+    rows: list[dict]
+    parts_count: int
+    parts_method: str
+    parts_cached: bool
+    decompose_s: float
+
+
+@dataclass
+class PrepareObjectStage:
+    """Prepare and decompose one mesh; one CPU per object (CoACD is single-threaded)."""
+
+    root_uri: str
+    scales: tuple[float, ...] = SCALES
+    point_base_seed: int = 0
+    prepare_params: object = None
+    coacd_params: object = None
+    name: str = "prepare-decompose"
+    resources: Resources = field(default_factory=lambda: Resources(cpus=1.0))
+
+    def __post_init__(self) -> None:
+        from ugg.objects.mesh import PrepareParams
+        from workers.decompose import CoacdParams
+
+        if self.prepare_params is None:
+            self.prepare_params = PrepareParams()
+        if self.coacd_params is None:
+            self.coacd_params = CoacdParams()
+
+    def process(self, source: MeshSource) -> CatalogueEntry:
+        from ugg.objects.mesh import mesh_stats, point_seed, prepare_mesh, sample_surface_points
+        from workers.decompose import ConvexPartsCache, decompose
+
+        root = Root.open(self.root_uri)
+        prepared = prepare_mesh(source, self.prepare_params)
+        mesh_ref = MESH_CACHE.format(object_id=prepared.object_id)
+        if not root.exists(mesh_ref):
+            root.write_bytes_atomic(mesh_ref, mesh_npz_bytes(prepared.vertices, prepared.faces))
+        parts, cached = decompose(prepared, self.coacd_params, ConvexPartsCache(root))
+        parts_ref = COACD_CACHE.format(object_id=prepared.object_id, params_digest=parts.params_digest)
+
+        rows = []
+        for scale in self.scales:
+            seed = point_seed(prepared.object_id, scale, self.point_base_seed)
+            points, normals = sample_surface_points(prepared.vertices, prepared.faces, scale, N_POINTS, seed)
+            bbox, volume = mesh_stats(prepared.vertices, prepared.faces, scale)
+            rows.append(
+                {
+                    "object_id": prepared.object_id,
+                    "source": source.uri,
+                    "name": source.name,
+                    "scale": float(scale),
+                    "points": points.astype(np.float32),
+                    "normals": normals.astype(np.float32),
+                    "point_seed": int(seed),
+                    "mesh_ref": mesh_ref,
+                    "parts_ref": parts_ref,
+                    "parts_count": len(parts.parts),
+                    "parts_method": parts.method,
+                    "bbox": np.asarray(bbox, dtype=np.float32),
+                    "volume_m3": float(volume),
+                    "watertight": bool(prepared.watertight),
+                    "prepare_params": prepared.params.to_json(),
+                    "decompose_params": self.coacd_params.to_json(),
+                }
+            )
+        return CatalogueEntry(
+            object_id=prepared.object_id,
+            source=source.uri,
+            name=source.name,
+            rows=rows,
+            parts_count=len(parts.parts),
+            parts_method=parts.method,
+            parts_cached=cached,
+            decompose_s=parts.elapsed_s,
+        )
+
+
+def mesh_npz_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.savez(buffer, vertices=np.asarray(vertices, np.float64), faces=np.asarray(faces, np.int64))
+    return buffer.getvalue()
+
+
+def load_mesh_npz(root: Root, mesh_ref: str) -> tuple[np.ndarray, np.ndarray]:
+    """The normalised (unscaled) mesh of a catalogue row."""
+    with np.load(io.BytesIO(root.read_bytes(mesh_ref)), allow_pickle=False) as data:
+        return data["vertices"], data["faces"]
+
+
+def rows_to_table(rows: list[dict]) -> pa.Table:
+    """Catalogue rows → an ``objects`` table with the schema's exact types."""
+    columns = {}
+    for field_ in OBJECTS:
+        values = [row[field_.name] for row in rows]
+        if field_.name in ("points", "normals"):
+            flat = np.concatenate([np.asarray(v, np.float32).reshape(-1) for v in values]) if values else np.zeros(0, np.float32)
+            inner = pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), 3)
+            columns[field_.name] = pa.FixedSizeListArray.from_arrays(inner, N_POINTS)
+        elif field_.name == "bbox":
+            flat = np.concatenate([np.asarray(v, np.float32) for v in values]) if values else np.zeros(0, np.float32)
+            columns[field_.name] = pa.FixedSizeListArray.from_arrays(pa.array(flat, pa.float32()), 6)
+        else:
+            columns[field_.name] = pa.array(values, field_.type)
+    return pa.Table.from_pydict(columns, schema=OBJECTS)
+
+
+def read_catalogue(root: Root) -> pa.Table:
+    """All catalogue parts concatenated, in part order (empty table if none)."""
+    from schemas import validate
+
+    parts = root.list(OBJECTS_DIR, suffix=".parquet")
+    if not parts:
+        return OBJECTS.empty_table()
+    tables = [validate(root.read_table(part), "objects") for part in parts]
+    return pa.concat_tables(tables)
+
+
+def next_catalogue_part(root: Root) -> str:
+    return OBJECTS_PART.format(part=len(root.list(OBJECTS_DIR, suffix=".parquet")))
+
+
+def object_points(table: pa.Table, row: int) -> tuple[np.ndarray, np.ndarray]:
+    """(points, normals), each (N_POINTS, 3) float32, of one catalogue row."""
+    def column(name: str) -> np.ndarray:
+        cell = table.column(name).slice(row, 1).combine_chunks()
+        return cell.flatten().flatten().to_numpy(zero_copy_only=False).reshape(N_POINTS, 3)
+
+    return column("points"), column("normals")
