@@ -1,0 +1,85 @@
+import json
+import subprocess
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from ugg.conventions import N_CONTACTS, POSE_DIM
+from ugg.generators import KNOWN_SPECS, Candidates, Generator, make_generator
+
+
+def test_candidates_accept_the_contract_shapes_with_or_without_anchors():
+    poses = np.zeros((3, POSE_DIM), np.float32)
+    assert len(Candidates(poses, np.zeros((3, N_CONTACTS, 3), np.float32))) == 3
+    assert Candidates(poses, None).contact_anchors is None
+
+
+@pytest.mark.parametrize(
+    "poses, anchors",
+    [
+        (np.zeros((3, POSE_DIM), np.float64), None),
+        (np.zeros((3, POSE_DIM - 1), np.float32), None),
+        (np.full((3, POSE_DIM), np.nan, np.float32), None),
+        (np.zeros((3, POSE_DIM), np.float32), np.zeros((2, N_CONTACTS, 3), np.float32)),
+        (np.zeros((3, POSE_DIM), np.float32), np.zeros((3, N_CONTACTS, 3), np.float64)),
+    ],
+    ids=["float64 poses", "short poses", "nan poses", "anchor count", "float64 anchors"],
+)
+def test_candidates_refuse_anything_else(poses, anchors):
+    with pytest.raises(ValueError):
+        Candidates(poses, anchors)
+
+
+@dataclass(frozen=True)
+class _Params:
+    width: float = 0.5
+    ranges: tuple[float, float] = (0.0, 1.0)
+
+
+class _Constant(Generator):
+    id = "constant-v1"
+
+    def __init__(self):
+        self.params = _Params()
+
+    def sample(self, obj, n, seed):
+        return Candidates(np.zeros((n, POSE_DIM), np.float32), None)
+
+
+def test_params_are_canonical_json_and_a_plain_dict():
+    generator = _Constant()
+    assert generator.params_json() == '{"ranges":[0.0,1.0],"width":0.5}'
+    assert generator.params_dict() == json.loads(generator.params_json()) == {"ranges": [0.0, 1.0], "width": 0.5}
+
+
+def test_unknown_spec_names_every_known_form():
+    with pytest.raises(ValueError) as error:
+        make_generator("diffusion:latest")
+    for form in KNOWN_SPECS:
+        assert form in str(error.value)
+    assert set(KNOWN_SPECS) == {"seed", "dexgraspnet:DIR"}
+
+
+@pytest.mark.parametrize("spec", ["dexgraspnet", "dexgraspnet:", "seed:fast"])
+def test_malformed_specs_are_refused_with_the_expected_form(spec):
+    with pytest.raises(ValueError, match="dexgraspnet:DIR|no argument"):
+        make_generator(spec)
+
+
+def test_dexgraspnet_spec_with_a_missing_folder_names_it(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        make_generator(f"dexgraspnet:{tmp_path / 'nowhere'}")
+
+
+def test_importing_the_package_and_resolving_a_replay_leaves_torch_unimported(tmp_path):
+    (tmp_path / "code.npy").write_bytes(b"")
+    script = (
+        "import sys; import ugg.generators as g; g.make_generator(sys.argv[1]); "
+        "print('torch' in sys.modules)"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", script, f"dexgraspnet:{tmp_path}"], capture_output=True, text=True, check=True
+    )
+    assert result.stdout.strip() == "False"

@@ -1,0 +1,10 @@
+"""Grasp generators behind one interface (seed optimizer, DexGraspNet replay, later UGG).
+
+Importing this package does not import torch; ``make_generator`` imports a
+generator's dependencies only when that generator is made.
+"""
+
+from ugg.generators.base import Candidates, Generator
+from ugg.generators.registry import KNOWN_SPECS, make_generator
+
+__all__ = ["Candidates", "Generator", "KNOWN_SPECS", "make_generator"]
