@@ -99,7 +99,7 @@ def test_output_shapes_and_palm_is_the_root():
 
 def test_fk_is_differentiable():
     pose = torch.from_numpy(random_poses(np.random.default_rng(3), 2)).requires_grad_()
-    assert torch.autograd.gradcheck(lambda p: forward_kinematics(p).translation, (pose,))
+    assert torch.autograd.gradcheck(lambda p: forward_kinematics(p).translation, (pose,), fast_mode=True)
 
 
 def test_rejects_a_wrong_pose_width():

@@ -1,0 +1,202 @@
+"""Signed distance to the hand and the penetration, limit and contact energies built on it.
+
+Sign convention: INSIDE POSITIVE. The hand's signed distance at a point is the
+maximum over the 18 collision primitives of the primitive's signed distance
+(the union), computed analytically for capsules and boxes. All functions are
+differentiable in torch, batched over hands, and follow the dtype and device
+of the pose. Distances are in metres; points are in the world (object) frame.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import torch
+
+from ugg.hand.description import JOINT_LOWER, JOINT_UPPER, hand_description
+from ugg.hand.geometry import HandPoints, Primitives, points_in_world, primitive_frames, primitives, surface_points
+from ugg.hand.kinematics import LinkFrames, link_frames_in_palm, split_pose, to_palm_frame
+
+
+def _capsule_distance(local: torch.Tensor, radius: torch.Tensor, half_length: torch.Tensor) -> torch.Tensor:
+    """Inside-positive distance of capsule-frame points (..., 3): radius minus the distance to
+    the segment z in [-half_length, half_length]."""
+    along_axis = torch.clamp(local[..., 2], -half_length, half_length)
+    from_segment = local - torch.nn.functional.pad(along_axis[..., None], (2, 0))
+    return radius - torch.linalg.vector_norm(from_segment, dim=-1)
+
+
+def _box_distance(local: torch.Tensor, half_extent: torch.Tensor) -> torch.Tensor:
+    """Inside-positive distance of box-frame points (..., 3) to the box |x_i| <= half_extent_i."""
+    excess = local.abs() - half_extent
+    return -(torch.linalg.vector_norm(torch.relu(excess), dim=-1) + torch.clamp(excess.amax(dim=-1), max=0))
+
+
+def _all_distances(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
+    """Inside-positive distances (B, N, G) from points (B, N, 3) to primitives placed at frames (B, G, ...)."""
+    batch, count = frames.rotation.shape[:2]
+    # One matmul takes the points into every primitive frame: x_local = R^T (x - t).
+    stacked_rotation = frames.rotation.transpose(-3, -2).reshape(batch, 3, 3 * count)
+    offset = (frames.translation[..., None, :] @ frames.rotation).reshape(batch, 1, 3 * count)
+    local = (points @ stacked_rotation - offset).reshape(*points.shape[:-1], count, 3)
+    capsules = prims.n_capsules
+    return torch.cat(
+        [
+            _capsule_distance(local[..., :capsules, :], prims.radius[:capsules], prims.half_length[:capsules]),
+            _box_distance(local[..., capsules:, :], prims.half_extent[capsules:]),
+        ],
+        dim=-1,
+    )
+
+
+@torch.no_grad()
+def _deepest_primitive(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
+    """Index (B, N) of the primitive with the largest inside-positive distance at each point.
+
+    Only an index is needed, so the capsule distances are computed from dot
+    products (squared distance to the centre minus the squared axial part), with
+    no (B, N, G, 3) intermediate; float32 rounding there can only swap
+    primitives whose distances agree to well under a micrometre.
+    """
+    capsules = prims.n_capsules
+    axis = frames.rotation[:, :capsules, :, 2]  # (B, C, 3)
+    centre = frames.translation[:, :capsules]
+    projections = points @ torch.cat([axis, centre], dim=1).transpose(1, 2)  # (B, N, 2C)
+    along_axis = projections[..., :capsules] - (axis * centre).sum(-1)[:, None, :]
+    centre_squared = (
+        (points * points).sum(-1, keepdim=True) - 2 * projections[..., capsules:] + (centre * centre).sum(-1)[:, None, :]
+    )
+    beyond_segment = along_axis - torch.clamp(along_axis, -prims.half_length[:capsules], prims.half_length[:capsules])
+    squared = torch.clamp(centre_squared - along_axis**2 + beyond_segment**2, min=0)
+    capsule_distance = prims.radius[:capsules] - torch.sqrt(squared)
+
+    box_rotation = frames.rotation[:, capsules:]
+    box_count = box_rotation.shape[1]
+    stacked = box_rotation.transpose(-3, -2).reshape(len(points), 3, 3 * box_count)
+    offset = (frames.translation[:, capsules:, None, :] @ box_rotation).reshape(len(points), 1, 3 * box_count)
+    local = (points @ stacked - offset).reshape(*points.shape[:-1], box_count, 3)
+    box_distance = _box_distance(local, prims.half_extent[capsules:])
+    return torch.cat([capsule_distance, box_distance], dim=-1).argmax(dim=-1)
+
+
+def _union_distance(points: torch.Tensor, frames: LinkFrames, prims: Primitives, budget: int = 1 << 20) -> torch.Tensor:
+    """Inside-positive distance (B, N) from points (B, N, 3) to the union of primitives at frames.
+
+    The union's value and gradient at a point are those of the primitive with the
+    largest distance there. That primitive is found without autograd, in chunks
+    of hands small enough (``budget`` point-primitive pairs) to stay in cache;
+    only its distance is then computed with autograd, so the backward pass costs
+    O(B N) instead of O(B N G).
+    """
+    per_chunk = max(1, budget // (points.shape[1] * frames.rotation.shape[1]))
+    deepest = torch.cat(
+        [
+            _deepest_primitive(chunk, LinkFrames(rotation, translation), prims)
+            for chunk, rotation, translation in zip(
+                points.split(per_chunk), frames.rotation.split(per_chunk), frames.translation.split(per_chunk)
+            )
+        ]
+    )
+    hand = torch.arange(points.shape[0], device=points.device)[:, None]
+    rotation = frames.rotation[hand, deepest]
+    local = ((points - frames.translation[hand, deepest])[..., None, :] @ rotation).squeeze(-2)
+    return torch.where(
+        prims.is_capsule[deepest],
+        _capsule_distance(local, prims.radius[deepest], prims.half_length[deepest]),
+        _box_distance(local, prims.half_extent[deepest]),
+    )
+
+
+def _palm_frame_inputs(pose: torch.Tensor, points: torch.Tensor):
+    _, _, joints = split_pose(pose)
+    prims = primitives(pose.device, pose.dtype)
+    return to_palm_frame(pose, points), primitive_frames(link_frames_in_palm(joints), prims), prims
+
+
+def primitive_signed_distances(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Inside-positive distances (B, N, G) from world points (B, N, 3) or (N, 3) to each
+    collision primitive of hands (B, 31); G follows ``geometry.primitives(...).names``."""
+    return _all_distances(*_palm_frame_inputs(pose, points))
+
+
+def hand_signed_distance(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Inside-positive signed distance (B, N) from world points (B, N, 3) or (N, 3) to hands
+    (B, 31): the maximum over primitives of ``primitive_signed_distances``."""
+    return _union_distance(*_palm_frame_inputs(pose, points))
+
+
+def max_penetration(pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
+    """Deepest object point inside each hand (B,), metres, 0 when none is inside (DESIGN §4)."""
+    return torch.clamp(hand_signed_distance(pose, object_points).amax(dim=-1), min=0)
+
+
+def pen_sum(pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
+    """DexGraspNet's E_pen (B,): the sum over object points of their depth inside the hand."""
+    return torch.relu(hand_signed_distance(pose, object_points)).sum(dim=-1)
+
+
+def anchor_distance(pose: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """Unsigned distance (B, K) from contact anchors (B, K, 3) to the hand surface (the paper's
+    contact loss term before summing): the depth for anchors inside the hand, the gap outside."""
+    return hand_signed_distance(pose, anchors).abs()
+
+
+def joint_limit_violation(joints: torch.Tensor) -> torch.Tensor:
+    """DexGraspNet's E_joints (B,): summed radians by which joints (B, 22) exceed their limits."""
+    lower = torch.tensor(JOINT_LOWER, dtype=joints.dtype, device=joints.device)
+    upper = torch.tensor(JOINT_UPPER, dtype=joints.dtype, device=joints.device)
+    return (torch.relu(joints - upper) + torch.relu(lower - joints)).sum(dim=-1)
+
+
+@functools.cache
+def _geometric_parents() -> np.ndarray:
+    """For each link, the nearest link above it that carries collision geometry (-1: none)."""
+    links = hand_description().links
+    has_geometry = {primitive.link for primitive in hand_description().primitives}
+    parents = np.full(len(links), -1)
+    for index, link in enumerate(links):
+        parent = link.parent
+        while parent >= 0 and parent not in has_geometry:
+            parent = links[parent].parent
+        parents[index] = parent
+    return parents
+
+
+def _self_collision_pairs(point_links: np.ndarray, device: torch.device) -> torch.Tensor:
+    """(P, G) mask of the (hand point, primitive) pairs that count as self-penetration.
+
+    Excluded: a point against its own link, and against the nearest link with
+    geometry above or below it in the tree: those overlap at the joint by design
+    (a middle phalanx's base sits inside the proximal's end cap; the proximal
+    capsules reach 2 mm into the palm box).
+    """
+    primitive_links = primitives(torch.device("cpu"), torch.float64).link.numpy()
+    parents = _geometric_parents()
+    point_links = point_links[:, None]
+    counted = (
+        (point_links != primitive_links)
+        & (parents[point_links] != primitive_links)
+        & (point_links != parents[primitive_links])
+    )
+    return torch.as_tensor(counted, device=device)
+
+
+def self_penetration(pose: torch.Tensor, hand_points: HandPoints | None = None) -> torch.Tensor:
+    """Self-penetration energy (B,), metres: the summed depth of hand surface points inside
+    primitives of other links (same link and adjacent links excluded, see
+    ``_self_collision_pairs``). Zero for any pose without interpenetration.
+
+    DexGraspNet penalises pairs of keypoints closer than 2 cm; measuring the depth
+    of surface points against the analytic primitives instead is exact (zero on
+    every collision-free pose) and needs no hand-picked keypoints.
+    ``hand_points`` defaults to ``surface_points(512)``.
+    """
+    hand_points = surface_points(512) if hand_points is None else hand_points
+    _, _, joints = split_pose(pose)
+    frames = link_frames_in_palm(joints)
+    prims = primitives(pose.device, pose.dtype)
+    points, _ = points_in_world(frames, hand_points)  # in the palm frame, as the frames are
+    depth = torch.relu(_all_distances(points, primitive_frames(frames, prims), prims))
+    counted = _self_collision_pairs(hand_points.link, pose.device)
+    return (depth * counted).sum(dim=(-2, -1))
