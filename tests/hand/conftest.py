@@ -56,21 +56,27 @@ def union_surface_samples(mesh_path: Path, count: int, seed: int) -> tuple[np.nd
 
 
 @pytest.fixture(scope="session")
-def dexgraspnet_objects() -> list[SampleObject]:
-    """The sample's objects with their grasps and 2048 object surface samples each."""
+def dexgraspnet_sample() -> Path:
+    """The DexGraspNet sample folder (``dataset/``, ``meshdata/``)."""
     if not (DEXGRASPNET_SAMPLE / "dataset").is_dir():
         pytest.skip(
             f"DexGraspNet sample not found at {DEXGRASPNET_SAMPLE}: it is external reference data "
             "(CC BY-NC), never committed; place it there to run the grasp-import and squeeze tests"
         )
+    return DEXGRASPNET_SAMPLE
+
+
+@pytest.fixture(scope="session")
+def dexgraspnet_objects(dexgraspnet_sample: Path) -> list[SampleObject]:
+    """The sample's objects with their grasps and 2048 object surface samples each."""
     from ugg.hand.dexgraspnet import read_dexgraspnet_grasps
 
     objects = []
-    for grasp_file in sorted((DEXGRASPNET_SAMPLE / "dataset").glob("*.npy")):
+    for grasp_file in sorted((dexgraspnet_sample / "dataset").glob("*.npy")):
         code = grasp_file.stem
         poses, scales = read_dexgraspnet_grasps(grasp_file)
         points, normals = union_surface_samples(
-            DEXGRASPNET_SAMPLE / "meshdata" / code / "coacd" / "decomposed.obj", 2048, seed=0
+            dexgraspnet_sample / "meshdata" / code / "coacd" / "decomposed.obj", 2048, seed=0
         )
         objects.append(SampleObject(code, poses, scales, points, normals))
     assert len(objects) == 2, "the sample holds two objects"
