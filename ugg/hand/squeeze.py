@@ -1,0 +1,159 @@
+"""Squeeze (DESIGN §4): the joint angles a gravity trial starts from and drives towards.
+
+A grasp from an optimiser or a generator rests its fingers on the object
+surface; position-driven at exactly those angles, the fingers press with no
+force and the object slides out. The squeeze moves each finger link that
+touches the object so that its contact point would lie ``depth`` further inside,
+which the joint drives then turn into grip force.
+
+For every finger link (all links but the palm), the contact point is the link's
+surface sample deepest into the object, or nearest to it: the object is a
+surface point cloud with outward normals, and a hand point p whose nearest
+object point is o with normal n lies at signed distance (p - o) . n
+(negative inside). A link touches when that distance is below
+``contact_threshold``. The wanted displacement of its contact point is
+``-depth * n``; one step on the 22 finger joints approaches all of them at once:
+
+- ``"dls"``: damped least squares, dq = (J^T J + damping I)^-1 J^T e, with J the
+  (3 x 22) contact-point Jacobians of the touching links stacked, e their
+  displacements. Probe finding: 5 mm depth by this step gave 83 % of the
+  DexGraspNet sample holding in all six directions, against 59 % unsqueezed.
+- ``"gradient"``: DexGraspNet's validator, dq = gradient_gain * J^T e (its
+  ``grad_move`` 500 times the gradient 2 J^T e of the squared error); DexGraspNet
+  used depth 1 mm and contact threshold 1 mm.
+
+Each joint change is then clipped to +-``max_joint_step`` and the result clamped
+to the joint limits. Joints that move no touching link keep their angles
+exactly, so fingers away from the object do not move.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, NamedTuple
+
+import torch
+
+from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
+from ugg.hand.geometry import points_in_world, surface_points
+from ugg.hand.kinematics import forward_kinematics, kinematic_tree, split_pose
+
+
+@dataclass(frozen=True)
+class SqueezeParams:
+    """Parameters of the squeeze; recorded with the trial labels.
+
+    depth: metres each contact point is pushed along the inward object normal.
+    method: ``"dls"`` (damped least squares) or ``"gradient"`` (DexGraspNet).
+    damping: added to the diagonal of J^T J (``"dls"``), in m^2.
+    gradient_gain: rad per (m^2 of J^T e) for ``"gradient"``.
+    max_joint_step: largest change of any joint, rad.
+    contact_threshold: a link touches when its contact point is closer than this (m).
+    hand_points: surface samples on the hand searched for contact points.
+    """
+
+    depth: float = 0.005
+    method: Literal["dls", "gradient"] = "dls"
+    damping: float = 1e-4
+    gradient_gain: float = 1000.0
+    max_joint_step: float = 0.15
+    contact_threshold: float = 0.002
+    hand_points: int = 1024
+
+    def __post_init__(self):
+        if self.method not in ("dls", "gradient"):
+            raise ValueError(f"unknown squeeze method {self.method!r}")
+
+
+class Contacts(NamedTuple):
+    """Per hand and link (B, L): the contact point in the world (B, L, 3) and in its link's
+    frame, the outward object normal there (B, L, 3), its signed distance to the object
+    (B, L; negative inside), and whether the link touches (B, L; False for the palm and
+    for links without geometry)."""
+
+    point: torch.Tensor
+    point_in_link: torch.Tensor
+    normal: torch.Tensor
+    distance: torch.Tensor
+    touching: torch.Tensor
+
+
+def _nearest(queries: torch.Tensor, points: torch.Tensor, budget: int = 1 << 24) -> torch.Tensor:
+    """Index (B, P) of the nearest of points (N, 3) for each query (B, P, 3), in memory-bounded chunks."""
+    per_chunk = max(1, budget // (queries.shape[1] * points.shape[0]))
+    return torch.cat(
+        [torch.cdist(chunk, points[None]).argmin(dim=-1) for chunk in queries.split(per_chunk)]
+    )
+
+
+@torch.no_grad()
+def find_contacts(
+    pose: torch.Tensor,
+    object_points: torch.Tensor,
+    object_normals: torch.Tensor,
+    params: SqueezeParams = SqueezeParams(),
+) -> Contacts:
+    """Each finger link's contact point on hands (B, 31) against an object given as surface
+    points (N, 3) with unit outward normals (N, 3), all in the world frame."""
+    samples = surface_points(params.hand_points)
+    frames = forward_kinematics(pose)
+    world, _ = points_in_world(frames, samples)
+    nearest = _nearest(world, object_points)
+    normal = object_normals[nearest]
+    distance = ((world - object_points[nearest]) * normal).sum(-1)
+
+    n_links = frames.translation.shape[-2]
+    link = torch.tensor(samples.link, device=pose.device)
+    member = link[None, :] == torch.arange(n_links, device=pose.device)[:, None]  # (L, P)
+    # Per link, the sample with the smallest signed distance (deepest, or nearest outside).
+    per_link, best = torch.where(member, distance[:, None, :], torch.inf).min(dim=-1)
+    has_samples = member.any(dim=-1)
+    gather3 = best[..., None].expand(-1, -1, 3)
+    touching = has_samples & (per_link < params.contact_threshold)
+    touching[:, 0] = False  # the palm is not moved by finger joints
+    return Contacts(
+        point=world.gather(1, gather3),
+        point_in_link=torch.tensor(samples.points, dtype=pose.dtype, device=pose.device)[best],
+        normal=normal.gather(1, gather3),
+        distance=per_link,
+        touching=touching,
+    )
+
+
+def contact_jacobian(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """d(world point)/d(joint angles) (B, L, 3, 22) of one point fixed to each link, given in
+    the world (B, L, 3) at hand poses (B, 31). Joint k turns link k + 1 and everything
+    below it about its world axis through the link's origin."""
+    tree = kinematic_tree(pose.device, pose.dtype)
+    frames = forward_kinematics(pose)
+    axis = (frames.rotation[:, 1:] @ tree.axis[..., None]).squeeze(-1)  # (B, 22, 3)
+    anchor = frames.translation[:, 1:]  # (B, 22, 3)
+    lever = points[:, :, None, :] - anchor[:, None, :, :]  # (B, L, 22, 3)
+    columns = torch.linalg.cross(axis[:, None].expand_as(lever), lever, dim=-1)
+    return (columns * tree.moves[None, :, :, None]).transpose(-2, -1)
+
+
+@torch.no_grad()
+def squeeze(
+    pose: torch.Tensor,
+    object_points: torch.Tensor,
+    object_normals: torch.Tensor,
+    params: SqueezeParams = SqueezeParams(),
+) -> torch.Tensor:
+    """Squeezed joint angles (B, 22) for hands (B, 31) grasping an object given as surface
+    points (N, 3) with unit outward normals (N, 3), world frame. See the module docstring."""
+    contacts = find_contacts(pose, object_points, object_normals, params)
+    _, _, joints = split_pose(pose)
+    jacobian = contact_jacobian(pose, contacts.point) * contacts.touching[..., None, None]
+    displacement = -params.depth * contacts.normal * contacts.touching[..., None]
+    jacobian = jacobian.flatten(1, 2)  # (B, 3L, 22)
+    jt_e = (jacobian.transpose(1, 2) @ displacement.flatten(1, 2)[..., None]).squeeze(-1)
+    if params.method == "dls":
+        eye = torch.eye(joints.shape[-1], dtype=pose.dtype, device=pose.device)
+        step = torch.linalg.solve(jacobian.transpose(1, 2) @ jacobian + params.damping * eye, jt_e)
+    else:
+        step = params.gradient_gain * jt_e
+    step = step.clamp(-params.max_joint_step, params.max_joint_step)
+    lower = torch.tensor(JOINT_LOWER, dtype=pose.dtype, device=pose.device)
+    upper = torch.tensor(JOINT_UPPER, dtype=pose.dtype, device=pose.device)
+    return torch.minimum(torch.maximum(joints + step, lower), upper)
