@@ -1,0 +1,163 @@
+"""Physics description of the hand for SAPIEN and PyBullet: a generated URDF.
+
+The URDF has the MJCF's link frames (link = body, same names), its hinge axes
+and limits (joints keep their MJCF names), the MJCF inertials, and the
+``DC_Hand`` capsules and boxes as collision shapes. It has no ``<visual>``
+elements: SAPIEN 3's URDF loader needs a render device as soon as one is present.
+The root link is the palm, the root of the pose vector; loaders fix it.
+
+Capsules are written as URDF ``<capsule radius length>`` along z, length being
+the segment between the cap centres (2 x MuJoCo's half-length): PyBullet reads
+them so, and SAPIEN's loader turns them onto its own x-axis capsules.
+
+The file is generated into a cache folder, never into the installed package,
+named by the digest of the MJCF it was made from and of its own text, so a
+changed hand model or a changed generator never reuses a stale file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from ugg.hand.description import JOINT_NAMES, MJCF_DIGEST, hand_description
+from ugg.hand.rotations import matrix_to_euler_sxyz, quaternion_to_matrix
+
+ROBOT_NAME = "ugg_shadowhand"
+
+
+def default_cache_dir() -> Path:
+    """``$UGG_CACHE_DIR/hand`` when that variable is set, else ``~/.cache/ugg-pipeline/hand``."""
+    root = os.environ.get("UGG_CACHE_DIR")
+    return (Path(root) if root else Path.home() / ".cache" / "ugg-pipeline") / "hand"
+
+
+def _number(value: float) -> str:
+    # 17 significant digits: the file reproduces the float64 model exactly.
+    return f"{float(value) + 0.0:.17g}"  # + 0.0 writes -0.0 as 0
+
+
+def _vector(values) -> str:
+    return " ".join(_number(v) for v in values)
+
+
+def _origin(parent: ET.Element, pos: np.ndarray, quat: np.ndarray) -> None:
+    # URDF rpy is roll about x, pitch about y, yaw about z, all about fixed axes:
+    # R = Rz(yaw) Ry(pitch) Rx(roll), the static xyz Euler convention.
+    rpy = matrix_to_euler_sxyz(quaternion_to_matrix(quat))
+    ET.SubElement(parent, "origin", xyz=_vector(pos), rpy=_vector(rpy))
+
+
+def urdf_text() -> str:
+    """The URDF of the hand (deterministic for a given MJCF)."""
+    description = hand_description()
+    robot = ET.Element("robot", name=ROBOT_NAME)
+    for index, link in enumerate(description.links):
+        element = ET.SubElement(robot, "link", name=link.name)
+        inertial = ET.SubElement(element, "inertial")
+        _origin(inertial, link.inertial.pos, link.inertial.quat)
+        ET.SubElement(inertial, "mass", value=_number(link.inertial.mass))
+        ixx, iyy, izz = link.inertial.diaginertia
+        ET.SubElement(inertial, "inertia", ixx=_number(ixx), ixy="0", ixz="0", iyy=_number(iyy), iyz="0", izz=_number(izz))
+        for primitive in description.primitives:
+            if primitive.link != index:
+                continue
+            collision = ET.SubElement(element, "collision", name=primitive.name)
+            _origin(collision, primitive.pos, primitive.quat)
+            geometry = ET.SubElement(collision, "geometry")
+            if primitive.kind == "capsule":
+                radius, half_length = primitive.size
+                ET.SubElement(geometry, "capsule", radius=_number(radius), length=_number(2 * half_length))
+            else:
+                ET.SubElement(geometry, "box", size=_vector(2 * primitive.size))
+    for link in description.links[1:]:
+        joint = ET.SubElement(robot, "joint", name=link.joint.name, type="revolute")
+        ET.SubElement(joint, "parent", link=description.links[link.parent].name)
+        ET.SubElement(joint, "child", link=link.name)
+        _origin(joint, link.pos, link.quat)
+        ET.SubElement(joint, "axis", xyz=_vector(link.joint.axis))
+        ET.SubElement(joint, "limit", lower=_number(link.joint.lower), upper=_number(link.joint.upper))
+    ET.indent(robot)
+    return ET.tostring(robot, encoding="unicode") + "\n"
+
+
+def physics_urdf(cache_dir: str | Path | None = None) -> Path:
+    """Path of the hand's URDF in ``cache_dir`` (default ``default_cache_dir()``), written on first use.
+
+    Written to a temporary file and renamed into place, so concurrent workers
+    never read a half-written file.
+    """
+    text = urdf_text()
+    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = folder / f"shadowhand-{MJCF_DIGEST[:16]}-{hashlib.sha256(text.encode()).hexdigest()[:8]}.urdf"
+    if not path.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile("w", dir=folder, suffix=".tmp", delete=False) as handle:
+            handle.write(text)
+        os.replace(handle.name, path)
+    return path
+
+
+def joint_permutation(simulator_joint_names) -> np.ndarray:
+    """Indices ``order`` with ``simulator_qpos = joints[..., order]`` for joints in JOINT_NAMES
+    order, given the simulator's joint names in its own order (e.g. SAPIEN's active joints,
+    which come in build order). Back: ``joints[..., order] = simulator_qpos``."""
+    names = list(simulator_joint_names)
+    if sorted(names) != sorted(JOINT_NAMES):
+        raise ValueError(f"simulator joints {names} are not the hand's joints {JOINT_NAMES}")
+    return np.array([JOINT_NAMES.index(name) for name in names])
+
+
+def load_in_sapien(scene, cache_dir: str | Path | None = None):
+    """Load the hand into a SAPIEN 3 scene with its root (palm) fixed.
+
+    Returns (articulation, order) with ``order`` from ``joint_permutation`` for its
+    active joints. Place the palm with ``articulation.set_root_pose``.
+    """
+    loader = scene.create_urdf_loader()
+    loader.fix_root_link = True
+    articulation = loader.load(str(physics_urdf(cache_dir)))
+    return articulation, joint_permutation(joint.name for joint in articulation.get_active_joints())
+
+
+def load_in_pybullet(client: int, cache_dir: str | Path | None = None) -> tuple[int, np.ndarray]:
+    """Load the hand into a PyBullet client with its base (palm) fixed and the URDF inertias.
+
+    Returns (body id, joint indices): ``joint_indices[k]`` is PyBullet's index of
+    JOINT_NAMES[k] (also the index of the link it moves). Place the palm with
+    ``set_pybullet_root_pose``, not ``resetBasePositionAndOrientation`` directly.
+    """
+    import pybullet
+
+    body = pybullet.loadURDF(
+        str(physics_urdf(cache_dir)),
+        useFixedBase=True,
+        flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
+        physicsClientId=client,
+    )
+    names = [
+        pybullet.getJointInfo(body, index, physicsClientId=client)[1].decode()
+        for index in range(pybullet.getNumJoints(body, physicsClientId=client))
+    ]
+    return body, np.array([names.index(name) for name in JOINT_NAMES])
+
+
+def set_pybullet_root_pose(client: int, body: int, translation, quaternion_wxyz) -> None:
+    """Put the palm frame at ``translation`` with orientation ``quaternion_wxyz``.
+
+    PyBullet's base pose is that of the base's centre of mass (inertial frame),
+    not of its URDF link frame; this composes the palm's inertial offset in.
+    """
+    import pybullet
+
+    w, x, y, z = quaternion_wxyz
+    inertial_position, inertial_orientation = pybullet.getDynamicsInfo(body, -1, physicsClientId=client)[3:5]
+    position, orientation = pybullet.multiplyTransforms(
+        list(translation), [x, y, z, w], inertial_position, inertial_orientation
+    )
+    pybullet.resetBasePositionAndOrientation(body, position, orientation, physicsClientId=client)
