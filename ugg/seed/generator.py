@@ -1,0 +1,148 @@
+"""``seed-v1``: DexGraspNet-style grasp synthesis, the round-0 generator.
+
+For each batch of ``batch_size`` candidates: palms placed around the inflated
+convex hull (``initialization``), ``iterations`` annealing steps
+(``optimizer``) on DexGraspNet's energy (``energy``), then contact anchors
+drawn on the object near the final hand (``anchors``).
+
+Determinism: batch ``k`` of ``sample(obj, n, seed)`` draws everything from
+streams seeded by ``(seed, k)`` (numpy ``SeedSequence``; a ``torch.Generator``),
+never from global RNG state, and runs with ``num_threads`` torch threads, so the
+same object, ``n``, ``seed`` and params give bitwise identical poses on a CPU.
+The first batches of a larger ``n`` equal the batches of a smaller one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ugg.conventions import N_CONTACTS, POSE_DIM, POSE_ROT6D
+from ugg.generators.base import Candidates, Generator
+from ugg.hand.geometry import contact_candidates
+from ugg.hand.rotations import matrix_to_rot6d, rot6d_to_matrix
+from ugg.objects.instance import ObjectInstance
+from ugg.seed.anchors import contact_anchors
+from ugg.seed.energy import EnergyWeights, SeedEnergy
+from ugg.seed.initialization import initial_poses
+from ugg.seed.object_surface import ObjectSurface
+from ugg.seed.optimizer import AdamRestarts, AnnealingSchedule, anneal, descend
+
+
+@dataclass(frozen=True)
+class SeedParams:
+    """Everything that determines ``seed-v1``'s output (recorded as ``generator_params``).
+
+    Lengths in metres, angles in radians. ``optimizer`` is DexGraspNet's
+    annealing or Adam with restarts, run for ``iterations`` energy gradients in
+    all (split over the restarts). ``n_contacts`` contact candidates per
+    hand enter the force-closure and distance terms; ``candidates_per_link`` is
+    the density of the hand's candidate set; ``anchor_eta_m`` is η of the
+    contact anchors (DESIGN §3); ``num_threads`` is the torch thread count the
+    optimisation runs with (part of the determinism contract).
+    """
+
+    iterations: int = 300
+    batch_size: int = 32
+    n_contacts: int = 4
+    weights: EnergyWeights = field(default_factory=EnergyWeights)
+    optimizer: AnnealingSchedule | AdamRestarts = field(default_factory=AnnealingSchedule)
+    hull_inflation_m: float = 0.1
+    distance_range_m: tuple[float, float] = (0.0, 0.05)
+    tilt_range_rad: tuple[float, float] = (-math.pi / 6, math.pi / 6)
+    joint_jitter: float = 0.1
+    candidates_per_link: int = 10
+    anchor_eta_m: float = 0.005
+    num_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0 or self.batch_size < 1 or self.n_contacts < 1 or self.num_threads < 1:
+            raise ValueError(f"invalid seed params: {self}")
+
+
+@contextlib.contextmanager
+def _torch_threads(count: int):
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+class SeedGenerator(Generator):
+    """Grasps found by minimising DexGraspNet's energy from randomised starts."""
+
+    id = "seed-v1"
+
+    def __init__(self, params: SeedParams | None = None):
+        self.params = SeedParams() if params is None else params
+
+    def sample(self, obj: ObjectInstance, n: int, seed: int) -> Candidates:
+        """``n`` optimised grasps of ``obj`` with their contact anchors (see the module docstring)."""
+        if n < 0 or seed < 0:
+            raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
+        params = self.params
+        poses, anchors = [np.zeros((0, POSE_DIM), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
+        with _torch_threads(params.num_threads):
+            points = torch.as_tensor(obj.points, dtype=torch.float32)
+            energy = SeedEnergy(ObjectSurface.of(obj), points, contact_candidates(per_link=params.candidates_per_link))
+            for batch, start in enumerate(range(0, n, params.batch_size)):
+                count = min(params.batch_size, n - start)
+                init_stream, torch_stream, anchor_stream = np.random.SeedSequence([seed, batch]).spawn(3)
+                init_rng = np.random.default_rng(init_stream)
+                generator = torch.Generator().manual_seed(int(torch_stream.generate_state(1, np.uint64)[0]))
+                pose = _orthonormal_rot6d(self._optimise(obj, energy, count, init_rng, generator))
+                poses.append(pose.numpy())
+                anchors.append(contact_anchors(pose, points, params.anchor_eta_m, np.random.default_rng(anchor_stream)))
+        return Candidates(hand_poses=np.concatenate(poses), contact_anchors=np.concatenate(anchors))
+
+
+    def _optimise(
+        self, obj: ObjectInstance, energy: SeedEnergy, count: int, init_rng: np.random.Generator, generator: torch.Generator
+    ) -> torch.Tensor:
+        """Optimised poses (count, 31) of one batch."""
+        params = self.params
+
+        def total(pose: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+            return energy.terms(pose, index).total(params.weights)
+
+        def start() -> tuple[torch.Tensor, torch.Tensor]:
+            pose = initial_poses(
+                obj,
+                count,
+                init_rng,
+                hull_inflation_m=params.hull_inflation_m,
+                distance_range_m=params.distance_range_m,
+                tilt_range_rad=params.tilt_range_rad,
+                joint_jitter=params.joint_jitter,
+            )
+            index = torch.randint(energy.n_candidates, (count, params.n_contacts), generator=generator)
+            return torch.as_tensor(pose, dtype=torch.float32), index
+
+        optimizer = params.optimizer
+        if isinstance(optimizer, AnnealingSchedule):
+            pose, index = start()
+            return anneal(total, pose, index, energy.n_candidates, params.iterations, optimizer, generator).pose
+        best_pose, best_energy = None, None
+        for _ in range(optimizer.restarts):
+            pose, final = descend(total, *start(), params.iterations // optimizer.restarts, optimizer.learning_rate)
+            if best_pose is None:
+                best_pose, best_energy = pose, final
+            else:
+                better = final < best_energy
+                best_pose = torch.where(better[:, None], pose, best_pose)
+                best_energy = torch.where(better, final, best_energy)
+        return best_pose
+
+
+def _orthonormal_rot6d(pose: torch.Tensor) -> torch.Tensor:
+    """The same hand placement with rot6d replaced by the two columns of the rotation it
+    stands for: the optimiser moves rot6d freely, consumers expect orthonormal columns."""
+    pose = pose.detach().clone()
+    pose[:, POSE_ROT6D] = matrix_to_rot6d(rot6d_to_matrix(pose[:, POSE_ROT6D]))
+    return pose
