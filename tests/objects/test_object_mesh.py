@@ -138,7 +138,6 @@ def test_object_id_changes_when_the_mesh_changes(tmp_path):
 def test_object_id_ignores_the_sign_of_zero():
     vertices = np.array([[0.0, 1.0, 2.0], [3.0, 4.0, 5.0], [6.0, 7.0, 8.0]])
     faces = np.array([[0, 1, 2]])
-    assert object_id_of(-0.0 * np.abs(vertices) + vertices, faces) == object_id_of(vertices, faces)
     flipped = vertices.copy()
     flipped[0, 0] = -0.0
     assert object_id_of(flipped, faces) == object_id_of(vertices, faces)
@@ -160,7 +159,7 @@ def test_glb_scene_geometries_are_concatenated_with_their_transforms(tmp_path):
     assert_normalised(prepared.vertices)
 
 
-def test_builtin_meshes_prepare(tmp_path):
+def test_builtin_meshes_prepare():
     for builtin in resolve_objects("builtin:8"):
         prepared = prepare_mesh(builtin)
         assert_normalised(prepared.vertices)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import multiprocessing
 import time
@@ -84,7 +85,7 @@ def test_second_call_is_a_cache_hit_with_identical_parts(l_prism_run):
 def test_other_params_miss_but_the_budget_does_not_matter(l_prism_run):
     prepared, cache, first, _ = l_prism_run
     assert cache.get(prepared.object_id, CoacdParams(threshold=0.05)) is None
-    assert_same_parts(cache.get(prepared.object_id, CoacdParams(**{**CHEAP.coacd_kwargs(), "timeout_s": 5.0})), first)
+    assert_same_parts(cache.get(prepared.object_id, dataclasses.replace(CHEAP, timeout_s=5.0)), first)
 
 
 def test_timeout_falls_back_to_the_convex_hull(tmp_path):
