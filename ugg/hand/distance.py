@@ -54,30 +54,39 @@ def _all_distances(points: torch.Tensor, frames: LinkFrames, prims: Primitives) 
 def _deepest_primitive(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
     """Index (B, N) of the primitive with the largest inside-positive distance at each point.
 
-    Only an index is needed, so the capsule distances are computed from dot
-    products (squared distance to the centre minus the squared axial part), with
-    no (B, N, G, 3) intermediate; float32 rounding there can only swap
-    primitives whose distances agree to well under a micrometre.
+    Only an index is needed, so this pass is written for speed: one matmul of
+    the points in homogeneous form gives every capsule's axial coordinate and
+    squared centre distance, and every box-frame coordinate; the capsule
+    distances follow from those in place, with no (B, N, G, 3) intermediate.
+    Rounding there can only swap primitives whose distances agree to well under
+    a micrometre; the caller recomputes the chosen one exactly.
     """
     capsules = prims.n_capsules
     axis = frames.rotation[:, :capsules, :, 2]  # (B, C, 3)
     centre = frames.translation[:, :capsules]
-    projections = points @ torch.cat([axis, centre], dim=1).transpose(1, 2)  # (B, N, 2C)
-    along_axis = projections[..., :capsules] - (axis * centre).sum(-1)[:, None, :]
-    centre_squared = (
-        (points * points).sum(-1, keepdim=True) - 2 * projections[..., capsules:] + (centre * centre).sum(-1)[:, None, :]
-    )
-    beyond_segment = along_axis - torch.clamp(along_axis, -prims.half_length[:capsules], prims.half_length[:capsules])
-    squared = torch.clamp(centre_squared - along_axis**2 + beyond_segment**2, min=0)
-    capsule_distance = prims.radius[:capsules] - torch.sqrt(squared)
+    box_rotation = frames.rotation[:, capsules:]  # (B, K, 3, 3)
+    box_offset = -(frames.translation[:, capsules:, None, :] @ box_rotation).squeeze(-2)  # (B, K, 3)
+    # Columns: axial coordinate a.x - a.c, then -2 c.x + |c|^2, then R^T x - R^T t for each box.
+    weights = torch.cat(
+        [
+            torch.cat([axis, -(axis * centre).sum(-1, keepdim=True)], dim=-1).transpose(1, 2),
+            torch.cat([-2 * centre, (centre * centre).sum(-1, keepdim=True)], dim=-1).transpose(1, 2),
+            torch.cat([box_rotation.transpose(-3, -2).flatten(-2), box_offset.flatten(-2)[:, None, :]], dim=1),
+        ],
+        dim=-1,
+    )  # (B, 4, 2C + 3K)
+    projected = torch.cat([points, torch.ones_like(points[..., :1])], dim=-1) @ weights
+    along_axis = projected[..., :capsules]
+    squared = projected[..., capsules : 2 * capsules].add_((points * points).sum(-1, keepdim=True))
+    beyond_segment = torch.clamp(along_axis, -prims.half_length[:capsules], prims.half_length[:capsules]).sub_(along_axis)
+    squared.addcmul_(along_axis, along_axis, value=-1).addcmul_(beyond_segment, beyond_segment)
+    capsule_distance = prims.radius[:capsules] - squared.clamp_(min=0).sqrt_()
 
-    box_rotation = frames.rotation[:, capsules:]
-    box_count = box_rotation.shape[1]
-    stacked = box_rotation.transpose(-3, -2).reshape(len(points), 3, 3 * box_count)
-    offset = (frames.translation[:, capsules:, None, :] @ box_rotation).reshape(len(points), 1, 3 * box_count)
-    local = (points @ stacked - offset).reshape(*points.shape[:-1], box_count, 3)
+    local = projected[..., 2 * capsules :].unflatten(-1, (-1, 3))
     box_distance = _box_distance(local, prims.half_extent[capsules:])
-    return torch.cat([capsule_distance, box_distance], dim=-1).argmax(dim=-1)
+    capsule_best, capsule_index = capsule_distance.max(dim=-1)
+    box_best, box_index = box_distance.max(dim=-1)
+    return torch.where(box_best > capsule_best, box_index + capsules, capsule_index)
 
 
 def _union_distance(points: torch.Tensor, frames: LinkFrames, prims: Primitives, budget: int = 1 << 20) -> torch.Tensor:
