@@ -24,7 +24,8 @@ object point is o with normal n lies at signed distance (p - o) . n
 
 Each joint change is then clipped to +-``max_joint_step`` and the result clamped
 to the joint limits. Joints that move no touching link keep their angles
-exactly, so fingers away from the object do not move.
+exactly (up to that clamp: DexGraspNet's own grasps exceed the MJCF limits by
+up to 0.58 rad), so fingers away from the object do not move.
 """
 
 from __future__ import annotations
@@ -46,10 +47,14 @@ class SqueezeParams:
     depth: metres each contact point is pushed along the inward object normal.
     method: ``"dls"`` (damped least squares) or ``"gradient"`` (DexGraspNet).
     damping: added to the diagonal of J^T J (``"dls"``), in m^2.
-    gradient_gain: rad per (m^2 of J^T e) for ``"gradient"``.
+    gradient_gain: dq = gradient_gain * J^T e for ``"gradient"``, rad^2/m^2.
     max_joint_step: largest change of any joint, rad.
     contact_threshold: a link touches when its contact point is closer than this (m).
-    hand_points: surface samples on the hand searched for contact points.
+        DexGraspNet used 1 mm against the exact mesh; with a 2048-point cloud the
+        point-to-plane distance is coarser, and 2 mm finds about ten touching
+        links per DexGraspNet grasp (eight at 1 mm, thirteen at 5 mm).
+    hand_points: surface samples on the hand searched for contact points
+        (1024: about 6 mm apart).
     """
 
     depth: float = 0.005
@@ -68,8 +73,8 @@ class SqueezeParams:
 class Contacts(NamedTuple):
     """Per hand and link (B, L): the contact point in the world (B, L, 3) and in its link's
     frame, the outward object normal there (B, L, 3), its signed distance to the object
-    (B, L; negative inside), and whether the link touches (B, L; False for the palm and
-    for links without geometry)."""
+    (B, L; negative inside; inf for links without geometry, whose other fields are
+    meaningless), and whether the link touches (B, L; never the palm)."""
 
     point: torch.Tensor
     point_in_link: torch.Tensor
@@ -94,7 +99,8 @@ def find_contacts(
     params: SqueezeParams = SqueezeParams(),
 ) -> Contacts:
     """Each finger link's contact point on hands (B, 31) against an object given as surface
-    points (N, 3) with unit outward normals (N, 3), all in the world frame."""
+    points (N, 3) with unit outward normals (N, 3), all in the world frame and of the
+    pose's dtype and device."""
     samples = surface_points(params.hand_points)
     frames = forward_kinematics(pose)
     world, _ = points_in_world(frames, samples)
@@ -141,7 +147,8 @@ def squeeze(
     params: SqueezeParams = SqueezeParams(),
 ) -> torch.Tensor:
     """Squeezed joint angles (B, 22) for hands (B, 31) grasping an object given as surface
-    points (N, 3) with unit outward normals (N, 3), world frame. See the module docstring."""
+    points (N, 3) with unit outward normals (N, 3), world frame, of the pose's dtype and
+    device. See the module docstring."""
     contacts = find_contacts(pose, object_points, object_normals, params)
     _, _, joints = split_pose(pose)
     jacobian = contact_jacobian(pose, contacts.point) * contacts.touching[..., None, None]
