@@ -15,6 +15,7 @@ from ugg.hand.geometry import (
     points_in_world,
     primitives,
     surface_points,
+    visual_mesh,
     visual_meshes,
 )
 from ugg.hand.kinematics import forward_kinematics
@@ -86,3 +87,11 @@ def test_display_meshes_sit_on_the_collision_geometry():
         distance = own_link_distance(np.asarray(mesh.vertices), np.full(len(mesh.vertices), link))
         # A wrong scale (mm vs m) or a dropped geom offset puts most vertices centimetres away.
         assert np.median(np.abs(distance)) < 0.003, name
+
+
+def test_display_mesh_of_a_posed_hand_follows_the_pose():
+    shifted = FLAT_HAND.clone()
+    shifted[0, :3] = torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64)
+    at_origin, moved = visual_mesh(forward_kinematics(FLAT_HAND)), visual_mesh(forward_kinematics(shifted))
+    assert len(moved.vertices) == sum(len(mesh.vertices) for mesh in visual_meshes().values())
+    np.testing.assert_allclose(moved.vertices - at_origin.vertices, np.broadcast_to([0.1, -0.2, 0.3], moved.vertices.shape), atol=1e-12)

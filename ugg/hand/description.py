@@ -159,11 +159,9 @@ def scene_path() -> Path:
 # --------------------------------------------------------------------------- parsing
 
 
-def _floats(text: str | None, count: int | None = None) -> np.ndarray | None:
-    if text is None:
-        return None
+def _floats(text: str, count: int) -> np.ndarray:
     values = np.array([float(v) for v in text.split()], dtype=np.float64)
-    if count is not None and values.size != count:
+    if values.size != count:
         raise ValueError(f"expected {count} numbers, got {text!r}")
     return values
 
