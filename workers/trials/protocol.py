@@ -1,0 +1,144 @@
+"""The gravity trial protocol ``gravity-6dir-v1`` (DESIGN §4) as one frozen, versioned dataclass.
+
+Every number that can change a label is a field here, and the whole object is
+written as JSON into the ``protocol_params`` column of every labelled row, so a
+label always says how it was made. Both backends read the same object; the
+engine-specific settings they add on top (PyBullet's ERP, say) are fixed by the
+versioned backend id (``pybullet-gravity-v1``) and listed in each backend's
+docstring.
+
+Changing a default changes labels: bump ``PROTOCOL_ID`` (and the backend ids)
+rather than editing a value in place.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass
+
+#: The protocol this module implements; the ``protocol`` column of every row.
+PROTOCOL_ID = "gravity-6dir-v1"
+
+#: Squeeze methods of :func:`ugg.hand.squeeze` this protocol accepts; ``"none"`` skips the squeeze.
+SQUEEZE_METHODS: tuple[str, ...] = ("none", "gradient", "dls")
+
+
+@dataclass(frozen=True)
+class GravityProtocol:
+    """Parameters of the six-direction gravity trial, defaults from DESIGN §4.
+
+    Time: each of the ``steps`` control steps of ``dt_s`` is ``substeps`` physics
+    steps (Isaac Gym's convention), so the physics runs ``physics_steps`` steps
+    of ``physics_dt_s``. Outcome rules (per direction, then per candidate):
+
+    - a direction is *held* when the hand touches the object at the end (some
+      hand-object contact with separation ≤ ``contact_distance_m``) and the object
+      origin moved less than ``held_displacement_m``;
+    - ``success``: max penetration < ``penetration_threshold_m`` and at least one
+      direction held (UGG's evaluation);
+    - ``success_all6``: max penetration < ``penetration_threshold_m`` and all six
+      held (DexGraspNet's label).
+
+    Early stop (``early_stop``): every ``early_stop_every_steps`` physics steps a
+    direction ends early when its outcome is certain: the object is out of
+    contact, displaced along the gravity direction by at least
+    ``held_displacement_m`` and still moving along it (from there it falls
+    freely and cannot end within the threshold), or the engine reports the
+    slot at rest (PhysX: asleep, so the remaining steps would change nothing).
+    The first changes only the recorded displacement and rotation of a fallen
+    direction, the second nothing at all.
+    """
+
+    # Squeeze (DESIGN §4, ``ugg.hand.squeeze``): each touching finger link's contact point pushed
+    # ``squeeze_depth_m`` into the object by one step on the finger joints; the probe's 5 mm
+    # damped-least-squares variant by default, DexGraspNet's is ``"gradient"`` with 1 mm.
+    squeeze_method: str = "dls"
+    squeeze_depth_m: float = 0.005
+    squeeze_damping: float = 1e-4
+    squeeze_gradient_gain: float = 1000.0
+    squeeze_max_joint_step_rad: float = 0.15
+    squeeze_contact_threshold_m: float = 0.002
+    squeeze_hand_points: int = 1024
+    # Materials.
+    friction: float = 3.0
+    object_density_kg_m3: float = 500.0
+    gravity_m_s2: float = 9.8
+    # Time.
+    dt_s: float = 1.0 / 60.0
+    substeps: int = 2
+    steps: int = 100
+    # Solver (PhysX TGS in SAPIEN; PyBullet maps them as its docstring says).
+    solver_position_iterations: int = 8
+    solver_velocity_iterations: int = 0
+    contact_offset_m: float = 0.002
+    rest_offset_m: float = 0.0
+    # Hand joint drives (position targets at the squeezed angles).
+    drive_stiffness: float = 1000.0
+    drive_damping: float = 0.0
+    # Outcome thresholds.
+    held_displacement_m: float = 0.02
+    penetration_threshold_m: float = 0.005
+    contact_distance_m: float = 0.001
+    # Early stop of directions whose outcome is certain.
+    early_stop: bool = True
+    early_stop_every_steps: int = 10
+
+    def __post_init__(self) -> None:
+        if self.squeeze_method not in SQUEEZE_METHODS:
+            raise ValueError(f"squeeze_method {self.squeeze_method!r}: expected one of {SQUEEZE_METHODS}")
+        positive = ("friction", "object_density_kg_m3", "gravity_m_s2", "dt_s", "drive_stiffness",
+                    "held_displacement_m", "penetration_threshold_m")
+        non_negative = ("squeeze_depth_m", "squeeze_damping", "squeeze_gradient_gain", "squeeze_max_joint_step_rad",
+                        "squeeze_contact_threshold_m", "contact_offset_m",
+                        "rest_offset_m", "drive_damping", "contact_distance_m", "solver_velocity_iterations")
+        at_least_one = ("substeps", "steps", "solver_position_iterations", "early_stop_every_steps",
+                        "squeeze_hand_points")
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        for name in non_negative:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+        for name in at_least_one:
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.rest_offset_m >= self.contact_offset_m and self.contact_offset_m > 0:
+            raise ValueError("rest_offset_m must be smaller than contact_offset_m")
+
+    @property
+    def id(self) -> str:
+        return PROTOCOL_ID
+
+    @property
+    def physics_dt_s(self) -> float:
+        return self.dt_s / self.substeps
+
+    @property
+    def physics_steps(self) -> int:
+        return self.steps * self.substeps
+
+    def to_dict(self) -> dict:
+        """The fields and the protocol id (key ``"id"``)."""
+        return {"id": PROTOCOL_ID, **dataclasses.asdict(self)}
+
+    def to_json(self) -> str:
+        """Canonical JSON (sorted keys): equal protocols give equal strings, the ``protocol_params`` value."""
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, text: str) -> "GravityProtocol":
+        """Inverse of :meth:`to_json`; refuses another protocol id and unknown or missing fields."""
+        data = json.loads(text)
+        protocol_id = data.pop("id", None)
+        if protocol_id != PROTOCOL_ID:
+            raise ValueError(f"protocol id {protocol_id!r}: this code implements {PROTOCOL_ID!r}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown, missing = sorted(set(data) - names), sorted(names - set(data))
+        if unknown or missing:
+            raise ValueError(f"{PROTOCOL_ID} parameters: unknown {unknown}, missing {missing}")
+        return cls(**data)
