@@ -1,0 +1,299 @@
+"""PyBullet backend of the gravity trial: ``pybullet-gravity-v1``.
+
+The same :class:`GravityProtocol` as SAPIEN, mapped onto Bullet's multibody
+solver; the engine-specific choices, fixed by this backend id, are in
+:data:`ENGINE_SETTINGS` and explained where they are applied.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ugg.conventions import DIRECTIONS
+from ugg.objects.instance import ObjectInstance
+from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend
+from workers.trials.protocol import GravityProtocol
+
+#: Engine settings of ``pybullet-gravity-v1`` (beyond the protocol's).
+ENGINE_SETTINGS: dict = {
+    "engine": "pybullet direct",
+    # Bullet multiplies the two bodies' friction coefficients: each gets sqrt(friction).
+    "friction_combination": "product",
+    # PhysX's drive is an implicit spring, stable at any stiffness; Bullet's POSITION_CONTROL motor
+    # is a velocity constraint that closes position_gain of the error per step within max_force.
+    "position_gain": 1.0,
+    "velocity_gain": 1.0,
+    "max_force_per_stiffness_rad": 0.1,
+    # Contact error reduction: how much penetration a step corrects.
+    "contact_erp": 0.2,
+    "friction_erp": 0.2,
+    # Bullet's sequential-impulse solver has one iteration count, and grasps need many more than
+    # TGS's 8 position iterations: 8 held 69 % of SAPIEN's labels the same, 30 held 90 % of
+    # SAPIEN-held directions (diminishing above, at 1.3x the cost of 8 per step).
+    "solver_iterations": 30,
+    # Friction anchors keep a contact's static-friction point while it persists (PhysX's patch
+    # friction does the same); without them a squeezed object creeps out: 77 % vs 69 % agreement.
+    "friction_anchor": True,
+    # Bullet's default. Persistent points, and so friction anchors, live within this distance:
+    # 5 mm or 2 mm made the steps 15 % cheaper but held 10 % fewer SAPIEN-held directions.
+    "contact_breaking_threshold_m": 0.02,
+    "solver_residual_threshold": 0.0,
+    "deterministic_overlapping_pairs": True,
+}
+
+
+class PybulletGravityBackend(TrialBackend):
+    """Six-direction gravity trials in PyBullet (DIRECT, Bullet multibody), DESIGN §4.
+
+    Each trial: the exported hand URDF (fixed palm at the grasp pose, joints
+    POSITION_CONTROL-driven from and towards the squeezed angles) and the
+    object as one body of its convex parts (mass and inertia from
+    ``object_density_kg_m3``), world gravity off and a force m·g along the
+    direction applied at the object's centre of mass every physics step, so the
+    hand feels no gravity. Protocol parameters map as: ``contact_offset_m`` →
+    each body's contact processing threshold, ``friction`` → sqrt(friction) on
+    each body (Bullet multiplies them), ``drive_stiffness`` → the motors' force
+    limit (see :data:`ENGINE_SETTINGS`); the solver's iteration count is this
+    backend's own (``solver_iterations``), not the protocol's TGS counts.
+
+    Success conditions (per candidate): ``success`` = max penetration <
+    ``penetration_threshold_m`` and at least one direction held;
+    ``success_all6`` = the same with all six held; a direction is held when the
+    hand touches the object at the end (separation ≤ ``contact_distance_m``) and
+    the object moved less than ``held_displacement_m``.
+    """
+
+    name = "pybullet-gravity-v1"
+    engine_settings = ENGINE_SETTINGS
+
+    def _make_engine(self) -> SlotEngine:
+        return PybulletEngine(self.protocol, self.slots)
+
+
+class PybulletEngine(SlotEngine):
+    """One PyBullet DIRECT client per slot, each holding one hand and the current object."""
+
+    def __init__(self, protocol: GravityProtocol, n_slots: int):
+        import pybullet
+
+        self._p = pybullet
+        self.protocol = protocol
+        self.n_slots = n_slots
+        self._clients = [self._new_client() for _ in range(n_slots)]
+        self._hands = [self._load_hand(client) for client in self._clients]
+        self._objects: list[int | None] = [None] * n_slots
+        self._mass = 0.0
+        self._object_shape: list[int | None] = [None] * n_slots
+        self._force = [np.zeros(3)] * n_slots
+        self._active = [False] * n_slots
+        self._tempdir = tempfile.TemporaryDirectory(prefix="ugg-pybullet-")
+        self._folder = Path(self._tempdir.name)
+        self._object_count = 0
+
+    def _new_client(self) -> int:
+        p = self._p
+        client = p.connect(p.DIRECT)
+        p.setGravity(0.0, 0.0, 0.0, physicsClientId=client)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=self.protocol.physics_dt_s,
+            numSubSteps=0,
+            numSolverIterations=ENGINE_SETTINGS["solver_iterations"],
+            contactBreakingThreshold=ENGINE_SETTINGS["contact_breaking_threshold_m"],
+            erp=ENGINE_SETTINGS["contact_erp"],
+            contactERP=ENGINE_SETTINGS["contact_erp"],
+            frictionERP=ENGINE_SETTINGS["friction_erp"],
+            solverResidualThreshold=ENGINE_SETTINGS["solver_residual_threshold"],
+            deterministicOverlappingPairs=int(ENGINE_SETTINGS["deterministic_overlapping_pairs"]),
+            physicsClientId=client,
+        )
+        return client
+
+    def _load_hand(self, client: int):
+        from ugg.hand.export import load_in_pybullet
+
+        p = self._p
+        body, joint_indices = load_in_pybullet(client)
+        each = math.sqrt(self.protocol.friction)
+        for link in range(-1, p.getNumJoints(body, physicsClientId=client)):
+            p.changeDynamics(
+                body, link, lateralFriction=each, spinningFriction=0.0, rollingFriction=0.0, restitution=0.0,
+                linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
+                frictionAnchor=int(ENGINE_SETTINGS["friction_anchor"]),
+                contactProcessingThreshold=self.protocol.contact_offset_m, physicsClientId=client,
+            )
+        # loadURDF without URDF_USE_SELF_COLLISION: no self-collision, as the overlapping capsules need.
+        return body, list(map(int, joint_indices))
+
+    def load_object(self, obj: ObjectInstance) -> None:
+        p = self._p
+        import trimesh
+
+        hulls = [trimesh.Trimesh(v, f, process=False).convex_hull for v, f in obj.parts]
+        volume = sum(h.volume for h in hulls)
+        self._mass = self.protocol.object_density_kg_m3 * volume
+        com = sum(h.volume * h.center_mass for h in hulls) / volume
+        # trimesh's moments are for unit density (mass = volume): about the object origin here.
+        inertia = sum(h.moment_inertia_frame(np.eye(4)) for h in hulls) * self.protocol.object_density_kg_m3
+        # Parallel axis theorem: from the object origin to the centre of mass.
+        inertia = inertia - self._mass * (np.dot(com, com) * np.eye(3) - np.outer(com, com))
+        principal, axes = np.linalg.eigh(inertia)
+        if np.linalg.det(axes) < 0:
+            axes[:, 2] = -axes[:, 2]
+        self._com = com
+        self._principal = principal
+        self._inertia_quat_xyzw = _matrix_to_xyzw(axes)
+        self._object_inertial = (com.tolist(), self._inertia_quat_xyzw)
+        # PyBullet takes a compound of convex hulls from an OBJ with one `o` group per part. It
+        # caches files by name: a name is never reused, and the file goes once the shape exists.
+        parts_file = self._folder / f"{obj.object_id}-{self._object_count}.obj"
+        self._object_count += 1
+        parts_file.write_text(_parts_obj(obj.parts))
+        try:
+            for slot, client in enumerate(self._clients):
+                # The previous object goes entirely: bodies and shapes left behind cost every step.
+                if self._objects[slot] is not None:
+                    p.removeBody(self._objects[slot], physicsClientId=client)
+                    self._objects[slot] = None
+                if self._object_shape[slot] is not None:
+                    p.removeCollisionShape(self._object_shape[slot], physicsClientId=client)
+                    self._object_shape[slot] = None
+                shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(parts_file), physicsClientId=client)
+                if shape < 0:
+                    raise RuntimeError(f"{obj.object_id}: PyBullet refused the convex parts")
+                self._object_shape[slot] = shape
+        finally:
+            parts_file.unlink()
+
+    def _new_object(self, slot: int) -> int:
+        p = self._p
+        client = self._clients[slot]
+        body = p.createMultiBody(
+            baseMass=self._mass,
+            baseCollisionShapeIndex=self._object_shape[slot],
+            basePosition=[0.0, 0.0, 0.0],
+            baseOrientation=[0.0, 0.0, 0.0, 1.0],
+            baseInertialFramePosition=self._com.tolist(),
+            baseInertialFrameOrientation=self._inertia_quat_xyzw,
+            physicsClientId=client,
+        )
+        p.changeDynamics(
+            body, -1, localInertiaDiagonal=self._principal.tolist(), lateralFriction=math.sqrt(self.protocol.friction),
+            spinningFriction=0.0, rollingFriction=0.0, restitution=0.0, linearDamping=0.0, angularDamping=0.0,
+            frictionAnchor=int(ENGINE_SETTINGS["friction_anchor"]),
+            contactProcessingThreshold=self.protocol.contact_offset_m, physicsClientId=client,
+        )
+        return body
+
+    # ------------------------------------------------------------------ the slot contract
+
+    def start(self, slot: int, start: SlotStart) -> None:
+        from ugg.hand.export import set_pybullet_root_pose
+
+        p = self._p
+        client = self._clients[slot]
+        if self._objects[slot] is not None:
+            # A new body drops every contact cache of the old one with the hand.
+            p.removeBody(self._objects[slot], physicsClientId=client)
+        self._objects[slot] = self._new_object(slot)
+        hand, joints = self._hands[slot]
+        set_pybullet_root_pose(client, hand, start.palm_position, start.palm_quaternion)
+        for index, angle in zip(joints, start.joints):
+            p.resetJointState(hand, index, float(angle), 0.0, physicsClientId=client)
+        stiffness = self.protocol.drive_stiffness
+        p.setJointMotorControlArray(
+            hand, joints, p.POSITION_CONTROL,
+            targetPositions=[float(a) for a in start.joints],
+            targetVelocities=[0.0] * len(joints),
+            forces=[stiffness * ENGINE_SETTINGS["max_force_per_stiffness_rad"]] * len(joints),
+            positionGains=[ENGINE_SETTINGS["position_gain"]] * len(joints),
+            velocityGains=[ENGINE_SETTINGS["velocity_gain"]] * len(joints),
+            physicsClientId=client,
+        )
+        self._force[slot] = self._mass * self.protocol.gravity_m_s2 * np.array(DIRECTIONS[start.direction])
+        self._active[slot] = True
+
+    def step(self, count: int) -> None:
+        p = self._p
+        for slot, client in enumerate(self._clients):
+            if not self._active[slot]:
+                continue
+            body, force = self._objects[slot], self._force[slot].tolist()
+            for _ in range(count):
+                # External forces are cleared after every step: gravity on the object only.
+                centre = p.getBasePositionAndOrientation(body, physicsClientId=client)[0]
+                p.applyExternalForce(body, -1, force, centre, p.WORLD_FRAME, physicsClientId=client)
+                p.stepSimulation(physicsClientId=client)
+
+    def read(self, slots: Sequence[int]) -> SlotState:
+        p = self._p
+        k = len(slots)
+        position, quaternion, velocity = np.empty((k, 3)), np.empty((k, 4)), np.empty((k, 3))
+        contact = np.zeros(k, bool)
+        for row, slot in enumerate(slots):
+            client, body = self._clients[slot], self._objects[slot]
+            position[row], quaternion[row] = self._link_frame(client, body, -1, self._object_inertial)
+            velocity[row] = p.getBaseVelocity(body, physicsClientId=client)[0]
+            points = p.getContactPoints(self._hands[slot][0], body, physicsClientId=client)
+            contact[row] = any(point[8] <= self.protocol.contact_distance_m for point in points)
+        # Bullet's multibodies do not sleep within a trial's length: never at rest.
+        return SlotState(position, quaternion, velocity, contact, np.zeros(k, bool))
+
+    def _link_frame(self, client: int, body: int, link: int, inertial) -> tuple[np.ndarray, np.ndarray]:
+        """(position, w-first quaternion) of a link frame; PyBullet reports a base by its inertial
+        (centre of mass) frame, ``inertial`` being that frame in the link frame."""
+        p = self._p
+        if link >= 0:
+            state = p.getLinkState(body, link, computeForwardKinematics=True, physicsClientId=client)
+            frame_position, frame_orientation = state[4], state[5]
+        else:
+            centre, orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)
+            frame_position, frame_orientation = p.multiplyTransforms(centre, orientation, *p.invertTransform(*inertial))
+        x, y, z, w = frame_orientation
+        return np.asarray(frame_position, np.float64), np.array([w, x, y, z])
+
+    def body_poses(self, slot: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        p = self._p
+        client = self._clients[slot]
+        hand, joints = self._hands[slot]
+        poses = {"object": self._link_frame(client, self._objects[slot], -1, self._object_inertial)}
+        palm_inertial = p.getDynamicsInfo(hand, -1, physicsClientId=client)[3:5]
+        poses[p.getBodyInfo(hand, physicsClientId=client)[0].decode()] = self._link_frame(client, hand, -1, palm_inertial)
+        for link in range(p.getNumJoints(hand, physicsClientId=client)):
+            name = p.getJointInfo(hand, link, physicsClientId=client)[12].decode()
+            poses[name] = self._link_frame(client, hand, link, None)
+        return poses
+
+    def park(self, slot: int) -> None:
+        self._active[slot] = False
+
+    def close(self) -> None:
+        for client in self._clients:
+            try:
+                self._p.disconnect(physicsClientId=client)
+            except Exception:  # already gone with a crashed server
+                pass
+        self._clients = []
+        self._tempdir.cleanup()
+
+
+def _parts_obj(parts) -> str:
+    """OBJ text with one ``o`` group per convex part (17 significant digits: the float64 vertices exactly)."""
+    lines, offset = [], 1
+    for index, (vertices, faces) in enumerate(parts):
+        lines.append(f"o part_{index}")
+        lines.extend(f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in vertices)
+        lines.extend(f"f {a + offset} {b + offset} {c + offset}" for a, b, c in faces)
+        offset += len(vertices)
+    return "\n".join(lines) + "\n"
+
+
+def _matrix_to_xyzw(matrix: np.ndarray) -> list[float]:
+    from ugg.hand.rotations import matrix_to_quaternion
+
+    w, x, y, z = matrix_to_quaternion(matrix)
+    return [float(x), float(y), float(z), float(w)]
