@@ -93,6 +93,11 @@ class SlotEngine(ABC):
     @abstractmethod
     def park(self, slot: int) -> None: ...
 
+    @abstractmethod
+    def body_poses(self, slot: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """(position, quaternion w-first) in the trial's object frame of the object (key
+        ``"object"``) and of every hand link frame (key: its name in ``LINK_NAMES``)."""
+
     def close(self) -> None:
         """Release the engine's resources (the scene, a physics client)."""
 
@@ -140,6 +145,12 @@ class Prepared:
     pen_sum_m: np.ndarray
     error: tuple[str | None, ...]
     wall_s: float
+
+
+def direction_held(protocol: GravityProtocol, contact: bool, displacement_m: float) -> bool:
+    """DESIGN §4: a direction holds when the hand touches the object at the end and it moved less
+    than the threshold (a NaN displacement never holds)."""
+    return bool(contact) and displacement_m < protocol.held_displacement_m
 
 
 def rotation_angle_deg(quaternion: np.ndarray) -> float:
@@ -354,7 +365,11 @@ class TrialBackend(ABC):
                     error = outcome.error
             status.append(STATUS_OK if error is None else error)
         ok = np.array([s == STATUS_OK for s in status], bool)
-        held = contact & (np.nan_to_num(displacement, nan=np.inf) < protocol.held_displacement_m) & ok[:, None]
+        held = np.array(
+            [[ok[i] and direction_held(protocol, contact[i, k], displacement[i, k]) for k in range(N_DIRECTIONS)]
+             for i in range(n)],
+            dtype=bool,
+        ).reshape(n, N_DIRECTIONS)
         penetration_ok = ok & (np.nan_to_num(penetration, nan=np.inf) < protocol.penetration_threshold_m)
         return TrialLabels(
             backend=self.name,

@@ -203,6 +203,13 @@ class SapienEngine(SlotEngine):
     def park(self, slot: int) -> None:
         self._slots[slot] = None
 
+    def body_poses(self, slot: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        trial = self._slots[slot]
+        poses = {link.name: (np.asarray(link.entity_pose.p, np.float64), np.asarray(link.entity_pose.q, np.float64))
+                 for link in trial.hand.links}
+        poses["object"] = (np.asarray(trial.entity.pose.p, np.float64), np.asarray(trial.entity.pose.q, np.float64))
+        return poses
+
     def close(self) -> None:
         self._slots = [None] * self.n_slots
         self._hand_builder = None
