@@ -1,0 +1,134 @@
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from schemas import GRASPS
+from workers.trials import (
+    BACKENDS,
+    LABEL_COLUMNS,
+    PROTOCOL_ID,
+    GravityProtocol,
+    TrialLabels,
+    default_protocol_json,
+    make_backend,
+    protocol_from_json,
+    resolve_backend,
+)
+
+
+def test_protocol_defaults_are_design_section_4():
+    protocol = GravityProtocol()
+    assert protocol.id == PROTOCOL_ID == "gravity-6dir-v1"
+    assert (protocol.friction, protocol.object_density_kg_m3, protocol.gravity_m_s2) == (3.0, 500.0, 9.8)
+    assert protocol.physics_steps == 200 and protocol.physics_dt_s == pytest.approx(1 / 120)
+    assert (protocol.solver_position_iterations, protocol.solver_velocity_iterations) == (8, 0)
+    assert (protocol.held_displacement_m, protocol.penetration_threshold_m) == (0.02, 0.005)
+    assert (protocol.drive_stiffness, protocol.drive_damping) == (1000.0, 0.0)
+    assert (protocol.squeeze_method, protocol.squeeze_depth_m) == ("dls", 0.005)
+
+
+def test_protocol_json_round_trips_and_is_canonical():
+    protocol = GravityProtocol(squeeze_depth_m=0.001, early_stop=False, steps=50)
+    text = protocol.to_json()
+    assert GravityProtocol.from_json(text) == protocol
+    assert protocol_from_json(text) == protocol
+    assert text == GravityProtocol(steps=50, early_stop=False, squeeze_depth_m=0.001).to_json()
+    data = json.loads(text)
+    assert data["id"] == PROTOCOL_ID
+    assert set(data) == {"id"} | {f.name for f in dataclasses.fields(GravityProtocol)}
+
+
+def test_protocol_json_refuses_other_ids_and_unknown_or_missing_fields():
+    data = json.loads(GravityProtocol().to_json())
+    with pytest.raises(ValueError, match="gravity-6dir-v1"):
+        GravityProtocol.from_json(json.dumps({**data, "id": "gravity-6dir-v0"}))
+    with pytest.raises(ValueError, match="unknown \\['typo_m'\\]"):
+        GravityProtocol.from_json(json.dumps({**data, "typo_m": 1.0}))
+    del data["friction"]
+    with pytest.raises(ValueError, match="missing \\['friction'\\]"):
+        GravityProtocol.from_json(json.dumps(data))
+
+
+@pytest.mark.parametrize(
+    "change",
+    [{"friction": 0.0}, {"dt_s": float("nan")}, {"steps": 0}, {"substeps": 1.5}, {"squeeze_method": "hard"},
+     {"contact_offset_m": 0.001, "rest_offset_m": 0.002}, {"squeeze_depth_m": -0.001}],
+)
+def test_protocol_refuses_meaningless_values(change):
+    with pytest.raises(ValueError):
+        GravityProtocol(**change)
+
+
+def test_protocol_is_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        GravityProtocol().friction = 1.0
+
+
+def test_registry_has_versioned_ids_and_resolves_short_names():
+    assert set(BACKENDS) == {"sapien-gravity-v1", "pybullet-gravity-v1"}
+    assert resolve_backend("sapien") == "sapien-gravity-v1"
+    assert resolve_backend("pybullet-gravity-v1") == "pybullet-gravity-v1"
+    with pytest.raises(KeyError, match="known: sapien-gravity-v1"):
+        resolve_backend("mujoco")
+    protocol = GravityProtocol(steps=10)
+    for name in BACKENDS:
+        backend = make_backend(name, protocol)
+        assert backend.name == name and backend.protocol is protocol
+        assert "Success conditions" in type(backend).__doc__
+        assert json.loads(default_protocol_json(name)) == json.loads(GravityProtocol().to_json())
+
+
+def test_importing_the_package_loads_no_engine_torch_or_mcap():
+    code = (
+        "import sys, workers.trials; "
+        "heavy = [m for m in ('sapien', 'pybullet', 'torch', 'mcap') if m in sys.modules]; "
+        "print(','.join(heavy))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
+
+
+def _labels(n: int) -> TrialLabels:
+    rng = np.random.default_rng(0)
+    held = rng.random((n, 6)) < 0.5
+    return TrialLabels(
+        backend="sapien-gravity-v1",
+        protocol=PROTOCOL_ID,
+        protocol_params=GravityProtocol().to_json(),
+        squeezed_qpos=rng.normal(size=(n, 22)).astype(np.float32),
+        dir_contact=held,
+        dir_held=held,
+        dir_displacement_m=rng.random((n, 6)).astype(np.float32),
+        dir_rotation_deg=rng.random((n, 6)).astype(np.float32),
+        max_penetration_m=np.zeros(n, np.float32),
+        pen_sum_m=np.zeros(n, np.float32),
+        success=held.any(axis=1),
+        success_all6=held.all(axis=1),
+        sim_time_s=np.ones(n, np.float32),
+        status=("ok",) * (n - 1) + ("error: boom",),
+    )
+
+
+def test_label_columns_have_the_grasps_schema_types():
+    labels = _labels(5)
+    columns = labels.arrow_columns()
+    assert tuple(columns) == LABEL_COLUMNS
+    for name, column in columns.items():
+        assert column.type == GRASPS.field(name).type, name
+        assert len(column) == 5
+    table = pa.table(columns)
+    assert table.column("status").to_pylist()[-1] == "error: boom"
+    assert labels.ok.tolist() == [True] * 4 + [False]
+
+
+def test_labels_refuse_a_wrong_shape_or_dtype():
+    good = _labels(3)
+    with pytest.raises(ValueError, match="dir_held"):
+        dataclasses.replace(good, dir_held=good.dir_held[:, :5])
+    with pytest.raises(ValueError, match="squeezed_qpos"):
+        dataclasses.replace(good, squeezed_qpos=good.squeezed_qpos.astype(np.float64))
