@@ -24,27 +24,42 @@ ENGINE_SETTINGS: dict = {
     "engine": "pybullet direct",
     # Bullet multiplies the two bodies' friction coefficients: each gets sqrt(friction).
     "friction_combination": "product",
-    # PhysX's drive is an implicit spring, stable at any stiffness; Bullet's POSITION_CONTROL motor
-    # is a velocity constraint that closes position_gain of the error per step within max_force.
+    # PhysX's drive is an implicit spring, stable at any stiffness; with 1000 N m/rad on finger
+    # links of 1e-5 kg m² it acts as a stiff position constraint. Bullet's POSITION_CONTROL motor
+    # is one: a velocity constraint closing position_gain of the error per step, up to a force
+    # limit of stiffness x 0.1 rad (10x that changed no label: the limit never binds). An
+    # explicit PD torque at this stiffness is unstable at 1/120 s.
     "position_gain": 1.0,
     "velocity_gain": 1.0,
     "max_force_per_stiffness_rad": 0.1,
-    # Contact error reduction: how much penetration a step corrects.
+    # Contact error reduction (Bullet's default): how much penetration a step corrects; 0.05 to
+    # 0.8 moved the labels less than the sampling noise of the sweep.
     "contact_erp": 0.2,
     "friction_erp": 0.2,
-    # Bullet's sequential-impulse solver has one iteration count, and grasps need many more than
-    # TGS's 8 position iterations: 8 held 69 % of SAPIEN's labels the same, 30 held 90 % of
-    # SAPIEN-held directions (diminishing above, at 1.3x the cost of 8 per step).
-    "solver_iterations": 30,
+    # PhysX clamps friction per axis of its patch (a pyramid), Bullet by default on a cone, which
+    # is weaker off the axes: the pyramid held 95 % of the directions SAPIEN held, the cone 90 %.
+    "cone_friction": False,
+    # Bullet's sequential-impulse solver has one iteration count, and grasps need more than TGS's
+    # 8 position iterations: with the pyramid, 8 held 91 % of SAPIEN-held directions, 16-20 held
+    # 95-96 % (no gain above), each iteration costing about 3 % of a step.
+    "solver_iterations": 20,
     # Friction anchors keep a contact's static-friction point while it persists (PhysX's patch
-    # friction does the same); without them a squeezed object creeps out: 77 % vs 69 % agreement.
+    # friction does the same); without them a squeezed object creeps out: 77 % vs 69 % of the
+    # direction labels equal to SAPIEN's.
     "friction_anchor": True,
     # Bullet's default. Persistent points, and so friction anchors, live within this distance:
     # 5 mm or 2 mm made the steps 15 % cheaper but held 10 % fewer SAPIEN-held directions.
     "contact_breaking_threshold_m": 0.02,
+    # Every iteration runs (no early exit on a small residual) and contact pairs are sorted, so a
+    # trial's arithmetic is the same whatever the client did before.
     "solver_residual_threshold": 0.0,
     "deterministic_overlapping_pairs": True,
 }
+
+
+#: PyBullet keeps a collision shape once a body has used it (removeCollisionShape refuses), so
+#: a client is replaced after this many objects to bound the memory of a long-lived worker.
+OBJECTS_PER_CLIENT = 64
 
 
 class PybulletGravityBackend(TrialBackend):
@@ -84,16 +99,30 @@ class PybulletEngine(SlotEngine):
         self._p = pybullet
         self.protocol = protocol
         self.n_slots = n_slots
-        self._clients = [self._new_client() for _ in range(n_slots)]
-        self._hands = [self._load_hand(client) for client in self._clients]
-        self._objects: list[int | None] = [None] * n_slots
-        self._mass = 0.0
-        self._object_shape: list[int | None] = [None] * n_slots
-        self._force = [np.zeros(3)] * n_slots
-        self._active = [False] * n_slots
         self._tempdir = tempfile.TemporaryDirectory(prefix="ugg-pybullet-")
         self._folder = Path(self._tempdir.name)
         self._object_count = 0
+        self._mass = 0.0
+        self._connect()
+
+    def _connect(self) -> None:
+        """Fresh clients, each with the hand and no object."""
+        n = self.n_slots
+        self._clients = [self._new_client() for _ in range(n)]
+        self._hands = [self._load_hand(client) for client in self._clients]
+        self._objects: list[int | None] = [None] * n
+        self._object_shape: list[int | None] = [None] * n
+        self._force = [np.zeros(3)] * n
+        self._active = [False] * n
+        self._objects_in_clients = 0
+
+    def _disconnect(self) -> None:
+        for client in self._clients:
+            try:
+                self._p.disconnect(physicsClientId=client)
+            except Exception:  # already gone with a crashed server
+                pass
+        self._clients = []
 
     def _new_client(self) -> int:
         p = self._p
@@ -109,6 +138,7 @@ class PybulletEngine(SlotEngine):
             frictionERP=ENGINE_SETTINGS["friction_erp"],
             solverResidualThreshold=ENGINE_SETTINGS["solver_residual_threshold"],
             deterministicOverlappingPairs=int(ENGINE_SETTINGS["deterministic_overlapping_pairs"]),
+            enableConeFriction=int(ENGINE_SETTINGS["cone_friction"]),
             physicsClientId=client,
         )
         return client
@@ -133,8 +163,13 @@ class PybulletEngine(SlotEngine):
         p = self._p
         import trimesh
 
-        hulls = [trimesh.Trimesh(v, f, process=False).convex_hull for v, f in obj.parts]
+        # Mass properties of the parts' hulls; a flat part (a thin wall) collides but weighs nothing.
+        with np.errstate(invalid="ignore", divide="ignore"):  # trimesh divides by a flat hull's 0 volume
+            hulls = [trimesh.Trimesh(v, f, process=False).convex_hull for v, f in obj.parts]
+            hulls = [h for h in hulls if h.volume > 0]
         volume = sum(h.volume for h in hulls)
+        if not volume > 0:
+            raise ValueError(f"{obj.object_id}: the convex parts enclose no volume")
         self._mass = self.protocol.object_density_kg_m3 * volume
         com = sum(h.volume * h.center_mass for h in hulls) / volume
         # trimesh's moments are for unit density (mass = volume): about the object origin here.
@@ -153,15 +188,16 @@ class PybulletEngine(SlotEngine):
         parts_file = self._folder / f"{obj.object_id}-{self._object_count}.obj"
         self._object_count += 1
         parts_file.write_text(_parts_obj(obj.parts))
+        if self._objects_in_clients >= OBJECTS_PER_CLIENT:
+            self._disconnect()
+            self._connect()
+        self._objects_in_clients += 1
         try:
             for slot, client in enumerate(self._clients):
-                # The previous object goes entirely: bodies and shapes left behind cost every step.
+                # The previous object's body goes (left behind, it would collide and cost every step).
                 if self._objects[slot] is not None:
                     p.removeBody(self._objects[slot], physicsClientId=client)
                     self._objects[slot] = None
-                if self._object_shape[slot] is not None:
-                    p.removeCollisionShape(self._object_shape[slot], physicsClientId=client)
-                    self._object_shape[slot] = None
                 shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(parts_file), physicsClientId=client)
                 if shape < 0:
                     raise RuntimeError(f"{obj.object_id}: PyBullet refused the convex parts")
@@ -272,12 +308,7 @@ class PybulletEngine(SlotEngine):
         self._active[slot] = False
 
     def close(self) -> None:
-        for client in self._clients:
-            try:
-                self._p.disconnect(physicsClientId=client)
-            except Exception:  # already gone with a crashed server
-                pass
-        self._clients = []
+        self._disconnect()
         self._tempdir.cleanup()
 
 

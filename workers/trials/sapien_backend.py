@@ -19,7 +19,10 @@ from ugg.objects.instance import ObjectInstance
 from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend
 from workers.trials.protocol import GravityProtocol
 
-#: Sleep threshold (m²/s², kinetic energy per unit mass) of every body: PhysX's default.
+#: Sleep threshold (m²/s², kinetic energy per unit mass) of every body: PhysX's default. A
+#: sleeping island's remaining steps change nothing, so early stop ends the trial there. Measured
+#: on the DexGraspNet sample against no sleeping (0): the same success labels, 99.9 % of the
+#: direction labels, and 3.4x the trials per second.
 SLEEP_THRESHOLD = 0.005
 
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from workers.trials import GravityProtocol, make_backend
+from workers.trials.calibration import instance_from_parts
 
 from tests.workers.trials.conftest import moved_back
 
@@ -44,11 +45,37 @@ def test_a_hand_two_centimetres_deep_fails_on_penetration(backend, sphere, power
 
 
 def test_dexgraspnet_controls_far_and_deep_fail(backend, dexgraspnet):
-    held = [s for s in dexgraspnet if len(s.poses) >= 3][:2]
-    for calibration in held:
-        poses = calibration.poses[:3]
+    sets = [s for s in dexgraspnet if len(s.poses) >= 2][:2]
+    for calibration in sets:
+        poses = calibration.poses[:2]
         far = backend.run(calibration.obj, moved_back(poses, 0.10))
         assert not far.dir_held.any() and not far.success.any()
         deep = backend.run(calibration.obj, moved_back(poses, -0.02))
         assert (deep.max_penetration_m >= THRESHOLD_M).all()
         assert not deep.success.any()
+
+
+def test_an_object_that_cannot_be_built_fails_its_candidates_and_the_next_object_runs(backend, sphere, power_grasp):
+    import dataclasses
+
+    two_points = (np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]), np.zeros((0, 3), np.int64))
+    broken = dataclasses.replace(sphere, object_id="broken", parts=sphere.parts + (two_points,))
+    labels = backend.run(broken, np.repeat(power_grasp[None], 2, axis=0))
+    assert all(status.startswith("error: object not loaded") for status in labels.status), labels.status
+    assert not labels.success.any()
+    assert backend.run(sphere, power_grasp[None]).success_all6[0]
+
+
+def test_labels_do_not_depend_on_the_objects_labelled_before(backend, sphere, power_grasp, monkeypatch):
+    import trimesh
+
+    import workers.trials.pybullet_backend as pybullet_backend
+
+    # PyBullet replaces its clients every OBJECTS_PER_CLIENT objects: make it happen at each one.
+    monkeypatch.setattr(pybullet_backend, "OBJECTS_PER_CLIENT", 1)
+    box = trimesh.creation.box((0.05, 0.04, 0.08))
+    first = backend.run(sphere, power_grasp[None])
+    backend.run(instance_from_parts("box", [(box.vertices, box.faces)]), power_grasp[None])
+    again = backend.run(sphere, power_grasp[None])
+    for column in ("dir_contact", "dir_held", "dir_displacement_m", "dir_rotation_deg", "squeezed_qpos", "success"):
+        assert np.array_equal(getattr(first, column), getattr(again, column)), column

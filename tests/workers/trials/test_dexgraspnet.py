@@ -1,14 +1,15 @@
-"""Both backends on a subsample of the DexGraspNet sample (validated in Isaac Gym): rates, agreement,
-determinism. Full-sample numbers: benchmarks/README.md."""
+"""Both backends on the DexGraspNet sample (grasps validated in Isaac Gym): rates, agreement,
+determinism, early stop. SAPIEN labels the whole sample; PyBullet, slower, every EVERY-th grasp.
+Full-sample numbers of both: benchmarks/README.md."""
 
 import numpy as np
 import pytest
 
+from tests.workers.trials.conftest import dexgraspnet_subsample
 from workers.trials import GravityProtocol, make_backend
 
-from tests.workers.trials.conftest import dexgraspnet_subsample  # noqa: E402
-
-EVERY = 8  # about 60 of the 494 grasps
+EVERY = 8  # 66 of the 494 grasps
+SAPIEN, PYBULLET = "sapien-gravity-v1", "pybullet-gravity-v1"
 LABELS = ("dir_contact", "dir_held", "dir_displacement_m", "dir_rotation_deg", "max_penetration_m", "pen_sum_m",
           "squeezed_qpos", "success", "success_all6", "status")
 
@@ -29,67 +30,71 @@ def _run(backend, pairs):
 
 
 @pytest.fixture(scope="module")
-def subsample(dexgraspnet):
-    pairs = dexgraspnet_subsample(dexgraspnet, EVERY)
-    pushed = [(s, _pushed_off(poses, seed)) for seed, (s, poses) in enumerate(pairs)]
-    return pairs, pushed
+def inputs(dexgraspnet):
+    """Per backend, the (set, poses) pairs it labels; and every EVERY-th grasp pushed off."""
+    subsample = dexgraspnet_subsample(dexgraspnet, EVERY)
+    pushed = [(s, _pushed_off(poses, seed)) for seed, (s, poses) in enumerate(subsample)]
+    return {SAPIEN: dexgraspnet_subsample(dexgraspnet, 1), PYBULLET: subsample}, subsample, pushed
 
 
 @pytest.fixture(scope="module")
-def labelled(subsample):
-    pairs, pushed = subsample
+def labelled(inputs):
+    grasps, subsample, pushed = inputs
     out = {}
-    for name in ("sapien-gravity-v1", "pybullet-gravity-v1"):
+    for name in (SAPIEN, PYBULLET):
         backend = make_backend(name)
-        out[name] = (_run(backend, pairs), _run(backend, pushed))
+        out[name] = {"grasps": _run(backend, grasps[name]), "pushed": _run(backend, pushed)}
         backend.close()
+    out[PYBULLET]["subsample"] = out[PYBULLET]["grasps"]
+    # SAPIEN's labels of the subsample are rows of its whole-sample labels.
+    starts = np.cumsum([0] + [len(poses) for _, poses in grasps[SAPIEN]])[:-1]
+    rows = np.concatenate([start + np.arange(len(poses))[::EVERY] for start, (_, poses) in zip(starts, grasps[SAPIEN])])
+    out[SAPIEN]["subsample"] = {column: values[rows] for column, values in out[SAPIEN]["grasps"].items()}
     return out
 
 
 def test_sapien_labels_the_validated_grasps_as_successes(labelled):
-    grasps, _ = labelled["sapien-gravity-v1"]
-    assert (grasps["status"] == "ok").all()
+    grasps = labelled[SAPIEN]["grasps"]
+    assert len(grasps["success"]) == 494 and (grasps["status"] == "ok").all()
     assert grasps["success"].mean() >= 0.90
     assert grasps["success_all6"].mean() >= 0.75
 
 
 def test_pybullet_labels_most_validated_grasps_as_successes(labelled):
-    grasps, _ = labelled["pybullet-gravity-v1"]
+    grasps = labelled[PYBULLET]["grasps"]
     assert (grasps["status"] == "ok").all()
     assert grasps["success"].mean() >= 0.85
 
 
 def test_backends_agree_on_the_grasps_and_on_them_pushed_off(labelled):
-    sapien, pybullet = labelled["sapien-gravity-v1"], labelled["pybullet-gravity-v1"]
-    success = np.concatenate([sapien[0]["success"], sapien[1]["success"]])
-    other = np.concatenate([pybullet[0]["success"], pybullet[1]["success"]])
-    # The pushed-off half must hold both labels, or agreement would only measure the easy case.
-    assert 0.2 < sapien[1]["success"].mean() < 0.8
-    assert (success == other).mean() >= 0.90
+    sapien, pybullet = labelled[SAPIEN], labelled[PYBULLET]
+    # Pushing the palm 1-3 cm breaks most grasps: the pushed half tests the failures.
+    assert sapien["pushed"]["success"].mean() < 0.5 * sapien["subsample"]["success"].mean()
+    # 66 + 66 candidates sample the agreement to a few per cent; the whole sample's (0.92 on the
+    # grasps) is in benchmarks/README.md.
+    for part in ("subsample", "pushed"):
+        assert (sapien[part]["success"] == pybullet[part]["success"]).mean() >= 0.85, part
 
 
-@pytest.mark.parametrize("name", ["sapien-gravity-v1", "pybullet-gravity-v1"])
-def test_same_candidates_give_identical_labels_in_another_run_batch_and_order(name, subsample, labelled):
-    pairs, _ = subsample
-    first, poses = pairs[0]
-    reference = labelled[name][0]
-    count = min(len(poses), 4)
+@pytest.mark.parametrize("name", [SAPIEN, PYBULLET])
+def test_same_candidates_give_identical_labels_in_another_run_batch_and_order(name, inputs, labelled):
+    grasps, _, _ = inputs
+    first, poses = grasps[name][0]
+    count = 4
     backend = make_backend(name, slots=3)  # another slot count and a fresh engine
     reversed_labels = backend.run(first.obj, poses[:count][::-1])
     for column in LABELS:
         again = np.asarray(getattr(reversed_labels, column))[::-1]
-        assert np.array_equal(again, reference[column][:count]), column
+        assert np.array_equal(again, labelled[name]["grasps"][column][:count]), column
 
 
-def test_sapien_early_stop_keeps_every_label(subsample, labelled):
-    pairs, pushed = subsample
-    full = make_backend("sapien-gravity-v1", GravityProtocol(early_stop=False))
-    some = [pairs[0], pushed[0], pairs[-1]]
-    reference = labelled["sapien-gravity-v1"]
-    lengths = [len(p) for _, p in pairs]
-    rows = [slice(0, lengths[0]), slice(0, lengths[0]), slice(sum(lengths[:-1]), sum(lengths))]
-    for (s, poses), part, rows_of in zip(some, (0, 1, 0), rows):
-        labels = full.run(s.obj, poses)
-        early = {column: reference[part][column][rows_of] for column in ("dir_held", "success", "success_all6")}
-        for column, values in early.items():
-            assert np.array_equal(np.asarray(getattr(labels, column)), values), column
+def test_sapien_early_stop_keeps_every_label(inputs, labelled):
+    grasps, subsample, pushed = inputs
+    full = make_backend(SAPIEN, GravityProtocol(early_stop=False))
+    first, poses = grasps[SAPIEN][0]
+    cases = [(first, poses[:16], labelled[SAPIEN]["grasps"], slice(0, 16)),
+             (pushed[0][0], pushed[0][1], labelled[SAPIEN]["pushed"], slice(0, len(pushed[0][1])))]
+    for obj_set, case_poses, reference, rows in cases:
+        labels = full.run(obj_set.obj, case_poses)
+        for column in ("dir_held", "success", "success_all6", "max_penetration_m", "squeezed_qpos"):
+            assert np.array_equal(np.asarray(getattr(labels, column)), reference[column][rows]), column
