@@ -34,10 +34,13 @@ def test_same_seed_gives_bitwise_identical_candidates(box):
 
 
 def test_thread_count_does_not_change_the_poses(box):
-    one = SeedGenerator(SeedParams(iterations=15, batch_size=32, num_threads=1)).sample(box, 32, seed=3)
-    two = SeedGenerator(SeedParams(iterations=15, batch_size=32, num_threads=2)).sample(box, 32, seed=3)
+    before = torch.get_num_threads()
+    params = SeedParams(iterations=8, batch_size=32)
+    one = SeedGenerator(params, num_threads=1).sample(box, 32, seed=3)
+    two = SeedGenerator(params, num_threads=2).sample(box, 32, seed=3)
     assert one.hand_poses.tobytes() == two.hand_poses.tobytes()
-    assert torch.get_num_threads() >= 1  # restored, whatever it was
+    assert one.contact_anchors.tobytes() == two.contact_anchors.tobytes()
+    assert torch.get_num_threads() == before
 
 
 def test_the_first_batches_do_not_depend_on_how_many_follow(box):

@@ -7,9 +7,11 @@ drawn on the object near the final hand (``anchors``).
 
 Determinism: batch ``k`` of ``sample(obj, n, seed)`` draws everything from
 streams seeded by ``(seed, k)`` (numpy ``SeedSequence``; a ``torch.Generator``),
-never from global RNG state, and runs with ``num_threads`` torch threads, so the
-same object, ``n``, ``seed`` and params give bitwise identical poses on a CPU.
-The first batches of a larger ``n`` equal the batches of a smaller one.
+never from global RNG state, and uses only ops that are deterministic on a CPU,
+so the same object, ``n``, ``seed`` and params give bitwise identical poses.
+The first batches of a larger ``n`` equal the batches of a smaller one. The
+torch thread count is a resource, not a param: the tests check that one and two
+threads give the same bytes.
 """
 
 from __future__ import annotations
@@ -30,37 +32,34 @@ from ugg.seed.anchors import contact_anchors
 from ugg.seed.energy import EnergyWeights, SeedEnergy
 from ugg.seed.initialization import initial_poses
 from ugg.seed.object_surface import ObjectSurface
-from ugg.seed.optimizer import AdamRestarts, AnnealingSchedule, anneal, descend
+from ugg.seed.optimizer import AnnealingSchedule, anneal
 
 
 @dataclass(frozen=True)
 class SeedParams:
     """Everything that determines ``seed-v1``'s output (recorded as ``generator_params``).
 
-    Lengths in metres, angles in radians. ``optimizer`` is DexGraspNet's
-    annealing or Adam with restarts, run for ``iterations`` energy gradients in
-    all (split over the restarts). ``n_contacts`` contact candidates per
+    Lengths in metres, angles in radians. ``iterations`` annealing steps follow
+    ``schedule``. ``n_contacts`` contact candidates per
     hand enter the force-closure and distance terms; ``candidates_per_link`` is
     the density of the hand's candidate set; ``anchor_eta_m`` is η of the
-    contact anchors (DESIGN §3); ``num_threads`` is the torch thread count the
-    optimisation runs with (part of the determinism contract).
+    contact anchors (DESIGN §3).
     """
 
     iterations: int = 300
     batch_size: int = 32
     n_contacts: int = 4
     weights: EnergyWeights = field(default_factory=EnergyWeights)
-    optimizer: AnnealingSchedule | AdamRestarts = field(default_factory=AnnealingSchedule)
+    schedule: AnnealingSchedule = field(default_factory=AnnealingSchedule)
     hull_inflation_m: float = 0.1
     distance_range_m: tuple[float, float] = (0.0, 0.05)
     tilt_range_rad: tuple[float, float] = (-math.pi / 6, math.pi / 6)
     joint_jitter: float = 0.1
     candidates_per_link: int = 10
     anchor_eta_m: float = 0.005
-    num_threads: int = 1
 
     def __post_init__(self) -> None:
-        if self.iterations < 0 or self.batch_size < 1 or self.n_contacts < 1 or self.num_threads < 1:
+        if self.iterations < 0 or self.batch_size < 1 or self.n_contacts < 1:
             raise ValueError(f"invalid seed params: {self}")
 
 
@@ -75,12 +74,19 @@ def _torch_threads(count: int):
 
 
 class SeedGenerator(Generator):
-    """Grasps found by minimising DexGraspNet's energy from randomised starts."""
+    """Grasps found by minimising DexGraspNet's energy from randomised starts.
+
+    ``num_threads`` torch threads run the optimisation (set for the call and
+    restored after): one by default, as a trial worker is given one CPU.
+    """
 
     id = "seed-v1"
 
-    def __init__(self, params: SeedParams | None = None):
+    def __init__(self, params: SeedParams | None = None, *, num_threads: int = 1):
+        if num_threads < 1:
+            raise ValueError(f"num_threads must be at least 1, got {num_threads}")
         self.params = SeedParams() if params is None else params
+        self.num_threads = num_threads
 
     def sample(self, obj: ObjectInstance, n: int, seed: int) -> Candidates:
         """``n`` optimised grasps of ``obj`` with their contact anchors (see the module docstring)."""
@@ -88,7 +94,7 @@ class SeedGenerator(Generator):
             raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
         params = self.params
         poses, anchors = [np.zeros((0, POSE_DIM), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
-        with _torch_threads(params.num_threads):
+        with _torch_threads(self.num_threads):
             points = torch.as_tensor(obj.points, dtype=torch.float32)
             energy = SeedEnergy(ObjectSurface.of(obj), points, contact_candidates(per_link=params.candidates_per_link))
             for batch, start in enumerate(range(0, n, params.batch_size)):
@@ -101,43 +107,31 @@ class SeedGenerator(Generator):
                 anchors.append(contact_anchors(pose, points, params.anchor_eta_m, np.random.default_rng(anchor_stream)))
         return Candidates(hand_poses=np.concatenate(poses), contact_anchors=np.concatenate(anchors))
 
-
     def _optimise(
         self, obj: ObjectInstance, energy: SeedEnergy, count: int, init_rng: np.random.Generator, generator: torch.Generator
     ) -> torch.Tensor:
         """Optimised poses (count, 31) of one batch."""
         params = self.params
-
-        def total(pose: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-            return energy.terms(pose, index).total(params.weights)
-
-        def start() -> tuple[torch.Tensor, torch.Tensor]:
-            pose = initial_poses(
-                obj,
-                count,
-                init_rng,
-                hull_inflation_m=params.hull_inflation_m,
-                distance_range_m=params.distance_range_m,
-                tilt_range_rad=params.tilt_range_rad,
-                joint_jitter=params.joint_jitter,
-            )
-            index = torch.randint(energy.n_candidates, (count, params.n_contacts), generator=generator)
-            return torch.as_tensor(pose, dtype=torch.float32), index
-
-        optimizer = params.optimizer
-        if isinstance(optimizer, AnnealingSchedule):
-            pose, index = start()
-            return anneal(total, pose, index, energy.n_candidates, params.iterations, optimizer, generator).pose
-        best_pose, best_energy = None, None
-        for _ in range(optimizer.restarts):
-            pose, final = descend(total, *start(), params.iterations // optimizer.restarts, optimizer.learning_rate)
-            if best_pose is None:
-                best_pose, best_energy = pose, final
-            else:
-                better = final < best_energy
-                best_pose = torch.where(better[:, None], pose, best_pose)
-                best_energy = torch.where(better, final, best_energy)
-        return best_pose
+        start = initial_poses(
+            obj,
+            count,
+            init_rng,
+            hull_inflation_m=params.hull_inflation_m,
+            distance_range_m=params.distance_range_m,
+            tilt_range_rad=params.tilt_range_rad,
+            joint_jitter=params.joint_jitter,
+        )
+        contact_index = torch.randint(energy.n_candidates, (count, params.n_contacts), generator=generator)
+        result = anneal(
+            lambda pose, index: energy.terms(pose, index).total(params.weights),
+            torch.as_tensor(start, dtype=torch.float32),
+            contact_index,
+            energy.n_candidates,
+            params.iterations,
+            params.schedule,
+            generator,
+        )
+        return result.pose
 
 
 def _orthonormal_rot6d(pose: torch.Tensor) -> torch.Tensor:

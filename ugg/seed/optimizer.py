@@ -1,6 +1,4 @@
-"""The seed optimizers: DexGraspNet's annealing, and Adam with restarts to compare it with.
-
-Annealing (DexGraspNet): RMSProp proposals accepted by a Metropolis test.
+"""DexGraspNet's annealing optimizer: RMSProp proposals accepted by a Metropolis test.
 
 Each step proposes, for every hand, an RMSProp step on the pose and a random
 re-draw of each contact index with probability ``switch_probability``; the
@@ -9,10 +7,6 @@ temperature ``T`` and the step size decaying geometrically. One deliberate
 difference from DexGraspNet: the RMSProp second moment is kept per hand, not
 averaged over the batch, so a hand's trajectory does not depend on which other
 hands share its batch.
-
-Adam with restarts: each of ``restarts`` runs starts from fresh poses and
-contact indices, holds the contacts fixed and descends the energy with Adam;
-each hand keeps the run that ended lowest.
 
 All randomness comes from the ``torch.Generator`` passed in; no global RNG.
 """
@@ -33,19 +27,24 @@ _RMS_FLOOR = 1e-6
 
 @dataclass(frozen=True)
 class AnnealingSchedule:
-    """Step size and temperature schedules (DexGraspNet's names and defaults).
+    """Step size and temperature schedules, shaped as DexGraspNet's for a run of any length.
 
-    At step t the step size is ``step_size * decay ** (t // step_size_period)``
-    and the temperature ``starting_temperature * decay ** (t // annealing_period)``;
+    Over a run of T steps the step size is multiplied by ``decay`` at
+    ``step_size_decays`` evenly spaced steps and the temperature at
+    ``temperature_decays``: at step t, ``step_size * decay ** (t * step_size_decays // T)``
+    and ``starting_temperature * decay ** (t * temperature_decays // T)``.
+    DexGraspNet decays every 50 and every 30 of its 6000 steps (120 and 200
+    times); keeping the counts keeps its end points (temperature 6e-4) in a
+    run short enough for a CPU. ``step_size`` is twice DexGraspNet's 0.005,
+    measured better at 300 and 600 steps (benchmarks/README.md).
     ``rmsprop_mu`` is the weight of the newest squared gradient.
     """
 
-    kind: str = "annealing"
-    step_size: float = 0.005
-    step_size_period: int = 50
+    step_size: float = 0.01
+    step_size_decays: int = 120
     starting_temperature: float = 18.0
-    annealing_period: int = 30
-    temperature_decay: float = 0.95
+    temperature_decays: int = 200
+    decay: float = 0.95
     switch_probability: float = 0.5
     rmsprop_mu: float = 0.98
 
@@ -83,8 +82,8 @@ def anneal(
     second_moment = torch.zeros_like(pose)
     accepted = 0
     for step in range(iterations):
-        step_size = schedule.step_size * schedule.temperature_decay ** (step // schedule.step_size_period)
-        temperature = schedule.starting_temperature * schedule.temperature_decay ** (step // schedule.annealing_period)
+        step_size = schedule.step_size * schedule.decay ** (step * schedule.step_size_decays // iterations)
+        temperature = schedule.starting_temperature * schedule.decay ** (step * schedule.temperature_decays // iterations)
         second_moment = schedule.rmsprop_mu * gradient.square() + (1 - schedule.rmsprop_mu) * second_moment
         proposal = pose - step_size * gradient / (second_moment.sqrt() + _RMS_FLOOR)
         switch = torch.rand(contact_index.shape, generator=generator, device=pose.device) < schedule.switch_probability
@@ -100,29 +99,3 @@ def anneal(
         gradient = torch.where(accept[:, None], proposal_gradient, gradient)
         accepted += int(accept.sum())
     return AnnealingResult(pose, contact_index, current, accepted / max(1, iterations * len(current)))
-
-
-@dataclass(frozen=True)
-class AdamRestarts:
-    """Adam with restarts: ``restarts`` runs of ``iterations / restarts`` steps at
-    ``learning_rate``, whose cosine decay to 0 over a run settles each hand."""
-
-    kind: str = "adam-restarts"
-    restarts: int = 4
-    learning_rate: float = 0.002
-
-
-def descend(
-    energy: EnergyFunction, pose: torch.Tensor, contact_index: torch.Tensor, iterations: int, learning_rate: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``iterations`` Adam steps on the poses with the contacts fixed: (poses, final energies)."""
-    pose = pose.detach().clone().requires_grad_(True)
-    optimizer = torch.optim.Adam([pose], lr=learning_rate)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(iterations, 1))
-    for _ in range(iterations):
-        optimizer.zero_grad()
-        energy(pose, contact_index).sum().backward()
-        optimizer.step()
-        schedule.step()
-    with torch.no_grad():
-        return pose.detach(), energy(pose, contact_index)
