@@ -40,15 +40,23 @@ class SeedParams:
     """Everything that determines ``seed-v1``'s output (recorded as ``generator_params``).
 
     Lengths in metres, angles in radians. ``iterations`` annealing steps follow
-    ``schedule``. ``n_contacts`` contact candidates per
-    hand enter the force-closure and distance terms; ``candidates_per_link`` is
-    the density of the hand's candidate set; ``anchor_eta_m`` is η of the
-    contact anchors (DESIGN §3).
+    ``schedule``; ``n_contacts`` contact candidates per hand enter the
+    force-closure and distance terms; ``candidates_per_link`` is the density of
+    the hand's candidate set; ``anchor_eta_m`` is η of the contact anchors
+    (DESIGN §3). ``batch_size`` hands are optimised together, and each batch
+    draws from its own seeded streams, so it is part of the result too.
+
+    Defaults, measured in SAPIEN trials (benchmarks/README.md): 600 steps (57 %
+    success against 45 % at 300 and 65 % at 1000, at 1.7 times the cost of 600)
+    and 6 contacts (64 % against 57 % with DexGraspNet's 4; 8 gave 63 % with
+    deeper penetration); the start is nearer than DexGraspNet's (hull inflated
+    0.1 m instead of 0.2, palm 0 to 5 cm behind it instead of 20 to 30) because
+    600 steps cannot travel the 40 cm that its 6000 do.
     """
 
-    iterations: int = 300
+    iterations: int = 600
     batch_size: int = 32
-    n_contacts: int = 4
+    n_contacts: int = 6
     weights: EnergyWeights = field(default_factory=EnergyWeights)
     schedule: AnnealingSchedule = field(default_factory=AnnealingSchedule)
     hull_inflation_m: float = 0.1
