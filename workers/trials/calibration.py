@@ -107,6 +107,17 @@ def _exterior_samples(meshes, count: int, rng: np.random.Generator) -> tuple[np.
     return np.concatenate(points)[:count], np.concatenate(normals)[:count]
 
 
+def pushed_off(poses: np.ndarray, seed: int, low_m: float = 0.01, high_m: float = 0.03) -> np.ndarray:
+    """The poses (n, 31) with the palm moved ``low_m`` to ``high_m`` in a seeded random direction each:
+    near misses of a validated grasp, mostly failures, for checking that backends agree on those too."""
+    rng = np.random.default_rng(seed)
+    direction = rng.normal(size=(len(poses), 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    out = np.array(poses, np.float64, copy=True)
+    out[:, :3] += direction * rng.uniform(low_m, high_m, size=(len(poses), 1))
+    return out
+
+
 def read_convex_parts_obj(path: str | Path) -> list[tuple[np.ndarray, np.ndarray]]:
     """The convex pieces of an OBJ with one ``o`` group per piece (CoACD's ``decomposed.obj``)."""
     parts: list[tuple[list, list]] = []

@@ -7,21 +7,12 @@ import pytest
 
 from tests.workers.trials.conftest import dexgraspnet_subsample
 from workers.trials import GravityProtocol, make_backend
+from workers.trials.calibration import pushed_off
 
 EVERY = 8  # 66 of the 494 grasps
 SAPIEN, PYBULLET = "sapien-gravity-v1", "pybullet-gravity-v1"
 LABELS = ("dir_contact", "dir_held", "dir_displacement_m", "dir_rotation_deg", "max_penetration_m", "pen_sum_m",
           "squeezed_qpos", "success", "success_all6", "status")
-
-
-def _pushed_off(poses: np.ndarray, seed: int) -> np.ndarray:
-    """The poses with the palm moved 1 to 3 cm in a seeded random direction each."""
-    rng = np.random.default_rng(seed)
-    direction = rng.normal(size=(len(poses), 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    out = np.array(poses, np.float64, copy=True)
-    out[:, :3] += direction * rng.uniform(0.01, 0.03, size=(len(poses), 1))
-    return out
 
 
 def _run(backend, pairs):
@@ -33,7 +24,7 @@ def _run(backend, pairs):
 def inputs(dexgraspnet):
     """Per backend, the (set, poses) pairs it labels; and every EVERY-th grasp pushed off."""
     subsample = dexgraspnet_subsample(dexgraspnet, EVERY)
-    pushed = [(s, _pushed_off(poses, seed)) for seed, (s, poses) in enumerate(subsample)]
+    pushed = [(s, pushed_off(poses, seed)) for seed, (s, poses) in enumerate(subsample)]
     return {SAPIEN: dexgraspnet_subsample(dexgraspnet, 1), PYBULLET: subsample}, subsample, pushed
 
 
