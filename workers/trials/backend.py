@@ -109,7 +109,6 @@ class DirectionOutcome:
     contact: bool = False
     displacement_m: float = math.nan
     rotation_deg: float = math.nan
-    steps: int = 0
     wall_s: float = 0.0
     error: str | None = None
 
@@ -323,8 +322,7 @@ class TrialBackend(ABC):
         position, quaternion = state.position[row], state.quaternion[row]
         if not (np.isfinite(position).all() and np.isfinite(quaternion).all()):
             direction = DIRECTION_NAMES[current.job[1]]
-            return DirectionOutcome(steps=current.done, wall_s=current.wall_s,
-                                    error=f"error: non-finite object state in direction {direction}")
+            return DirectionOutcome(wall_s=current.wall_s, error=f"error: non-finite object state in direction {direction}")
         contact = bool(state.contact[row])
         gravity = _GRAVITY_DIRECTIONS[current.job[1]]
         # Out of contact, beyond the threshold along gravity and still falling: a free fall from
@@ -338,7 +336,6 @@ class TrialBackend(ABC):
             contact=contact,
             displacement_m=float(np.linalg.norm(position)),
             rotation_deg=rotation_angle_deg(quaternion),
-            steps=current.done,
             wall_s=current.wall_s,
         )
 

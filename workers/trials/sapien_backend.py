@@ -1,10 +1,8 @@
 """SAPIEN 3 (CPU PhysX) backend of the gravity trial: ``sapien-gravity-v1``, the default.
 
-Engine settings fixed by this backend id (on top of :class:`GravityProtocol`):
-TGS solver, persistent contact manifolds (PCM), friction every iteration, no
-CCD, one CPU thread; restitution 0; PhysX's default body damping (linear 0,
-angular 0.05) and sleep threshold (kinetic energy per unit mass 0.005 m²/s²,
-PhysX's default and Isaac Gym's).
+The engine settings this backend id fixes on top of :class:`GravityProtocol`
+are in :data:`ENGINE_SETTINGS`; everything else is PhysX's default (body
+damping linear 0, angular 0.05; no velocity or depenetration limits).
 """
 
 from __future__ import annotations
@@ -19,11 +17,23 @@ from ugg.objects.instance import ObjectInstance
 from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend
 from workers.trials.protocol import GravityProtocol
 
-#: Sleep threshold (m²/s², kinetic energy per unit mass) of every body: PhysX's default. A
-#: sleeping island's remaining steps change nothing, so early stop ends the trial there. Measured
-#: on the DexGraspNet sample against no sleeping (0): the same success labels, 99.9 % of the
-#: direction labels, and 3.4x the trials per second.
-SLEEP_THRESHOLD = 0.005
+#: Engine settings of ``sapien-gravity-v1`` (beyond the protocol's).
+ENGINE_SETTINGS: dict = {
+    "engine": "sapien-3 physx cpu",
+    "solver": "TGS",
+    "pcm": True,
+    "friction_every_iteration": True,
+    "ccd": False,
+    "enhanced_determinism": False,  # each trial has a scene of its own: nothing to be independent of
+    "bounce_threshold_m_s": 2.0,
+    "restitution": 0.0,
+    "cpu_workers": 0,  # the calling thread: one core per trial worker
+    # Kinetic energy per unit mass (m²/s²) below which a body may sleep: PhysX's default, Isaac
+    # Gym's too. A sleeping island's remaining steps change nothing, so early stop ends the trial
+    # there. Against no sleeping (0) on the DexGraspNet sample: the same success labels, 99.9 %
+    # of the direction labels, and 3.4x the trials per second.
+    "sleep_threshold": 0.005,
+}
 
 
 class SapienGravityBackend(TrialBackend):
@@ -31,7 +41,7 @@ class SapienGravityBackend(TrialBackend):
 
     Each direction of each candidate runs in a scene of its own (no renderer,
     ``sapien.Scene([PhysxCpuSystem()])``, gravity along the direction) holding the
-    hand as an articulation of the MJCF's ``DC_Hand`` capsules and boxes (one
+    hand exported by ``ugg.hand.export`` as an articulation of the MJCF's ``DC_Hand`` capsules and boxes (one
     link per body under the palm, revolute joints with the MJCF limits, MJCF
     masses and inertias), root fixed at the grasp pose, gravity off on every
     link, joints position-driven (``drive_stiffness``, ``drive_damping``) from
@@ -47,16 +57,7 @@ class SapienGravityBackend(TrialBackend):
     """
 
     name = "sapien-gravity-v1"
-    engine_settings = {
-        "engine": "sapien-3 physx cpu",
-        "solver": "TGS",
-        "pcm": True,
-        "friction_every_iteration": True,
-        "ccd": False,
-        "restitution": 0.0,
-        "sleep_threshold": SLEEP_THRESHOLD,
-        "angular_damping": 0.05,
-    }
+    engine_settings = ENGINE_SETTINGS
 
     def _make_engine(self) -> SlotEngine:
         return SapienEngine(self.protocol, self.slots)
@@ -83,14 +84,7 @@ class SapienEngine(SlotEngine):
         self._sapien = sapien
         self.protocol = protocol
         self.n_slots = n_slots
-        # Body and shape configs apply to what is created after them: set them before any shape.
-        physx.set_body_config(
-            solver_position_iterations=protocol.solver_position_iterations,
-            solver_velocity_iterations=protocol.solver_velocity_iterations,
-            sleep_threshold=SLEEP_THRESHOLD,
-        )
-        physx.set_shape_config(contact_offset=protocol.contact_offset_m, rest_offset=protocol.rest_offset_m)
-        self.material = physx.PhysxMaterial(protocol.friction, protocol.friction, 0.0)
+        self.material = physx.PhysxMaterial(protocol.friction, protocol.friction, ENGINE_SETTINGS["restitution"])
         loader = sapien.Scene([physx.PhysxCpuSystem()]).create_urdf_loader()
         loader.fix_root_link = True
         (self._hand_builder,), _, _ = loader.parse(str(physics_urdf()))
@@ -106,20 +100,29 @@ class SapienEngine(SlotEngine):
         self._slots: list[_Trial | None] = [None] * n_slots
 
     def _new_scene(self, direction: int):
+        """An empty scene with gravity along ``direction``, and SAPIEN's process-wide configs set
+        to this protocol for the bodies and shapes built next (another engine in the process
+        may have set its own since)."""
         physx = self._sapien.physx
-        # The scene config is read when a scene is created: gravity along this trial's direction.
+        protocol = self.protocol
+        physx.set_body_config(
+            solver_position_iterations=protocol.solver_position_iterations,
+            solver_velocity_iterations=protocol.solver_velocity_iterations,
+            sleep_threshold=ENGINE_SETTINGS["sleep_threshold"],
+        )
+        physx.set_shape_config(contact_offset=protocol.contact_offset_m, rest_offset=protocol.rest_offset_m)
         physx.set_scene_config(
-            gravity=(self.protocol.gravity_m_s2 * np.array(DIRECTIONS[direction])).astype(np.float32),
-            bounce_threshold=2.0,
-            enable_pcm=True,
-            enable_tgs=True,
-            enable_ccd=False,
-            enable_enhanced_determinism=False,
-            enable_friction_every_iteration=True,
-            cpu_workers=0,
+            gravity=(protocol.gravity_m_s2 * np.array(DIRECTIONS[direction])).astype(np.float32),
+            bounce_threshold=ENGINE_SETTINGS["bounce_threshold_m_s"],
+            enable_pcm=ENGINE_SETTINGS["pcm"],
+            enable_tgs=ENGINE_SETTINGS["solver"] == "TGS",
+            enable_ccd=ENGINE_SETTINGS["ccd"],
+            enable_enhanced_determinism=ENGINE_SETTINGS["enhanced_determinism"],
+            enable_friction_every_iteration=ENGINE_SETTINGS["friction_every_iteration"],
+            cpu_workers=ENGINE_SETTINGS["cpu_workers"],
         )
         scene = self._sapien.Scene([physx.PhysxCpuSystem()])
-        scene.set_timestep(self.protocol.physics_dt_s)
+        scene.set_timestep(protocol.physics_dt_s)
         return scene
 
     def _build_hand(self, scene):

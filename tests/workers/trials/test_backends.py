@@ -79,3 +79,15 @@ def test_labels_do_not_depend_on_the_objects_labelled_before(backend, sphere, po
     again = backend.run(sphere, power_grasp[None])
     for column in ("dir_contact", "dir_held", "dir_displacement_m", "dir_rotation_deg", "squeezed_qpos", "success"):
         assert np.array_equal(getattr(first, column), getattr(again, column)), column
+
+
+def test_sapien_labels_ignore_other_protocols_in_the_same_process(sphere, power_grasp):
+    # SAPIEN's body and shape configs are process-wide: each engine must set its own per trial.
+    mine = make_backend("sapien-gravity-v1")
+    other = make_backend("sapien-gravity-v1", GravityProtocol(contact_offset_m=0.01, solver_position_iterations=4))
+    alone = mine.run(sphere, power_grasp[None])
+    theirs = other.run(sphere, power_grasp[None])
+    again = mine.run(sphere, power_grasp[None])
+    assert not np.array_equal(theirs.dir_displacement_m, alone.dir_displacement_m)  # their settings matter
+    assert np.array_equal(again.dir_displacement_m, alone.dir_displacement_m)
+    assert np.array_equal(again.dir_rotation_deg, alone.dir_rotation_deg)
