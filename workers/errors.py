@@ -53,3 +53,14 @@ def read_errors(root: Root, scope: str) -> pa.Table:
     if not parts:
         return ERRORS.empty_table()
     return pa.concat_tables([validate(root.read_table(p), "errors") for p in parts])
+
+
+def write_shard_errors(root: Root, round_index: int, shard: int, shards: int, records: list[ErrorRecord]) -> None:
+    """The quarantine of one shard, under a deterministic name: a redone shard replaces it."""
+    from schemas.layout import SHARD_ERRORS
+
+    path = SHARD_ERRORS.format(round=round_index, shard=shard, shards=shards)
+    if records:
+        root.write_table_atomic(path, errors_table(sorted(records, key=lambda r: (r.input, r.stage))))
+    else:
+        root.delete(path)
