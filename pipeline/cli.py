@@ -238,6 +238,144 @@ def objects_list(root: str, as_json: bool) -> None:
     Console().print(table)
 
 
+@cli.command()
+@root_option
+@click.option("--objects", "objects_spec", default="builtin:8", show_default=True, metavar="SOURCE", help="builtin[:N], a mesh file or folder, or dexgraspnet:DIR.")
+@click.option("--generator", default="seed", show_default=True, metavar="GEN", help="seed, dexgraspnet:DIR (replay recorded grasps) or ugg:CHECKPOINT.")
+@click.option("--shards", type=click.IntRange(min=1), default=8, show_default=True, help="Shards of the round (units of work and retry).")
+@click.option("--round", "round_index", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--candidates-per-object", type=click.IntRange(min=1), default=4, show_default=True, help="Candidates per object and scale.")
+@click.option("--scales", default="0.08,0.1", show_default=True, metavar="S1,S2,...", help="Object scales in metres.")
+@click.option("--backend", type=click.Choice(["sapien", "pybullet"]), default="sapien", show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--force", is_flag=True, help="Replace a round that was made from other inputs.")
+@workers_option
+@address_option
+@executor_option
+@click.pass_obj
+def label(
+    ctx: CliContext,
+    root: str,
+    objects_spec: str,
+    generator: str,
+    shards: int,
+    round_index: int,
+    candidates_per_object: int,
+    scales: str,
+    backend: str,
+    seed: int,
+    force: bool,
+    workers: int | None,
+    address: str | None,
+    executor: str,
+) -> None:
+    """Sample candidates, label them in gravity trials and write Parquet shards.
+
+    Safe to kill and rerun: completed shards are verified by sha256 and
+    skipped; only missing or damaged shards are redone.
+    """
+    from pipeline.label import LabelConfig, run_label
+
+    config = LabelConfig(
+        root=root,
+        objects=objects_spec,
+        generator=generator,
+        shards=shards,
+        round=round_index,
+        candidates_per_object=candidates_per_object,
+        scales=_parse_scales(scales),
+        backend=backend,
+        seed=seed,
+        force=force,
+    )
+    catalogue_executor, session = _executor(executor, address, workers, ctx)
+    try:
+        with _StageProgress(ctx.quiet) as progress:
+            summary = run_label(
+                config,
+                catalogue_executor=catalogue_executor,
+                make_runner=lambda: _shard_runner(executor),
+                on_event=progress.event,
+            )
+    finally:
+        if session is not None:
+            from orchestration.runtime import stop_ray
+
+            stop_ray(session)
+    if not ctx.quiet:
+        _print_summary(summary, root)
+
+
+def _shard_runner(kind: str):
+    from orchestration.shard_runner import InlineShardRunner, RayShardRunner
+    from workers.labelling import SampleStage, SimulateStage
+
+    if kind == "inline":
+        return InlineShardRunner(SampleStage(), SimulateStage())
+    import ray
+
+    gpus = 1.0 if ray.cluster_resources().get("GPU", 0) >= 1 else 0.0
+    return RayShardRunner(SampleStage(gpus=gpus), SimulateStage())
+
+
+class _StageProgress:
+    """One progress bar per stage of a round, on stderr."""
+
+    def __init__(self, quiet: bool):
+        self._quiet = quiet
+        self._progress = None
+        self._tasks: dict[str, object] = {}
+
+    def __enter__(self) -> "_StageProgress":
+        if not self._quiet:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._progress = Progress(
+                TextColumn("[bold]{task.description:<18}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                console=Console(stderr=True),
+            )
+            self._progress.__enter__()
+        return self
+
+    def _bar(self, name: str, total: int | None):
+        if name not in self._tasks:
+            self._tasks[name] = self._progress.add_task(name, total=total)
+        return self._tasks[name]
+
+    def event(self, kind: str, info: dict) -> None:
+        if self._progress is None:
+            return
+        if kind == "prepare":
+            self._progress.update(self._bar("prepare-decompose", info["total"]), completed=info["done"], total=info["total"])
+        elif kind == "plan":
+            for name in ("sample", "simulate+write"):
+                self._progress.update(self._bar(name, info["total"]), completed=info["skipped"], total=info["total"])
+        elif kind == "sampled":
+            self._progress.advance(self._bar("sample", None))
+        elif kind == "written":
+            self._progress.advance(self._bar("simulate+write", None))
+        elif kind == "retry":
+            self._progress.console.print(f"retry shard {info['shard']} (attempt {info['attempt']}): {info['reason']}")
+
+    def __exit__(self, *exc) -> None:
+        if self._progress is not None:
+            self._progress.__exit__(*exc)
+
+
+def _print_summary(summary, root: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"round {summary.round}: {summary.status}", show_header=False)
+    for key, value in summary.table():
+        table.add_row(key, value)
+    console = Console(stderr=True)
+    console.print(table)
+    for line in summary.quarantined:
+        console.print(f"warning: quarantined {line}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: one-line errors for users, tracebacks with --debug."""
     args = list(sys.argv[1:] if argv is None else argv)
