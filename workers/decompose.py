@@ -113,14 +113,14 @@ class ConvexPartsCache:
     with per-part offsets, and a JSON record of method, reason and time.
     """
 
-    folder = "cache/coacd"
-
     def __init__(self, root: "Root"):
         self.root = root
 
     def key(self, object_id: str, params_digest: str) -> str:
         """Root-relative path of an entry."""
-        return f"{self.folder}/{object_id}-{params_digest}.npz"
+        from schemas.layout import COACD_CACHE
+
+        return COACD_CACHE.format(object_id=object_id, params_digest=params_digest)
 
     def get(self, object_id: str, params: CoacdParams) -> ConvexParts | None:
         """The cached parts, or None when absent or unreadable (a corrupt

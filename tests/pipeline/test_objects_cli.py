@@ -1,0 +1,125 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from schemas import validate
+from tests.conftest import run_cli
+from ugg.objects.mesh import read_obj_exact
+from workers.catalogue import load_mesh_npz, read_catalogue
+from workers.errors import read_errors
+from workers.storage import Root
+
+
+def test_builtin8_is_catalogued_then_fully_cached(builtin8_root):
+    root, first = builtin8_root
+    assert "8 requested, 0 cached, 8 prepared" in first.stderr
+    catalogue = read_catalogue(Root.open(root))
+    assert catalogue.num_rows == 8 * 5  # five default scales
+    assert len(set(catalogue.column("object_id").to_pylist())) == 8
+    assert set(catalogue.column("parts_method").to_pylist()) <= {"coacd", "convex_hull_fallback"}
+    parts_before = sorted(p.name for p in (root / "cache" / "coacd").iterdir())
+    assert len(parts_before) == 8
+
+    second = run_cli("objects", "add", "builtin:8", "--root", str(root), "--executor", "inline")
+    assert "8 requested, 8 cached, 0 prepared (0 decomposed" in second.stderr
+    assert read_catalogue(Root.open(root)).num_rows == 8 * 5
+    assert sorted(p.name for p in (root / "cache" / "coacd").iterdir()) == parts_before
+
+
+def test_objects_list_prints_every_object(builtin8_root):
+    root, _ = builtin8_root
+    lines = run_cli("objects", "list", "--root", str(root), "--json").stdout.splitlines()
+    entries = [json.loads(line) for line in lines]
+    assert [e["name"] for e in entries][:1] and len(entries) == 8
+    assert all(e["scales"] == [0.06, 0.08, 0.1, 0.12, 0.15] for e in entries)
+    table = run_cli("objects", "list", "--root", str(root)).stdout
+    assert "8 objects" in table and "duck" in table
+
+
+def _write_box(path, size=1.0, offset=0.0):
+    import trimesh
+
+    trimesh.creation.box(extents=(size, size * 0.6, size * 0.4)).apply_translation((offset, 0, 0)).export(path)
+
+
+def test_bad_meshes_are_quarantined_and_the_good_ones_catalogued(tmp_path):
+    meshes = tmp_path / "meshes"
+    (meshes / "nested").mkdir(parents=True)
+    _write_box(meshes / "good_box.obj")
+    _write_box(meshes / "nested" / "good_long_box.stl", size=2.0, offset=3.0)
+    (meshes / "corrupt.obj").write_text("v 0 0 0\nv 1 nonsense 0\nf 1 2 9\n")
+    (meshes / "empty.ply").write_bytes(b"")
+    (meshes / "nan.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 nan 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    (meshes / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")
+    root = tmp_path / "root"
+
+    result = run_cli("objects", "add", str(meshes), "--root", str(root), "--executor", "inline", "--scales", "0.08")
+    assert result.returncode == 0
+    catalogue = read_catalogue(Root.open(root))
+    assert sorted(catalogue.column("name").to_pylist()) == ["good_box", "nested/good_long_box"]
+    errors = read_errors(Root.open(root), "objects")
+    validate(errors, "errors")
+    quarantined = dict(zip(errors.column("input").to_pylist(), errors.column("reason").to_pylist()))
+    for bad in ("corrupt.obj", "empty.ply", "nan.obj", "flat.obj"):
+        [(uri, reason)] = [(u, r) for u, r in quarantined.items() if u.endswith(bad)]
+        assert bad in reason, reason
+        assert f"quarantined {uri}" in result.stderr
+    assert "4 quarantined" in result.stderr
+
+    strict = run_cli("objects", "add", str(meshes), "--root", str(root), "--executor", "inline", "--scales", "0.08", "--strict", check=False)
+    assert strict.returncode == 3
+    assert "2 cached" in strict.stderr
+
+
+def test_dexgraspnet_objects_keep_their_original_vertices(dexgraspnet_sample, tmp_path):
+    root = tmp_path / "root"
+    run_cli("objects", "add", f"dexgraspnet:{dexgraspnet_sample / 'meshdata'}", "--root", str(root), "--executor", "inline")
+    store = Root.open(root)
+    catalogue = read_catalogue(store)
+    assert set(catalogue.column("parts_method").to_pylist()) == {"source"}
+    by_name = {row["name"]: row for row in catalogue.select(["name", "mesh_ref", "parts_count"]).to_pylist()}
+    assert len(by_name) == 2
+    for code, row in by_name.items():
+        original, faces = read_obj_exact(dexgraspnet_sample / "meshdata" / code / "coacd" / "decomposed.obj")
+        vertices, stored_faces = load_mesh_npz(store, row["mesh_ref"])
+        assert np.array_equal(vertices, original) and vertices.tobytes() == original.tobytes()
+        assert row["parts_count"] > 1
+
+
+def test_catalogue_part_files_carry_the_schema(builtin8_root):
+    root, _ = builtin8_root
+    [part] = sorted((root / "objects").glob("objects-*.parquet"))
+    assert pq.read_schema(part).metadata[b"ugg.table"] == b"objects"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["objects", "add", "nowhere/at/all", "--root", "{root}"], "nowhere/at/all"),
+        (["objects", "add", "builtin:0", "--root", "{root}"], "builtin"),
+        (["objects", "add", "builtin:2", "--root", "{root}", "--scales", "0.1,big"], "--scales"),
+        (["label", "--root", "{root}", "--shards", "0"], "--shards"),
+    ],
+)
+def test_bad_input_gives_one_line_error_and_non_zero_exit(tmp_path, args, message):
+    result = run_cli(*[a.format(root=tmp_path / "r") for a in args], check=False)
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_help_and_version_import_no_heavy_package():
+    probe = (
+        "import sys; from pipeline.cli import main\n"
+        "for args in (['--help'], ['version'], ['label', '--help']):\n"
+        "    try: main(args)\n"
+        "    except SystemExit as e: assert e.code in (0, None), e.code\n"
+        "heavy = sorted(m for m in ('torch', 'ray', 'sapien', 'pybullet', 'coacd', 'trimesh', 'pyarrow', 'mujoco') if m in sys.modules)\n"
+        "print('HEAVY', heavy)"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert "HEAVY []" in out
