@@ -1,0 +1,211 @@
+"""Signed distance to the hand and the penetration, limit and contact energies built on it.
+
+Sign convention: INSIDE POSITIVE. The hand's signed distance at a point is the
+maximum over the 18 collision primitives of the primitive's signed distance
+(the union), computed analytically for capsules and boxes. All functions are
+differentiable in torch, batched over hands, and follow the dtype and device
+of the pose. Distances are in metres; points are in the world (object) frame.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import torch
+
+from ugg.hand.description import JOINT_LOWER, JOINT_UPPER, hand_description
+from ugg.hand.geometry import HandPoints, Primitives, points_in_world, primitive_frames, primitives, surface_points
+from ugg.hand.kinematics import LinkFrames, link_frames_in_palm, split_pose, to_palm_frame
+
+
+def _capsule_distance(local: torch.Tensor, radius: torch.Tensor, half_length: torch.Tensor) -> torch.Tensor:
+    """Inside-positive distance of capsule-frame points (..., 3): radius minus the distance to
+    the segment z in [-half_length, half_length]."""
+    along_axis = torch.clamp(local[..., 2], -half_length, half_length)
+    from_segment = local - torch.nn.functional.pad(along_axis[..., None], (2, 0))
+    return radius - torch.linalg.vector_norm(from_segment, dim=-1)
+
+
+def _box_distance(local: torch.Tensor, half_extent: torch.Tensor) -> torch.Tensor:
+    """Inside-positive distance of box-frame points (..., 3) to the box |x_i| <= half_extent_i."""
+    excess = local.abs() - half_extent
+    return -(torch.linalg.vector_norm(torch.relu(excess), dim=-1) + torch.clamp(excess.amax(dim=-1), max=0))
+
+
+def _all_distances(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
+    """Inside-positive distances (B, N, G) from points (B, N, 3) to primitives placed at frames (B, G, ...)."""
+    batch, count = frames.rotation.shape[:2]
+    # One matmul takes the points into every primitive frame: x_local = R^T (x - t).
+    stacked_rotation = frames.rotation.transpose(-3, -2).reshape(batch, 3, 3 * count)
+    offset = (frames.translation[..., None, :] @ frames.rotation).reshape(batch, 1, 3 * count)
+    local = (points @ stacked_rotation - offset).reshape(*points.shape[:-1], count, 3)
+    capsules = prims.n_capsules
+    return torch.cat(
+        [
+            _capsule_distance(local[..., :capsules, :], prims.radius[:capsules], prims.half_length[:capsules]),
+            _box_distance(local[..., capsules:, :], prims.half_extent[capsules:]),
+        ],
+        dim=-1,
+    )
+
+
+@torch.no_grad()
+def _deepest_primitive(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
+    """Index (B, N) of the primitive with the largest inside-positive distance at each point.
+
+    Only an index is needed, so this pass is written for speed: one matmul of
+    the points in homogeneous form gives every capsule's axial coordinate and
+    squared centre distance, and every box-frame coordinate; the capsule
+    distances follow from those in place, with no (B, N, G, 3) intermediate.
+    Rounding there can only swap primitives whose distances agree to well under
+    a micrometre; the caller recomputes the chosen one exactly.
+    """
+    capsules = prims.n_capsules
+    axis = frames.rotation[:, :capsules, :, 2]  # (B, C, 3)
+    centre = frames.translation[:, :capsules]
+    box_rotation = frames.rotation[:, capsules:]  # (B, K, 3, 3)
+    box_offset = -(frames.translation[:, capsules:, None, :] @ box_rotation).squeeze(-2)  # (B, K, 3)
+    # Columns: axial coordinate a.x - a.c, then -2 c.x + |c|^2, then R^T x - R^T t for each box.
+    weights = torch.cat(
+        [
+            torch.cat([axis, -(axis * centre).sum(-1, keepdim=True)], dim=-1).transpose(1, 2),
+            torch.cat([-2 * centre, (centre * centre).sum(-1, keepdim=True)], dim=-1).transpose(1, 2),
+            torch.cat([box_rotation.transpose(-3, -2).flatten(-2), box_offset.flatten(-2)[:, None, :]], dim=1),
+        ],
+        dim=-1,
+    )  # (B, 4, 2C + 3K)
+    projected = torch.cat([points, torch.ones_like(points[..., :1])], dim=-1) @ weights
+    along_axis = projected[..., :capsules]
+    squared = projected[..., capsules : 2 * capsules].add_((points * points).sum(-1, keepdim=True))
+    beyond_segment = torch.clamp(along_axis, -prims.half_length[:capsules], prims.half_length[:capsules]).sub_(along_axis)
+    squared.addcmul_(along_axis, along_axis, value=-1).addcmul_(beyond_segment, beyond_segment)
+    capsule_distance = prims.radius[:capsules] - squared.clamp_(min=0).sqrt_()
+
+    local = projected[..., 2 * capsules :].unflatten(-1, (-1, 3))
+    box_distance = _box_distance(local, prims.half_extent[capsules:])
+    capsule_best, capsule_index = capsule_distance.max(dim=-1)
+    box_best, box_index = box_distance.max(dim=-1)
+    return torch.where(box_best > capsule_best, box_index + capsules, capsule_index)
+
+
+def _union_distance(points: torch.Tensor, frames: LinkFrames, prims: Primitives, budget: int = 1 << 20) -> torch.Tensor:
+    """Inside-positive distance (B, N) from points (B, N, 3) to the union of primitives at frames.
+
+    The union's value and gradient at a point are those of the primitive with the
+    largest distance there. That primitive is found without autograd, in chunks
+    of hands small enough (``budget`` point-primitive pairs) to stay in cache;
+    only its distance is then computed with autograd, so the backward pass costs
+    O(B N) instead of O(B N G).
+    """
+    per_chunk = max(1, budget // (points.shape[1] * frames.rotation.shape[1]))
+    deepest = torch.cat(
+        [
+            _deepest_primitive(chunk, LinkFrames(rotation, translation), prims)
+            for chunk, rotation, translation in zip(
+                points.split(per_chunk), frames.rotation.split(per_chunk), frames.translation.split(per_chunk)
+            )
+        ]
+    )
+    hand = torch.arange(points.shape[0], device=points.device)[:, None]
+    rotation = frames.rotation[hand, deepest]
+    local = ((points - frames.translation[hand, deepest])[..., None, :] @ rotation).squeeze(-2)
+    return torch.where(
+        prims.is_capsule[deepest],
+        _capsule_distance(local, prims.radius[deepest], prims.half_length[deepest]),
+        _box_distance(local, prims.half_extent[deepest]),
+    )
+
+
+def _palm_frame_inputs(pose: torch.Tensor, points: torch.Tensor):
+    _, _, joints = split_pose(pose)
+    prims = primitives(pose.device, pose.dtype)
+    return to_palm_frame(pose, points), primitive_frames(link_frames_in_palm(joints), prims), prims
+
+
+def primitive_signed_distances(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Inside-positive distances (B, N, G) from world points (B, N, 3) or (N, 3) to each
+    collision primitive of hands (B, 31); G follows ``geometry.primitives(...).names``."""
+    return _all_distances(*_palm_frame_inputs(pose, points))
+
+
+def hand_signed_distance(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Inside-positive signed distance (B, N) from world points (B, N, 3) or (N, 3) to hands
+    (B, 31): the maximum over primitives of ``primitive_signed_distances``."""
+    return _union_distance(*_palm_frame_inputs(pose, points))
+
+
+def max_penetration(pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
+    """Deepest object point inside each hand (B,), metres, 0 when none is inside (DESIGN §4)."""
+    return torch.clamp(hand_signed_distance(pose, object_points).amax(dim=-1), min=0)
+
+
+def pen_sum(pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
+    """DexGraspNet's E_pen (B,): the sum over object points of their depth inside the hand."""
+    return torch.relu(hand_signed_distance(pose, object_points)).sum(dim=-1)
+
+
+def anchor_distance(pose: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """Unsigned distance (B, K) from contact anchors (B, K, 3) to the hand surface (the paper's
+    contact loss term before summing): the depth for anchors inside the hand, the gap outside."""
+    return hand_signed_distance(pose, anchors).abs()
+
+
+def joint_limit_violation(joints: torch.Tensor) -> torch.Tensor:
+    """DexGraspNet's E_joints (B,): summed radians by which joints (B, 22) exceed their limits."""
+    lower = torch.tensor(JOINT_LOWER, dtype=joints.dtype, device=joints.device)
+    upper = torch.tensor(JOINT_UPPER, dtype=joints.dtype, device=joints.device)
+    return (torch.relu(joints - upper) + torch.relu(lower - joints)).sum(dim=-1)
+
+
+@functools.cache
+def _geometric_parents() -> np.ndarray:
+    """For each link, the nearest link above it that carries collision geometry (-1: none)."""
+    links = hand_description().links
+    has_geometry = {primitive.link for primitive in hand_description().primitives}
+    parents = np.full(len(links), -1)
+    for index, link in enumerate(links):
+        parent = link.parent
+        while parent >= 0 and parent not in has_geometry:
+            parent = links[parent].parent
+        parents[index] = parent
+    return parents
+
+
+def _self_collision_pairs(point_links: np.ndarray, device: torch.device) -> torch.Tensor:
+    """(P, G) mask of the (hand point, primitive) pairs that count as self-penetration.
+
+    Excluded: a point against its own link, and against the nearest link with
+    geometry above or below it in the tree: those overlap at the joint by design
+    (a middle phalanx's base sits inside the proximal's end cap; the proximal
+    capsules reach 2 mm into the palm box).
+    """
+    primitive_links = primitives(torch.device("cpu"), torch.float64).link.numpy()
+    parents = _geometric_parents()
+    point_links = point_links[:, None]
+    counted = (
+        (point_links != primitive_links)
+        & (parents[point_links] != primitive_links)
+        & (point_links != parents[primitive_links])
+    )
+    return torch.as_tensor(counted, device=device)
+
+
+def self_penetration(pose: torch.Tensor, hand_points: HandPoints | None = None) -> torch.Tensor:
+    """Self-penetration energy (B,), metres: the summed depth of hand surface points inside
+    primitives of other links (same link and adjacent links excluded, see
+    ``_self_collision_pairs``). Zero for any pose without interpenetration.
+
+    DexGraspNet penalises pairs of keypoints closer than 2 cm; measuring the depth
+    of surface points against the analytic primitives instead is exact (zero on
+    every collision-free pose) and needs no hand-picked keypoints.
+    ``hand_points`` defaults to ``surface_points(512)``.
+    """
+    hand_points = surface_points(512) if hand_points is None else hand_points
+    _, _, joints = split_pose(pose)
+    frames = link_frames_in_palm(joints)
+    prims = primitives(pose.device, pose.dtype)
+    points, _ = points_in_world(frames, hand_points)  # in the palm frame, as the frames are
+    depth = torch.relu(_all_distances(points, primitive_frames(frames, prims), prims))
+    counted = _self_collision_pairs(hand_points.link, pose.device)
+    return (depth * counted).sum(dim=(-2, -1))
