@@ -118,16 +118,16 @@ def run_label(
     from workers.catalogue import read_catalogue
     from workers.errors import write_shard_errors
     from workers.labelling import ObjectRef, ShardJob, read_shard_identity, shard_stats
-    from workers.trials import default_protocol_json
+    from workers.trials import default_protocol_json, resolve_backend
 
     root = Root.open(config.root)
+    backend = resolve_backend(config.backend)
     generator = make_generator(config.generator)
     sources = resolve_objects(config.objects)
-    recorded = getattr(generator, "recorded_counts", None)
-
-    scales_needed = set(config.scales)
-    if recorded is not None:
-        scales_needed = {s for src in sources for s in recorded(src.name)}
+    # A replay decides scales and counts per object; a sampler takes the requested ones.
+    recorded = {src.name: generator.recorded_counts(src.name) for src in sources}
+    replay = any(counts is not None for counts in recorded.values())
+    scales_needed = {s for counts in recorded.values() for s in counts} if replay else set(config.scales)
     report = add_objects(
         root.uri,
         config.objects,
@@ -142,8 +142,8 @@ def run_label(
     pairs, refs = [], {}
     for row in rows:
         scale = round(float(row["scale"]), 6)
-        if recorded is not None:
-            count = recorded(row["name"]).get(scale, 0)
+        if replay:
+            count = (recorded.get(row["name"]) or {}).get(scale, 0)
         else:
             count = config.candidates_per_object if scale in {round(s, 6) for s in config.scales} else 0
         key = (row["object_id"], scale)
@@ -156,20 +156,20 @@ def run_label(
     if not pairs:
         raise ValueError(f"no candidates to label: '{config.objects}' gave no usable object at the requested scales")
 
-    protocol_json = default_protocol_json(config.backend)
+    protocol_json = default_protocol_json(backend)
     inputs = RoundInputs(
         objects=config.objects,
         object_set_digest=_object_set_digest(pairs),
         generator=generator.id,
         generator_params=json.loads(generator.params_json()),
         checkpoint_sha256=getattr(generator, "checkpoint_sha256", None),
-        backend=config.backend,
+        backend=backend,
         protocol=json.loads(protocol_json)["id"],
         protocol_params=json.loads(protocol_json),
         seed=config.seed,
         shards=config.shards,
-        candidates_per_object=config.candidates_per_object if recorded is None else 0,
-        scales=sorted(round(s, 6) for s in config.scales) if recorded is None else sorted({p.scale for p in pairs}),
+        candidates_per_object=0 if replay else config.candidates_per_object,
+        scales=sorted({p.scale for p in pairs}) if replay else sorted(round(s, 6) for s in config.scales),
     )
     digest = inputs.digest()
     manifest = _read_manifest(root, config.round)
@@ -193,7 +193,7 @@ def run_label(
         ShardJob(
             root_uri=root.uri, round=config.round, shard=s, shards=config.shards, items=tuple(items),
             objects={(i.object_id, round(i.scale, 6)): refs[(i.object_id, round(i.scale, 6))] for i in items},
-            generator_spec=config.generator, backend=config.backend, protocol_json=protocol_json,
+            generator_spec=config.generator, backend=backend, protocol_json=protocol_json,
             inputs_digest=digest,
         )
         for s, items in enumerate(plan)

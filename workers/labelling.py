@@ -201,12 +201,12 @@ def _fixed(values: np.ndarray, value_type: pa.DataType, width: int) -> pa.FixedS
 def _rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels, generator) -> pa.Table:
     n = item.count
     poses = np.asarray(entry.hand_poses, np.float32)
-    if poses.shape != (n, poses.shape[1]):
-        raise ValueError(f"generator returned {poses.shape[0]} poses for {n} candidates")
+    if len(poses) != n or len(labels) != n:
+        raise ValueError(f"{n} candidates expected, got {len(poses)} poses and {len(labels)} labels")
     if entry.contact_anchors is None:
         anchors = pa.nulls(n, GRASPS.field("contact_anchors").type)
     else:
-        anchors = _fixed(np.asarray(entry.contact_anchors, np.float32).reshape(n, 3 * N_CONTACTS), pa.float32(), 3 * N_CONTACTS)
+        anchors = _fixed(np.asarray(entry.contact_anchors, np.float32), pa.float32(), 3 * N_CONTACTS)
     index = np.arange(item.first, item.first + n)
     columns = {
         "grasp_id": [grasp_id(item.object_id, item.scale, generator.id, job.round, item.seed, int(i)) for i in index],
@@ -221,22 +221,9 @@ def _rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels, generato
         "hand_pose": _fixed(poses, pa.float32(), poses.shape[1]),
         "contact_anchors": anchors,
         "disc_score": pa.nulls(n, pa.float32()),
-        "backend": [job.backend] * n,
-        "protocol": [labels.protocol] * n,
-        "protocol_params": [job.protocol_json] * n,
-        "squeezed_qpos": _fixed(np.asarray(labels.squeezed_qpos, np.float32), pa.float32(), 22),
-        "dir_contact": _fixed(np.asarray(labels.dir_contact, bool), pa.bool_(), 6),
-        "dir_held": _fixed(np.asarray(labels.dir_held, bool), pa.bool_(), 6),
-        "dir_displacement_m": _fixed(np.asarray(labels.dir_displacement_m, np.float32), pa.float32(), 6),
-        "dir_rotation_deg": _fixed(np.asarray(labels.dir_rotation_deg, np.float32), pa.float32(), 6),
-        "max_penetration_m": pa.array(np.asarray(labels.max_penetration_m, np.float32)),
-        "pen_sum_m": pa.array(np.asarray(labels.pen_sum_m, np.float32)),
-        "success": pa.array(np.asarray(labels.success, bool)),
-        "success_all6": pa.array(np.asarray(labels.success_all6, bool)),
-        "sim_time_s": pa.array(np.asarray(labels.sim_time_s, np.float32)),
-        "status": list(labels.status),
+        **labels.arrow_columns(),
     }
-    return pa.Table.from_pydict(columns, schema=GRASPS)
+    return pa.Table.from_pydict({f.name: columns[f.name] for f in GRASPS}, schema=GRASPS)
 
 
 def write_shard(job: ShardJob, tables: list[pa.Table], errors: list[ErrorRecord]) -> ShardOutcome:

@@ -64,6 +64,22 @@ class Generator(abc.ABC):
     def sample(self, obj: ObjectInstance, n: int, seed: int) -> Candidates:
         """``n`` candidates for ``obj``; the same ``(obj, n, seed)`` gives the same bytes on one machine."""
 
+    def sample_range(self, obj: ObjectInstance, first: int, count: int, seed: int) -> Candidates:
+        """Candidates ``first .. first + count - 1`` of ``obj``: how the pipeline asks for one work item.
+
+        A sampling generator draws ``count`` fresh candidates from ``seed`` (the
+        pipeline derives a seed per item); a replay overrides this to slice its record.
+        """
+        return self.sample(obj, count, seed)
+
+    def recorded_counts(self, obj_name: str) -> dict[float, int] | None:
+        """For a replay, how many grasps it holds per recorded scale; ``None`` for a sampler.
+
+        The pipeline labels a replay's grasps each once at its recorded scale,
+        instead of the requested scales and candidate counts.
+        """
+        return None
+
     def params_dict(self) -> dict[str, Any]:
         """``params`` as plain JSON types (the manifest's ``generator_params``)."""
         return json.loads(self.params_json())

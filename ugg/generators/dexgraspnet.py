@@ -80,6 +80,21 @@ class DexGraspNetReplay(Generator):
         """The recorded grasps at ``obj.scale``: ``n`` and ``seed`` are ignored (the record decides)."""
         return self.grasps_for(obj.name, obj.scale)
 
+    def sample_range(self, obj: ObjectInstance, first: int, count: int, seed: int) -> Candidates:
+        """Recorded grasps ``first .. first + count - 1`` at ``obj.scale``, in file order."""
+        recorded = self.grasps_for(obj.name, obj.scale)
+        if first < 0 or first + count > len(recorded):
+            raise IndexError(f"{obj.name!r} at scale {obj.scale}: grasps {first}..{first + count - 1} of {len(recorded)}")
+        return Candidates(hand_poses=recorded.hand_poses[first : first + count], contact_anchors=None)
+
+    def recorded_counts(self, obj_name: str) -> dict[float, int] | None:
+        """Grasps per recorded scale (rounded to 6 digits, as the catalogue keys scales); empty if unrecorded."""
+        if self.code_for(obj_name) is None:
+            return {}
+        _, scales = self._records(obj_name)
+        values, counts = np.unique(scales, return_counts=True)
+        return {round(float(v), 6): int(c) for v, c in zip(values, counts)}
+
     def _records(self, obj_name: str) -> tuple[np.ndarray, np.ndarray]:
         code = self.code_for(obj_name)
         if code is None:

@@ -12,11 +12,24 @@ from ugg.generators.base import Generator
 
 
 def _seed(argument: str | None) -> Generator:
-    if argument:
-        raise ValueError(f"the 'seed' generator takes no argument, got 'seed:{argument}'")
-    from ugg.seed.generator import SeedGenerator
+    """``seed`` or ``seed:iterations=100,batch_size=16``: overrides of numeric ``SeedParams`` fields."""
+    import dataclasses
 
-    return SeedGenerator()
+    from ugg.seed.generator import SeedGenerator, SeedParams
+
+    if not argument:
+        return SeedGenerator()
+    numeric = {f.name: f.type for f in dataclasses.fields(SeedParams) if f.type in ("int", "float", int, float)}
+    overrides: dict[str, int | float] = {}
+    for item in argument.split(","):
+        key, sep, value = item.partition("=")
+        if not sep or key not in numeric:
+            raise ValueError(f"'seed:{argument}': expected KEY=VALUE pairs with KEY one of {', '.join(sorted(numeric))}")
+        try:
+            overrides[key] = int(value) if numeric[key] in ("int", int) else float(value)
+        except ValueError:
+            raise ValueError(f"'seed:{argument}': {key} needs a number, got {value!r}") from None
+    return SeedGenerator(dataclasses.replace(SeedParams(), **overrides))
 
 
 def _dexgraspnet(argument: str | None) -> Generator:
