@@ -1,0 +1,117 @@
+"""End-to-end labelling throughput against the raw trial rate of the same backend.
+
+One run measures, on the same objects and candidates:
+
+- raw: the trial backend called directly in this process (one core), on
+  every candidate of the round: the ceiling a single worker could reach;
+- pipeline: ``ugg-pipeline label`` on an embedded Ray with 1 and with 2
+  workers, from an already-catalogued root (so CoACD is not timed), as
+  labelled candidates per second of the round's sample+simulate+write phase
+  and of the whole command (Ray start-up included).
+
+The default inputs replay the DexGraspNet sample, so the generator costs
+nothing and the ratio shows the pipeline's own overhead.
+
+    python benchmarks/bench_label.py
+    python benchmarks/bench_label.py --objects builtin:4 --generator seed:iterations=60 --scales 0.1
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "dexgraspnet-sample"
+
+
+def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float, ...], per_object: int, backend_name: str) -> tuple[float, int]:
+    """Trials per second of the backend alone, on the round's candidates, in this process."""
+    from ugg.generators import make_generator
+    from ugg.objects.sources import resolve_objects
+    from workers.catalogue import read_catalogue
+    from workers.labelling import ObjectRef, load_instance
+    from workers.storage import Root
+    from workers.trials import make_backend
+    from pipeline.label import _catalogue_rows
+
+    store = Root.open(root)
+    generator = make_generator(generator_spec)
+    wanted = {s.uri for s in resolve_objects(objects)}
+    backend = make_backend(backend_name)
+    total, elapsed = 0, 0.0
+    for row in _catalogue_rows(read_catalogue(store)):
+        if row["source"] not in wanted:
+            continue
+        recorded = generator.recorded_counts(row["name"])
+        count = recorded.get(round(row["scale"], 6), 0) if recorded is not None else (per_object if round(row["scale"], 6) in scales else 0)
+        if not count:
+            continue
+        ref = ObjectRef(row["object_id"], row["name"], row["scale"], row["points"], row["normals"], row["mesh_ref"], row["parts_ref"])
+        obj = load_instance(store.uri, ref)
+        poses = generator.sample_range(obj, 0, count, seed=0).hand_poses
+        backend.run(obj, poses[:1])  # build the engine and cook the object outside the timing
+        start = time.perf_counter()
+        backend.run(obj, poses)
+        elapsed += time.perf_counter() - start
+        total += count
+    return total / elapsed, total
+
+
+def pipeline_rate(root: Path, args: list[str], workers: int) -> dict:
+    start = time.perf_counter()
+    subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(root), *args, "--workers", str(workers)],
+        check=True,
+    )
+    wall = time.perf_counter() - start
+    report = json.loads((root / "reports" / "round-0000.json").read_text())
+    return {"rows": report["rows"], "phase_rate": report["trials_per_s"], "command_rate": report["rows"] / wall, "wall_s": wall}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--objects", default=f"dexgraspnet:{SAMPLE / 'meshdata'}")
+    parser.add_argument("--generator", default=f"dexgraspnet:{SAMPLE / 'dataset'}")
+    parser.add_argument("--scales", default="0.1")
+    parser.add_argument("--candidates-per-object", type=int, default=16)
+    parser.add_argument("--backend", default="sapien")
+    parser.add_argument("--shards", type=int, default=8)
+    options = parser.parse_args()
+    scales = tuple(round(float(s), 6) for s in options.scales.split(","))
+
+    work = Path(tempfile.mkdtemp(prefix="bench-label-"))
+    base = work / "catalogued"
+    subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "--quiet", "objects", "add", options.objects, "--root", str(base),
+         "--executor", "inline", "--scales", ",".join(str(s) for s in scales) if not options.generator.startswith("dexgraspnet") else "0.06,0.08,0.1,0.12,0.15"],
+        check=True,
+    )
+    args = ["--objects", options.objects, "--generator", options.generator, "--scales", options.scales,
+            "--candidates-per-object", str(options.candidates_per_object), "--backend", options.backend,
+            "--shards", str(options.shards)]
+    raw, trials = raw_rate(base, options.objects, options.generator, scales, options.candidates_per_object, options.backend)
+    results = {}
+    for workers in (1, 2):
+        root = work / f"workers-{workers}"
+        shutil.copytree(base, root)
+        results[workers] = pipeline_rate(root, args, workers)
+    shutil.rmtree(work, ignore_errors=True)
+
+    print(f"backend {options.backend}, {trials} candidates, objects {options.objects}, generator {options.generator}")
+    print(f"raw trial rate (1 core, in process): {raw:.2f} trials/s")
+    for workers, r in results.items():
+        print(
+            f"pipeline, {workers} worker(s): {r['phase_rate']:.2f} candidates/s in the round phase "
+            f"({r['phase_rate'] / (workers * raw):.0%} of {workers} x raw), {r['command_rate']:.2f}/s for the whole command "
+            f"({r['wall_s']:.1f} s, Ray start-up included)"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""Label rounds over user meshes and over the DexGraspNet sample (replayed grasps)."""
+
+from __future__ import annotations
+
+import json
+
+import pyarrow.parquet as pq
+import pytest
+import trimesh
+
+from schemas import validate
+from tests.conftest import run_cli
+from workers.errors import read_errors
+from workers.storage import Root
+
+pytestmark = pytest.mark.slow
+
+
+def test_a_folder_of_good_and_broken_meshes_labels_the_good_and_quarantines_the_broken(tmp_path):
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box(extents=(1.0, 0.7, 0.5)).export(meshes / "box.obj")
+    trimesh.creation.icosphere(subdivisions=2).export(meshes / "ball.stl")
+    (meshes / "broken.obj").write_text("v 0 0 0\nf 1 2 3\n")
+    (meshes / "empty.off").write_bytes(b"")
+    root = tmp_path / "root"
+    result = run_cli(
+        "label", "--root", str(root), "--objects", str(meshes), "--generator", "seed:iterations=20",
+        "--scales", "0.1", "--candidates-per-object", "2", "--shards", "2", "--executor", "inline",
+    )
+    names = set()
+    for path in sorted((root / "rounds" / "round-0000").glob("shard-*.parquet")):
+        names |= set(validate(pq.read_table(path)).column("object_name").to_pylist())
+    assert names == {"box", "ball"}
+    errors = read_errors(Root.open(root), "objects")
+    assert sorted(u.rsplit("/", 1)[-1] for u in errors.column("input").to_pylist()) == ["broken.obj", "empty.off"]
+    assert "warning: quarantined" in result.stderr and "broken.obj" in result.stderr
+    report = json.loads((root / "reports" / "round-0000.json").read_text())
+    assert report["errors"] == 2 and report["rows"] == 4
+
+
+def test_dexgraspnet_replay_labels_every_recorded_grasp_once_and_most_hold(dexgraspnet_sample, tmp_path):
+    # One object (the bottle) keeps the test short; the benchmark runs both.
+    code = "sem-Bottle-437678d4bc6be981c8724d5673a063a6"
+    meshdata, dataset = tmp_path / "meshdata", tmp_path / "dataset"
+    meshdata.mkdir()
+    dataset.mkdir()
+    (meshdata / code).symlink_to(dexgraspnet_sample / "meshdata" / code)
+    (dataset / f"{code}.npy").symlink_to(dexgraspnet_sample / "dataset" / f"{code}.npy")
+    root = tmp_path / "root"
+    run_cli(
+        "label", "--root", str(root), "--objects", f"dexgraspnet:{meshdata}", "--generator", f"dexgraspnet:{dataset}",
+        "--shards", "2", "--workers", "2",
+    )
+    report = json.loads((root / "reports" / "round-0000.json").read_text())
+    import numpy as np
+
+    recorded = np.load(dexgraspnet_sample / "dataset" / f"{code}.npy", allow_pickle=True)
+    assert report["rows"] == len(recorded)
+    tables = [pq.read_table(p) for p in sorted((root / "rounds" / "round-0000").glob("shard-*.parquet"))]
+    ids = [i for t in tables for i in t.column("grasp_id").to_pylist()]
+    assert len(set(ids)) == len(recorded)
+    assert {t.column("generator")[0].as_py() for t in tables} == {"dexgraspnet-replay-v1"}
+    assert report["success_rate"] >= 0.90, report
