@@ -249,6 +249,8 @@ def objects_list(root: str, as_json: bool) -> None:
 @click.option("--backend", type=click.Choice(["sapien", "pybullet"]), default="sapien", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--force", is_flag=True, help="Replace a round that was made from other inputs.")
+@click.option("--record-mcap", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True, metavar="FRACTION",
+              help="Also write this fraction of the trials as MCAP under ROOT/mcap/ (Foxglove).")
 @workers_option
 @address_option
 @executor_option
@@ -265,6 +267,7 @@ def label(
     backend: str,
     seed: int,
     force: bool,
+    record_mcap: float,
     workers: int | None,
     address: str | None,
     executor: str,
@@ -287,6 +290,7 @@ def label(
         backend=backend,
         seed=seed,
         force=force,
+        record_mcap=record_mcap,
     )
     catalogue_executor, session = _executor(executor, address, workers, ctx)
     try:
@@ -304,6 +308,28 @@ def label(
             stop_ray(session)
     if not ctx.quiet:
         _print_summary(summary, root)
+
+
+@cli.command()
+@root_option
+@click.option("--grasp-id", required=True, metavar="ID", help="The grasp_id of a labelled row.")
+@click.option("--out", required=True, type=click.Path(dir_okay=False), help="The .mcap file to write.")
+@click.option("--backend", default=None, help="Re-run in this backend (default: the one that labelled the row).")
+@click.option("--direction", type=click.Choice(["+x", "-x", "+y", "-y", "+z", "-z"]), default=None,
+              help="Gravity direction (default: the first one the grasp did not hold, else -z).")
+@click.pass_obj
+def replay(ctx: CliContext, root: str, grasp_id: str, out: str, backend: str | None, direction: str | None) -> None:
+    """Re-run one labelled grasp and write it as MCAP, to watch in Foxglove."""
+    from pipeline.replay import replay_grasp
+
+    try:
+        recording = replay_grasp(root, grasp_id, out, backend=backend, direction=direction)
+    except KeyError as exc:
+        raise click.ClickException(str(exc.args[0])) from None
+    ctx.say(
+        f"wrote {recording.path}: direction {recording.direction}, {recording.steps} steps, "
+        f"{'held' if recording.held else 'not held'} (displacement {1000 * recording.displacement_m:.1f} mm)"
+    )
 
 
 def _shard_runner(kind: str):

@@ -42,6 +42,8 @@ class LabelConfig:
     backend: str = "sapien"
     seed: int = 0
     force: bool = False
+    #: Fraction of grasps whose trial is also written as MCAP (not an input: labels do not depend on it).
+    record_mcap: float = 0.0
 
 
 @dataclass
@@ -194,7 +196,7 @@ def run_label(
             root_uri=root.uri, round=config.round, shard=s, shards=config.shards, items=tuple(items),
             objects={(i.object_id, round(i.scale, 6)): refs[(i.object_id, round(i.scale, 6))] for i in items},
             generator_spec=config.generator, backend=backend, protocol_json=protocol_json,
-            inputs_digest=digest,
+            inputs_digest=digest, record_mcap=config.record_mcap,
         )
         for s, items in enumerate(plan)
     ]

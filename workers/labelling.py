@@ -54,6 +54,7 @@ class ShardJob:
     backend: str
     protocol_json: str
     inputs_digest: str
+    record_mcap: float = 0.0
 
     @property
     def path(self) -> str:
@@ -185,12 +186,44 @@ def label_items(job: ShardJob, sampled: list[ItemCandidates]) -> tuple[list[pa.T
         try:
             obj = load_instance(job.root_uri, job.object_for(item))
             labels = backend.run(obj, entry.hand_poses)
-            tables.append(_rows(job, item, entry, labels, generator))
+            table = _rows(job, item, entry, labels, generator)
+            tables.append(table)
+            if job.record_mcap > 0:
+                errors.extend(_record_some(job, backend, obj, table))
         except Exception as exc:
             errors.append(
                 ErrorRecord("simulate", f"{item.object_name}@{item.scale:g}", f"{type(exc).__name__}: {exc}", item.object_id)
             )
     return tables, errors
+
+
+def selected_for_recording(grasp_id_: str, fraction: float) -> bool:
+    """A stable choice of about ``fraction`` of the grasps (by id, so reruns pick the same ones)."""
+    return int(hashlib.sha256(grasp_id_.encode()).hexdigest()[:8], 16) < fraction * 0x100000000
+
+
+def _record_some(job: ShardJob, backend, obj, table: pa.Table) -> list[ErrorRecord]:
+    """Write the selected grasps' trials to ``mcap/round-KKKK/<grasp_id>.mcap`` under ROOT."""
+    import tempfile
+    from pathlib import Path
+
+    from schemas.layout import MCAP
+    from workers.mcap_recorder import default_direction, record_trial
+
+    root = Root.open(job.root_uri)
+    errors = []
+    rows = table.select(["grasp_id", "hand_pose", "dir_held"]).to_pylist()
+    for row in rows:
+        if not selected_for_recording(row["grasp_id"], job.record_mcap):
+            continue
+        try:
+            with tempfile.TemporaryDirectory() as scratch:
+                local = Path(scratch) / "trial.mcap"
+                record_trial(backend, obj, np.asarray(row["hand_pose"]), local, direction=default_direction(tuple(row["dir_held"])))
+                root.write_bytes_atomic(MCAP.format(round=job.round, grasp_id=row["grasp_id"]), local.read_bytes())
+        except Exception as exc:  # a recording is a debugging aid: losing one must not lose the labels
+            errors.append(ErrorRecord("record-mcap", row["grasp_id"], f"{type(exc).__name__}: {exc}", obj.object_id))
+    return errors
 
 
 def _fixed(values: np.ndarray, value_type: pa.DataType, width: int) -> pa.FixedSizeListArray:

@@ -50,6 +50,14 @@ class TrialRecording:
     rotation_deg: float
 
 
+def default_direction(dir_held: tuple[bool, ...]) -> str:
+    """The direction worth watching: the first one the grasp did not hold, else -z."""
+    for name, held in zip(DIRECTION_NAMES, dir_held):
+        if not held:
+            return name
+    return "-z"
+
+
 def record_trial(
     backend,
     obj: ObjectInstance,

@@ -73,6 +73,15 @@ class Root:
                 names.append(f"{relative_dir.rstrip('/')}/{name}")
         return sorted(names)
 
+    def list_dirs(self, relative_dir: str) -> list[str]:
+        """Root-relative paths of the folders directly in a folder, sorted."""
+        selector = pafs.FileSelector(self.path(relative_dir), allow_not_found=True)
+        return sorted(
+            f"{relative_dir.rstrip('/')}/{info.base_name}"
+            for info in self.fs.get_file_info(selector)
+            if info.type == pafs.FileType.Directory
+        )
+
     def delete(self, relative: str) -> None:
         if self.exists(relative):
             self.fs.delete_file(self.path(relative))

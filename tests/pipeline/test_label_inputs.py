@@ -62,3 +62,28 @@ def test_dexgraspnet_replay_labels_every_recorded_grasp_once_and_most_hold(dexgr
     assert len(set(ids)) == len(recorded)
     assert {t.column("generator")[0].as_py() for t in tables} == {"dexgraspnet-replay-v1"}
     assert report["success_rate"] >= 0.90, report
+
+
+def test_recorded_trials_and_replay_write_mcap_files(catalogued_root, tmp_path):
+    from mcap.reader import make_reader
+
+    run_cli(
+        "label", "--root", str(catalogued_root), "--objects", "builtin:1", "--generator", "seed:iterations=20",
+        "--scales", "0.1", "--candidates-per-object", "2", "--shards", "1", "--executor", "inline", "--record-mcap", "1.0",
+    )
+    [shard] = sorted((catalogued_root / "rounds" / "round-0000").glob("shard-*.parquet"))
+    grasp_ids = pq.read_table(shard).column("grasp_id").to_pylist()
+    recorded = sorted(p.stem for p in (catalogued_root / "mcap" / "round-0000").glob("*.mcap"))
+    assert recorded == sorted(grasp_ids)
+
+    out = tmp_path / "replay.mcap"
+    result = run_cli("replay", "--root", str(catalogued_root), "--grasp-id", grasp_ids[0], "--out", str(out), "--direction", "+x")
+    assert "direction +x" in result.stderr
+    with out.open("rb") as handle:
+        reader = make_reader(handle)
+        summary = reader.get_summary()
+        schemas = {s.name for s in summary.schemas.values()}
+        assert {"foxglove.SceneUpdate", "foxglove.FrameTransform"} <= schemas
+        assert summary.statistics.message_count > 2
+    missing = run_cli("replay", "--root", str(catalogued_root), "--grasp-id", "nope", "--out", str(out), check=False)
+    assert missing.returncode == 2 and "no grasp 'nope'" in missing.stderr

@@ -1,0 +1,81 @@
+"""``ugg-pipeline replay``: re-run one labelled grasp and write it as an MCAP file.
+
+The grasp is found by id in the round shards under ROOT; its object comes from
+the catalogue and caches of the same ROOT, its protocol from the row's own
+``protocol_params``, so the replay is the trial that labelled it (another
+backend may be asked for, to compare engines).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from workers.storage import Root
+
+
+@dataclass(frozen=True)
+class LabelledGrasp:
+    grasp_id: str
+    object_id: str
+    scale: float
+    hand_pose: np.ndarray
+    backend: str
+    protocol_params: str
+    dir_held: tuple[bool, ...]
+    shard_path: str
+
+
+def find_grasp(root: Root, grasp_id: str) -> LabelledGrasp:
+    """The row of ``grasp_id`` in any round's shards; ``KeyError`` naming ROOT if absent."""
+    import pyarrow.compute as pc
+
+    columns = ["grasp_id", "object_id", "scale", "hand_pose", "backend", "protocol_params", "dir_held"]
+    for round_dir in root.list_dirs("rounds"):
+        for path in root.list(round_dir, suffix=".parquet"):
+            table = root.read_table(path).select(columns)
+            hits = table.filter(pc.equal(table.column("grasp_id"), grasp_id))
+            if hits.num_rows:
+                row = hits.slice(0, 1).to_pylist()[0]
+                return LabelledGrasp(
+                    grasp_id=grasp_id,
+                    object_id=row["object_id"],
+                    scale=float(row["scale"]),
+                    hand_pose=np.asarray(row["hand_pose"], np.float32),
+                    backend=row["backend"],
+                    protocol_params=row["protocol_params"],
+                    dir_held=tuple(row["dir_held"]),
+                    shard_path=path,
+                )
+    raise KeyError(f"no grasp '{grasp_id}' in the shards under {root.uri}")
+
+
+def object_ref(root: Root, object_id: str, scale: float):
+    """The catalogue reference of (object_id, scale) in ROOT."""
+    from workers.catalogue import object_points, read_catalogue
+    from workers.labelling import ObjectRef
+
+    catalogue = read_catalogue(root)
+    ids = catalogue.column("object_id").to_pylist()
+    scales = catalogue.column("scale").to_pylist()
+    for index, (oid, sc) in enumerate(zip(ids, scales)):
+        if oid == object_id and round(sc, 6) == round(scale, 6):
+            row = catalogue.slice(index, 1).select(["name", "mesh_ref", "parts_ref"]).to_pylist()[0]
+            points, normals = object_points(catalogue, index)
+            return ObjectRef(object_id, row["name"], round(scale, 6), points, normals, row["mesh_ref"], row["parts_ref"])
+    raise KeyError(f"object {object_id} at scale {scale:g} is not in the catalogue of {root.uri}")
+
+
+def replay_grasp(root_uri: str, grasp_id: str, out: str | Path, backend: str | None = None, direction: str | None = None):
+    """Re-run one grasp and write ``out`` (.mcap); returns the recorder's ``TrialRecording``."""
+    from workers.labelling import load_instance
+    from workers.mcap_recorder import default_direction, record_trial
+    from workers.trials import make_backend, protocol_from_json
+
+    root = Root.open(root_uri)
+    grasp = find_grasp(root, grasp_id)
+    obj = load_instance(root.uri, object_ref(root, grasp.object_id, grasp.scale))
+    engine = make_backend(backend or grasp.backend, protocol_from_json(grasp.protocol_params))
+    return record_trial(engine, obj, grasp.hand_pose, out, direction=direction or default_direction(grasp.dir_held))
