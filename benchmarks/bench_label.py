@@ -27,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "dexgraspnet-sample"
+from ugg.reference_data import DEXGRASPNET_SAMPLE as SAMPLE
 
 
 def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float, ...], per_object: int, backend_name: str) -> tuple[float, int]:

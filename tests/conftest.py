@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-DEXGRASPNET_SAMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dexgraspnet-sample"
+from ugg.reference_data import DEXGRASPNET_SAMPLE
 
 
 def run_cli(*args: str, check: bool = True, timeout: float = 900, env: dict | None = None) -> subprocess.CompletedProcess:

@@ -8,8 +8,9 @@ from ugg.generators import make_generator
 from ugg.generators.dexgraspnet import DexGraspNetReplay
 from ugg.hand.description import JOINT_NAMES
 from ugg.objects.instance import ObjectInstance
+from ugg.reference_data import DEXGRASPNET_SAMPLE
 
-SAMPLE = Path(__file__).resolve().parents[3] / "shared" / "data" / "dexgraspnet-sample" / "dataset"
+SAMPLE = DEXGRASPNET_SAMPLE / "dataset"
 CODE = "core-mug-8570d9a8d24cb0acbebd3c0c0c70fb03"
 
 

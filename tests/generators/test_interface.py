@@ -64,7 +64,7 @@ def test_unknown_spec_names_every_known_form():
 
 @pytest.mark.parametrize("spec", ["dexgraspnet", "dexgraspnet:", "seed:fast"])
 def test_malformed_specs_are_refused_with_the_expected_form(spec):
-    with pytest.raises(ValueError, match="dexgraspnet:DIR|no argument"):
+    with pytest.raises(ValueError, match="dexgraspnet:DIR|KEY=VALUE"):
         make_generator(spec)
 
 
@@ -83,3 +83,12 @@ def test_importing_the_package_and_resolving_a_replay_leaves_torch_unimported(tm
         [sys.executable, "-c", script, f"dexgraspnet:{tmp_path}"], capture_output=True, text=True, check=True
     )
     assert result.stdout.strip() == "False"
+
+
+def test_seed_spec_overrides_numeric_params_and_refuses_bad_values():
+    generator = make_generator("seed:iterations=40,batch_size=8")
+    assert (generator.params.iterations, generator.params.batch_size) == (40, 8)
+    with pytest.raises(ValueError, match="iterations needs a number"):
+        make_generator("seed:iterations=many")
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        make_generator("seed:optimizer=adam")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 #: DexGraspNet's licence forbids committing the sample; it lives beside the checkout.
-DEXGRASPNET_SAMPLE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dexgraspnet-sample"
+from ugg.reference_data import DEXGRASPNET_SAMPLE
 
 
 @dataclass(frozen=True)

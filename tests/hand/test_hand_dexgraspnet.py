@@ -4,7 +4,6 @@ their objects: the import is right only if every frame convention is."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
 import transforms3d
 

@@ -7,8 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ugg.reference_data import DEXGRASPNET_SAMPLE
+
 #: External reference data (never committed): ``../shared/`` beside the repository.
-DEXGRASPNET_MESHDATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dexgraspnet-sample" / "meshdata"
+DEXGRASPNET_MESHDATA = DEXGRASPNET_SAMPLE / "meshdata"
 
 
 def write_obj(path: Path, vertices, faces) -> Path:

@@ -11,7 +11,6 @@ where it lies and never copied into the repository (CC BY-NC 4.0).
 from __future__ import annotations
 
 import hashlib
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,15 +18,8 @@ import numpy as np
 
 from ugg.conventions import N_POINTS, OBJECT_ID_HEX
 from ugg.objects.instance import ObjectInstance
+from ugg.reference_data import DEXGRASPNET_SAMPLE
 
-#: Where the sample lies: ``$UGG_DEXGRASPNET_SAMPLE``, else next to the checkout,
-#: ``<repo>/../shared/data/dexgraspnet-sample``.
-DEXGRASPNET_SAMPLE = Path(
-    os.environ.get(
-        "UGG_DEXGRASPNET_SAMPLE",
-        Path(__file__).resolve().parents[2].parent / "shared" / "data" / "dexgraspnet-sample",
-    )
-)
 
 #: A surface sample of a part counts as inside another part this far below that part's faces (m).
 _INSIDE_TOLERANCE = 1e-6
