@@ -107,7 +107,8 @@ def main(argv=None) -> int:
     import torch
 
     from workers.trials import GravityProtocol, make_backend
-    from workers.trials.calibration import DEXGRASPNET_SAMPLE, load_dexgraspnet_sample, pushed_off
+    from ugg.reference_data import DEXGRASPNET_SAMPLE
+    from workers.trials.calibration import load_dexgraspnet_sample, pushed_off
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--backends", nargs="+", default=["sapien-gravity-v1", "pybullet-gravity-v1"])

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
-from workers.trials.calibration import DEXGRASPNET_SAMPLE, instance_from_parts
+from ugg.reference_data import DEXGRASPNET_SAMPLE
+from workers.trials.calibration import instance_from_parts
 
 SPHERE_RADIUS_M = 0.03
 #: Palm box half-thickness (MJCF C_palm0): the palmar face lies at y = -this in the palm frame.
