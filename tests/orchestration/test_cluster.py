@@ -101,13 +101,17 @@ def test_address_and_job_submit_give_the_local_rows(loopback_cluster, builtin8_r
     )
     assert f"Ray cluster {loopback_cluster['address']}" in attached.stderr
 
-    submit = subprocess.run(
-        [
-            str(Path(sys.executable).with_name("ray")), "job", "submit", "--address", loopback_cluster["dashboard"], "--",
-            sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(roots["job"]), *ROUND,
-        ],
-        capture_output=True, text=True, timeout=900, env=loopback_cluster["env"],
-    )
+    command = [
+        str(Path(sys.executable).with_name("ray")), "job", "submit", "--address", loopback_cluster["dashboard"], "--",
+        sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(roots["job"]), *ROUND,
+    ]
+    # The dashboard answers before its job agent is up; Ray then refuses with
+    # "No available agent": that is the head still starting, so ask again.
+    for _ in range(30):
+        submit = subprocess.run(command, capture_output=True, text=True, timeout=900, env=loopback_cluster["env"])
+        if "No available agent" not in submit.stdout + submit.stderr:
+            break
+        time.sleep(2)
     assert submit.returncode == 0, submit.stdout + submit.stderr
     assert "succeeded" in submit.stdout + submit.stderr
 
