@@ -47,8 +47,11 @@ class GravityProtocol:
     ``held_displacement_m`` and still moving along it (from there it falls
     freely and cannot end within the threshold), or the engine reports the
     slot at rest (PhysX: asleep, so the remaining steps would change nothing).
-    The first changes only the recorded displacement and rotation of a fallen
-    direction, the second nothing at all.
+    The first changes only what is recorded for a fallen direction (its state
+    when stopped: displacement, rotation, and contact False even where it would
+    later have landed on the hand), never ``dir_held``; the second changes
+    nothing at all. Measured on the DexGraspNet sample: identical ``dir_held``,
+    ``success`` and ``success_all6``.
     """
 
     # Squeeze (DESIGN §4, ``ugg.hand.squeeze``): each touching finger link's contact point pushed
@@ -69,7 +72,9 @@ class GravityProtocol:
     dt_s: float = 1.0 / 60.0
     substeps: int = 2
     steps: int = 100
-    # Solver (PhysX TGS in SAPIEN; PyBullet maps them as its docstring says).
+    # Solver: PhysX TGS iteration counts (PyBullet's solver has its own count, fixed by its
+    # backend id). Contact offset 2 mm rather than DexGraspNet's 1 cm: on the DexGraspNet sample
+    # the same success labels to 98.6 % and all-six labels to 94.7 % at two thirds of the cost.
     solver_position_iterations: int = 8
     solver_velocity_iterations: int = 0
     contact_offset_m: float = 0.002
