@@ -13,6 +13,8 @@ import click
 
 EXIT_BAD_INPUT = 2
 EXIT_STRICT_ERRORS = 3
+#: Another process holds the round's (or root's) lease: try again later (EX_TEMPFAIL, for schedulers).
+EXIT_LOCKED = 75
 
 
 @dataclass
@@ -39,18 +41,18 @@ def _parse_scales(text: str | None) -> tuple[float, ...]:
     return scales
 
 
-def _executor(kind: str, address: str | None, workers: int | None, ctx: CliContext):
-    """The executor for a command: inline in this process, or Ray (embedded or cluster)."""
-    from orchestration.executors import InlineExecutor, RayExecutor
+def _runner(kind: str, address: str | None, workers: int | None, ctx: CliContext):
+    """The stage runner for a command: inline in this process, or Ray (embedded or cluster)."""
+    from orchestration.runner import InlineRunner, RayRunner
 
     if kind == "inline":
-        return InlineExecutor(), None
+        return InlineRunner(), None
     from orchestration.runtime import cluster_address, start_ray
 
     session = start_ray(cluster_address(address), workers)
     where = f"Ray cluster {session.address}" if not session.embedded else f"embedded Ray on 127.0.0.1 ({session.cpus:g} CPUs)"
     ctx.say(f"executor: {where}")
-    return RayExecutor(), session
+    return RayRunner(), session
 
 
 class _Progress:
@@ -126,7 +128,7 @@ def cli(click_ctx: click.Context, quiet: bool, debug: bool) -> None:
 @cli.command()
 def version() -> None:
     """Print the versions of this package, its schema and its engines."""
-    from pipeline.versions import package_versions
+    from orchestration.versions import package_versions
     from schemas.version import SCHEMA_VERSION
 
     versions = package_versions()
@@ -172,18 +174,20 @@ def objects_add(
     """
     import dataclasses
 
-    from pipeline.catalogue import add_objects
+    from orchestration.catalogue import add_objects
+    from ugg.objects.sources import resolve_objects
     from workers.decompose import CoacdParams
 
     parsed_scales = _parse_scales(scales)
     coacd_params = CoacdParams() if coacd_timeout is None else dataclasses.replace(CoacdParams(), timeout_s=coacd_timeout)
-    runner, session = _executor(executor, address, workers, ctx)
+    resolve_objects(source)  # bad input fails here, before Ray starts
+    runner, session = _runner(executor, address, workers, ctx)
     try:
         with _Progress("prepare-decompose", ctx.quiet) as progress:
             report = add_objects(
                 root,
                 source,
-                executor=runner,
+                runner=runner,
                 scales=parsed_scales,
                 point_base_seed=seed,
                 coacd_params=coacd_params,
@@ -212,7 +216,7 @@ def objects_list(root: str, as_json: bool) -> None:
     """List the catalogued objects, one line per object."""
     import json
 
-    from pipeline.catalogue import list_objects
+    from orchestration.catalogue import list_objects
 
     entries = list_objects(root)
     if as_json:
@@ -241,12 +245,13 @@ def objects_list(root: str, as_json: bool) -> None:
 @cli.command()
 @root_option
 @click.option("--objects", "objects_spec", default="builtin:8", show_default=True, metavar="SOURCE", help="builtin[:N], a mesh file or folder, or dexgraspnet:DIR.")
-@click.option("--generator", default="seed", show_default=True, metavar="GEN", help="seed, dexgraspnet:DIR (replay recorded grasps) or ugg:CHECKPOINT.")
-@click.option("--shards", type=click.IntRange(min=1), default=8, show_default=True, help="Shards of the round (units of work and retry).")
+@click.option("--generator", default="seed", show_default=True, metavar="GEN", help="seed[:KEY=VALUE,...] or dexgraspnet:DIR (replay recorded grasps).")
+@click.option("--shards", type=click.IntRange(min=1), default=8, show_default=True, help="Shards for the candidates this run adds (units of work and retry).")
 @click.option("--round", "round_index", type=click.IntRange(min=0), default=0, show_default=True)
-@click.option("--candidates-per-object", type=click.IntRange(min=1), default=4, show_default=True, help="Candidates per object and scale.")
+@click.option("--candidates-per-object", type=click.IntRange(min=1), default=4, show_default=True, help="Candidates per object and scale the round should hold (raising it adds only the new ones).")
 @click.option("--scales", default="0.08,0.1", show_default=True, metavar="S1,S2,...", help="Object scales in metres.")
 @click.option("--backend", type=click.Choice(["sapien", "pybullet"]), default="sapien", show_default=True)
+@click.option("--protocol", default=None, metavar="ID", help="Trial protocol id (default: the current one).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--force", is_flag=True, help="Replace a round that was made from other inputs.")
 @click.option("--record-mcap", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True, metavar="FRACTION",
@@ -265,6 +270,7 @@ def label(
     candidates_per_object: int,
     scales: str,
     backend: str,
+    protocol: str | None,
     seed: int,
     force: bool,
     record_mcap: float,
@@ -275,11 +281,19 @@ def label(
     """Sample candidates, label them in gravity trials and write Parquet shards.
 
     Safe to kill and rerun: completed shards are verified by sha256 and
-    skipped; only missing or damaged shards are redone.
+    skipped; only missing or damaged shards are redone. A rerun that asks for
+    more candidates, objects or scales labels only what is new.
     """
-    from pipeline.label import LabelConfig, run_label
+    from orchestration.rounds import RoundRequest, run_round
+    from ugg.generators import describe_generator
+    from ugg.objects.sources import resolve_objects
+    from workers.trials import protocol_json_for, resolve_backend
 
-    config = LabelConfig(
+    # Bad input fails here, in one line, before Ray starts.
+    resolve_objects(objects_spec)
+    describe_generator(generator)
+    protocol_json_for(resolve_backend(backend), protocol)
+    config = RoundRequest(
         root=root,
         objects=objects_spec,
         generator=generator,
@@ -288,19 +302,15 @@ def label(
         candidates_per_object=candidates_per_object,
         scales=_parse_scales(scales),
         backend=backend,
+        protocol=protocol,
         seed=seed,
         force=force,
         record_mcap=record_mcap,
     )
-    catalogue_executor, session = _executor(executor, address, workers, ctx)
+    runner, session = _runner(executor, address, workers, ctx)
     try:
         with _StageProgress(ctx.quiet) as progress:
-            summary = run_label(
-                config,
-                catalogue_executor=catalogue_executor,
-                make_runner=lambda: _shard_runner(executor),
-                on_event=progress.event,
-            )
+            summary = run_round(config, runner=runner, on_event=progress.event)
     finally:
         if session is not None:
             from orchestration.runtime import stop_ray
@@ -308,6 +318,43 @@ def label(
             stop_ray(session)
     if not ctx.quiet:
         _print_summary(summary, root)
+    if summary.nothing_to_do:
+        ctx.say(f"round {summary.round} already holds every requested candidate: nothing to do ({summary.rows} rows)")
+
+
+@cli.group()
+def dataset() -> None:
+    """Inspect a dataset root: rounds, rows, success rates, objects, errors."""
+
+
+@dataset.command("info")
+@root_option
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
+def dataset_info(root: str, as_json: bool) -> None:
+    """Rounds, rows, success rates, objects and errors of ROOT (read through the dataset reader)."""
+    import json
+    import os
+
+    from workers.dataset import Dataset
+
+    if "://" not in root and not os.path.isdir(root):
+        raise click.BadParameter(f"{root} is not a folder", param_hint="--root")
+    info = Dataset.open(root).info()
+    if as_json:
+        click.echo(json.dumps(info, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{info['rows']} rows in {len(info['rounds'])} rounds; {info['objects']} objects "
+                        f"({info['catalogue_rows']} catalogue rows, {info['catalogue_errors']} quarantined meshes)")
+    for column in ("round", "status", "generator", "backend", "parts", "shards", "rows", "objects", "success", "all six", "errors"):
+        table.add_column(column)
+    for r in info["rounds"]:
+        pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+        table.add_row(str(r["round"]), r["status"], r["generator"], r["backend"], str(r["parts"]), str(r["shards"]),
+                      str(r["rows"]), str(r["objects"]), pct(r["success_rate"]), pct(r["success_all6_rate"]), str(r["errors"]))
+    Console(width=200 if not sys.stdout.isatty() else None).print(table)
 
 
 @cli.command()
@@ -330,18 +377,6 @@ def replay(ctx: CliContext, root: str, grasp_id: str, out: str, backend: str | N
         f"wrote {recording.path}: direction {recording.direction}, {recording.steps} steps, "
         f"{'held' if recording.held else 'not held'} (displacement {1000 * recording.displacement_m:.1f} mm)"
     )
-
-
-def _shard_runner(kind: str):
-    from orchestration.shard_runner import InlineShardRunner, RayShardRunner
-    from workers.labelling import SampleStage, SimulateStage
-
-    if kind == "inline":
-        return InlineShardRunner(SampleStage(), SimulateStage())
-    import ray
-
-    gpus = 1.0 if ray.cluster_resources().get("GPU", 0) >= 1 else 0.0
-    return RayShardRunner(SampleStage(gpus=gpus), SimulateStage())
 
 
 class _StageProgress:
@@ -375,12 +410,10 @@ class _StageProgress:
         if kind == "prepare":
             self._progress.update(self._bar("prepare-decompose", info["total"]), completed=info["done"], total=info["total"])
         elif kind == "plan":
-            for name in ("sample", "simulate+write"):
-                self._progress.update(self._bar(name, info["total"]), completed=info["skipped"], total=info["total"])
-        elif kind == "sampled":
-            self._progress.advance(self._bar("sample", None))
+            name = "sample+simulate"
+            self._progress.update(self._bar(name, info["total"]), completed=info["skipped"], total=info["total"])
         elif kind == "written":
-            self._progress.advance(self._bar("simulate+write", None))
+            self._progress.advance(self._bar("sample+simulate", None))
         elif kind == "retry":
             self._progress.console.print(f"retry shard {info['shard']} (attempt {info['attempt']}): {info['reason']}")
 
@@ -403,7 +436,7 @@ def _print_summary(summary, root: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point: one-line errors for users, tracebacks with --debug."""
+    """Entry point: one-line errors for users (``error: …``), tracebacks with --debug."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     try:
@@ -411,21 +444,31 @@ def main(argv: list[str] | None = None) -> None:
     except click.exceptions.Exit as exc:
         raise SystemExit(exc.exit_code) from None
     except click.ClickException as exc:
-        exc.show()
+        hint = " (see --help)" if isinstance(exc, click.UsageError) else ""
+        click.echo(f"error: {exc.format_message()}{hint}", err=True)
         raise SystemExit(EXIT_BAD_INPUT) from None
     except click.exceptions.Abort:
         click.echo("aborted", err=True)
         raise SystemExit(130) from None
-    except (ValueError, FileNotFoundError, NotADirectoryError, PermissionError) as exc:
-        if debug:
-            raise
-        click.echo(f"error: {exc}", err=True)
-        raise SystemExit(EXIT_BAD_INPUT) from None
     except Exception as exc:
         if debug:
             raise
-        click.echo(f"error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
-        raise SystemExit(1) from None
+        code = _exit_code(exc)
+        text = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        suffix = "" if code != 1 else " (run with --debug for the traceback)"
+        click.echo(f"error: {type(exc).__name__ + ': ' if code == 1 else ''}{text}{suffix}", err=True)
+        raise SystemExit(code) from None
+
+
+def _exit_code(exc: Exception) -> int:
+    """2 for bad input, 75 when another process holds the lease, 1 for anything unexpected."""
+    from workers.lease import LeaseHeld
+
+    if isinstance(exc, LeaseHeld):
+        return EXIT_LOCKED
+    if isinstance(exc, (ValueError, KeyError, FileNotFoundError, NotADirectoryError, PermissionError)):
+        return EXIT_BAD_INPUT
+    return 1
 
 
 if __name__ == "__main__":

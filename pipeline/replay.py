@@ -30,36 +30,33 @@ class LabelledGrasp:
 
 def find_grasp(root: Root, grasp_id: str) -> LabelledGrasp:
     """The row of ``grasp_id`` in any round's shards; ``KeyError`` naming ROOT if absent."""
-    import pyarrow.compute as pc
+    from workers.dataset import Dataset
 
     columns = ["grasp_id", "object_id", "scale", "hand_pose", "backend", "protocol_params", "dir_held"]
-    for round_dir in root.list_dirs("rounds"):
-        for path in root.list(round_dir, suffix=".parquet"):
-            table = root.read_table(path).select(columns)
-            hits = table.filter(pc.equal(table.column("grasp_id"), grasp_id))
-            if hits.num_rows:
-                row = hits.slice(0, 1).to_pylist()[0]
-                return LabelledGrasp(
-                    grasp_id=grasp_id,
-                    object_id=row["object_id"],
-                    scale=float(row["scale"]),
-                    hand_pose=np.asarray(row["hand_pose"], np.float32),
-                    backend=row["backend"],
-                    protocol_params=row["protocol_params"],
-                    dir_held=tuple(row["dir_held"]),
-                    shard_path=path,
-                )
-    raise KeyError(f"no grasp '{grasp_id}' in the shards under {root.uri}")
+    row = Dataset(root).find_grasp(grasp_id, columns)
+    return LabelledGrasp(
+        grasp_id=grasp_id,
+        object_id=row["object_id"],
+        scale=float(row["scale"]),
+        hand_pose=np.asarray(row["hand_pose"], np.float32),
+        backend=row["backend"],
+        protocol_params=row["protocol_params"],
+        dir_held=tuple(row["dir_held"]),
+        shard_path=row["shard_path"],
+    )
 
 
 def object_ref(root: Root, object_id: str, scale: float):
     """The catalogue reference of (object_id, scale) in ROOT."""
-    from workers.catalogue import catalogue_rows, read_catalogue
-    from workers.labelling import ObjectRef
+    import pyarrow.compute as pc
 
-    for row in catalogue_rows(read_catalogue(root)):
-        if row["object_id"] == object_id and round(row["scale"], 6) == round(scale, 6):
-            return ObjectRef.from_catalogue_row(row)
+    from ugg.conventions import scale_key
+    from workers.dataset import Dataset
+    from workers.labelling import object_refs
+
+    for ref in object_refs(Dataset(root).catalogue(None, pc.field("object_id") == object_id)):
+        if ref.key == (object_id, scale_key(scale)):
+            return ref
     raise KeyError(f"object {object_id} at scale {scale:g} is not in the catalogue of {root.uri}")
 
 

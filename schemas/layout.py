@@ -6,18 +6,25 @@ One place for every name, so a writer and a reader cannot disagree.
 from __future__ import annotations
 
 OBJECTS_DIR = "objects"
-OBJECTS_PART = "objects/objects-{part:05d}.parquet"
+#: Catalogue and error parts are named by the sha256 of their bytes: two writers can never pick
+#: the same name for different content, and the same content twice is one file.
+OBJECTS_PART = "objects/objects-{digest}.parquet"
 MESH_CACHE = "cache/meshes/{object_id}.npz"
 COACD_CACHE = "cache/coacd/{object_id}-{params_digest}.npz"
 ROUND_DIR = "rounds/round-{round:04d}"
-SHARD = "rounds/round-{round:04d}/shard-{shard:05d}-of-{shards:05d}.parquet"
+#: A round grows in parts (``schemas.manifest.RoundPart``); each part has its own shards.
+SHARD = "rounds/round-{round:04d}/part-{part:04d}-shard-{shard:05d}-of-{shards:05d}.parquet"
 MANIFEST = "rounds/round-{round:04d}/_manifest.json"
+#: The lease of the driver that is labelling a round (``workers.lease``).
+ROUND_LEASE = "rounds/round-{round:04d}/_lease.json"
 ERRORS_DIR = "errors/{scope}"
-ERRORS_PART = "errors/{scope}/errors-{part:05d}.parquet"
-SHARD_ERRORS = "errors/round-{round:04d}/shard-{shard:05d}-of-{shards:05d}.parquet"
+ERRORS_PART = "errors/{scope}/errors-{digest}.parquet"
+#: The quarantine of one shard: written by the shard's worker just before the shard itself.
+SHARD_ERRORS = "errors/round-{round:04d}/part-{part:04d}-shard-{shard:05d}-of-{shards:05d}.parquet"
 MCAP = "mcap/round-{round:04d}/{grasp_id}.mcap"
 REPORT = "reports/round-{round:04d}.json"
 CHECKPOINTS = "checkpoints/{kind}"
+ROUNDS_DIR = "rounds"
 
 #: Error scope of the catalogue (``objects add``), beside the per-round scopes.
 CATALOGUE_ERROR_SCOPE = "objects"

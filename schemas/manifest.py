@@ -1,9 +1,15 @@
 """The round manifest ``rounds/round-KKKK/_manifest.json`` as a typed dataclass.
 
-The manifest is written last, after the shards it lists: a shard listed here
-exists with the given sha256 unless it was damaged afterwards, which resume
-checks. ``inputs`` fixes what the round is made from; a rerun with other
-inputs into the same round is refused by comparing ``inputs_digest``.
+``inputs`` fixes what every candidate and label of the round is made from
+(generator identity, backend, protocol, seed, catalogue parameters); a run
+with other inputs into the same round is refused by comparing
+``inputs_digest``. What a round *contains* may grow: each run that adds
+candidates, objects or scales appends a :class:`RoundPart` holding the draws
+it added (``workers.plan``) and its shards; earlier parts are never rewritten.
+
+The manifest is written once a part is planned (so its plan survives a kill)
+and again after every shard: a shard listed under ``written`` exists with the
+given sha256 unless it was damaged afterwards, which resume checks.
 """
 
 from __future__ import annotations
@@ -13,8 +19,11 @@ import json
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from schemas.version import SCHEMA_VERSION, major
+from schemas.version import major
+from ugg.conventions import scale_key
 
+#: Version of the manifest layout (2: parts and draws; 1 had one fixed shard plan per round).
+MANIFEST_VERSION = "2.0"
 ROUND_STATUSES = ("running", "complete")
 
 
@@ -24,20 +33,19 @@ class ManifestError(ValueError):
 
 @dataclass(frozen=True)
 class RoundInputs:
-    """Everything that determines a round's rows."""
+    """Everything that determines a round's candidates and labels (not how many there are)."""
 
-    objects: str
-    object_set_digest: str
     generator: str
     generator_params: dict[str, Any]
     checkpoint_sha256: str | None
+    block_size: int
     backend: str
     protocol: str
     protocol_params: dict[str, Any]
     seed: int
-    shards: int
-    candidates_per_object: int
-    scales: list[float]
+    catalogue_params: dict[str, Any]
+    #: The candidate scorer (discriminator) and its keep rule, when the round ranks candidates.
+    scorer: dict[str, Any] | None = None
 
     def digest(self) -> str:
         text = json.dumps(asdict(self), sort_keys=True, separators=(",", ":"))
@@ -57,6 +65,43 @@ class ShardRecord:
     successes: int
     sim_time_s: float
     attempts: int
+    errors: int = 0
+
+
+@dataclass(frozen=True)
+class DrawRecord:
+    """One draw of a part and the shard it went to (see ``workers.plan.WorkItem``)."""
+
+    shard: int
+    object_id: str
+    object_name: str
+    scale: float
+    first: int
+    count: int
+    seed: int
+
+    def to_list(self) -> list:
+        return [self.shard, self.object_id, self.object_name, self.scale, self.first, self.count, self.seed]
+
+    @classmethod
+    def from_list(cls, values: list) -> DrawRecord:
+        shard, object_id, object_name, scale, first, count, seed = values
+        return cls(int(shard), str(object_id), str(object_name), float(scale), int(first), int(count), int(seed))
+
+
+@dataclass
+class RoundPart:
+    """The draws one run added to a round and their shards."""
+
+    part: int
+    shards: int
+    request: dict[str, Any]
+    draws: list[DrawRecord]
+    written: dict[int, ShardRecord] = field(default_factory=dict)
+
+    @property
+    def complete(self) -> bool:
+        return len(self.written) == self.shards
 
 
 @dataclass
@@ -65,16 +110,44 @@ class RoundManifest:
     inputs: RoundInputs
     inputs_digest: str
     status: str = "running"
-    shards: dict[int, ShardRecord] = field(default_factory=dict)
+    parts: list[RoundPart] = field(default_factory=list)
     package_versions: dict[str, str] = field(default_factory=dict)
     created_at: str = ""
     updated_at: str = ""
-    schema_version: str = SCHEMA_VERSION
+    schema_version: str = MANIFEST_VERSION
+
+    def drawn(self) -> dict[tuple[str, float], int]:
+        """Candidates drawn so far per ``(object_id, scale_key)`` (planned parts included)."""
+        counts: dict[tuple[str, float], int] = {}
+        for part in self.parts:
+            for draw in part.draws:
+                key = (draw.object_id, scale_key(draw.scale))
+                counts[key] = max(counts.get(key, 0), draw.first + draw.count)
+        return counts
+
+    def shard_records(self) -> list[tuple[int, int, ShardRecord]]:
+        """``(part, shard, record)`` of every written shard, in order."""
+        return [(p.part, s, r) for p in self.parts for s, r in sorted(p.written.items())]
+
+    @property
+    def rows(self) -> int:
+        return sum(r.rows for _, _, r in self.shard_records())
 
     def to_json(self) -> str:
         data = asdict(self)
-        data["shards"] = {str(k): v for k, v in sorted(data["shards"].items())}
-        return json.dumps(data, indent=2, sort_keys=True) + "\n"
+        data["parts"] = [
+            {
+                "part": p.part,
+                "shards": p.shards,
+                "request": p.request,
+                "draws": [d.to_list() for d in p.draws],
+                "written": {str(k): asdict(v) for k, v in sorted(p.written.items())},
+            }
+            for p in self.parts
+        ]
+        # Derived, for people and SQL readers: candidates drawn per object@scale.
+        data["drawn"] = {f"{oid}@{sc:g}": n for (oid, sc), n in sorted(self.drawn().items())}
+        return json.dumps(data, indent=1, sort_keys=True) + "\n"
 
     @classmethod
     def from_json(cls, text: str, source: str = "_manifest.json") -> RoundManifest:
@@ -86,16 +159,28 @@ class RoundManifest:
             raise ManifestError(f"{source}: expected an object at the top level")
         try:
             version = str(data["schema_version"])
-            if major(version) != major(SCHEMA_VERSION):
-                raise ManifestError(f"{source}: schema_version {version}, this code reads {SCHEMA_VERSION}")
+            if major(version) != major(MANIFEST_VERSION):
+                raise ManifestError(
+                    f"{source}: manifest version {version}, this code reads {MANIFEST_VERSION} "
+                    f"(relabel the round into a new root, or with --force)"
+                )
             inputs = RoundInputs(**data["inputs"])
-            shards = {int(k): ShardRecord(**v) for k, v in data.get("shards", {}).items()}
+            parts = [
+                RoundPart(
+                    part=int(p["part"]),
+                    shards=int(p["shards"]),
+                    request=dict(p["request"]),
+                    draws=[DrawRecord.from_list(d) for d in p["draws"]],
+                    written={int(k): ShardRecord(**v) for k, v in p.get("written", {}).items()},
+                )
+                for p in data.get("parts", [])
+            ]
             manifest = cls(
                 round=int(data["round"]),
                 inputs=inputs,
                 inputs_digest=str(data["inputs_digest"]),
                 status=str(data["status"]),
-                shards=shards,
+                parts=parts,
                 package_versions=dict(data.get("package_versions", {})),
                 created_at=str(data.get("created_at", "")),
                 updated_at=str(data.get("updated_at", "")),
@@ -103,7 +188,9 @@ class RoundManifest:
             )
         except KeyError as exc:
             raise ManifestError(f"{source}: missing field {exc}") from None
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, ManifestError):
+                raise
             raise ManifestError(f"{source}: {exc}") from None
         manifest.check(source)
         return manifest
@@ -113,10 +200,22 @@ class RoundManifest:
             raise ManifestError(f"{source}: status '{self.status}' is not one of {ROUND_STATUSES}")
         if self.inputs_digest != self.inputs.digest():
             raise ManifestError(f"{source}: inputs_digest does not match inputs (edited by hand?)")
-        for index, record in self.shards.items():
-            if not 0 <= index < self.inputs.shards:
-                raise ManifestError(f"{source}: shard {index} outside 0..{self.inputs.shards - 1}")
-            if record.rows < 0 or len(record.sha256) != 64:
-                raise ManifestError(f"{source}: shard {index}: bad rows or sha256")
-        if self.status == "complete" and len(self.shards) != self.inputs.shards:
-            raise ManifestError(f"{source}: complete but lists {len(self.shards)} of {self.inputs.shards} shards")
+        seen: dict[tuple[str, float], set[int]] = {}
+        for index, part in enumerate(self.parts):
+            if part.part != index:
+                raise ManifestError(f"{source}: part {part.part} listed at position {index}")
+            for draw in part.draws:
+                if not 0 <= draw.shard < part.shards or draw.count < 1 or draw.first < 0:
+                    raise ManifestError(f"{source}: part {index}: bad draw {draw.to_list()}")
+                indices = seen.setdefault((draw.object_id, scale_key(draw.scale)), set())
+                span = set(range(draw.first, draw.first + draw.count))
+                if indices & span:
+                    raise ManifestError(f"{source}: part {index}: candidates of {draw.object_id}@{draw.scale:g} drawn twice")
+                indices |= span
+            for shard, record in part.written.items():
+                if not 0 <= shard < part.shards:
+                    raise ManifestError(f"{source}: part {index}: shard {shard} outside 0..{part.shards - 1}")
+                if record.rows < 0 or len(record.sha256) != 64:
+                    raise ManifestError(f"{source}: part {index}: shard {shard}: bad rows or sha256")
+        if self.status == "complete" and not all(p.complete for p in self.parts):
+            raise ManifestError(f"{source}: complete but some shards are not written")

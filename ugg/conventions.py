@@ -47,3 +47,12 @@ TRANSLATION_RANGE_M: float = 0.3
 
 #: Length of the hex digest used for object ids.
 OBJECT_ID_HEX: int = 16
+
+#: Scales are stored as float32 and compared at this many decimals: the one key of an (object, scale)
+#: pair that the catalogue, the round plan and the dataset reader share.
+SCALE_KEY_DECIMALS: int = 6
+
+
+def scale_key(scale: float) -> float:
+    """The comparable form of a scale (metres): float32 storage and user input agree on it."""
+    return round(float(scale), SCALE_KEY_DECIMALS)

@@ -16,12 +16,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import pyarrow as pa
 
-from orchestration.executors import Resources
 from schemas import OBJECTS
-from schemas.layout import COACD_CACHE, MESH_CACHE, OBJECTS_DIR, OBJECTS_PART
+from schemas.layout import COACD_CACHE, MESH_CACHE, OBJECTS_PART
 from ugg.conventions import N_POINTS, SCALES
 from ugg.objects.sources import MeshSource
-from workers.storage import Root
+from workers.stages import Resources
+from workers.storage import Root, parquet_bytes
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,7 @@ class PrepareObjectStage:
                     "volume_m3": float(volume),
                     "watertight": bool(prepared.watertight),
                     "prepare_params": prepared.params.to_json(),
-                    "decompose_params": self.coacd_params.to_json(),
+                    "decompose_params": self.coacd_params.key_json(),
                 }
             )
         return CatalogueEntry(
@@ -137,35 +137,11 @@ def rows_to_table(rows: list[dict]) -> pa.Table:
     return pa.Table.from_pydict(columns, schema=OBJECTS)
 
 
-def read_catalogue(root: Root) -> pa.Table:
-    """All catalogue parts concatenated, in part order (empty table if none)."""
-    from schemas import validate
+def write_catalogue_part(root: Root, rows: list[dict]) -> str:
+    """Write rows as a new catalogue part named by its content digest; returns its path."""
+    import hashlib
 
-    parts = root.list(OBJECTS_DIR, suffix=".parquet")
-    if not parts:
-        return OBJECTS.empty_table()
-    tables = [validate(root.read_table(part), "objects") for part in parts]
-    return pa.concat_tables(tables)
-
-
-def next_catalogue_part(root: Root) -> str:
-    return OBJECTS_PART.format(part=len(root.list(OBJECTS_DIR, suffix=".parquet")))
-
-
-def catalogue_rows(table: pa.Table) -> list[dict]:
-    """The catalogue's rows as dicts of what a round needs (ids, name, source, scale,
-    mesh and parts refs), each with its ``points`` and ``normals`` arrays."""
-    columns = ("object_id", "name", "source", "scale", "mesh_ref", "parts_ref")
-    plain = table.select(list(columns)).to_pylist()
-    for index, row in enumerate(plain):
-        row["points"], row["normals"] = object_points(table, index)
-    return plain
-
-
-def object_points(table: pa.Table, row: int) -> tuple[np.ndarray, np.ndarray]:
-    """(points, normals), each (N_POINTS, 3) float32, of one catalogue row."""
-    def column(name: str) -> np.ndarray:
-        cell = table.column(name).slice(row, 1).combine_chunks()
-        return cell.flatten().flatten().to_numpy(zero_copy_only=False).reshape(N_POINTS, 3)
-
-    return column("points"), column("normals")
+    data = parquet_bytes(rows_to_table(rows))
+    path = OBJECTS_PART.format(digest=hashlib.sha256(data).hexdigest()[:16])
+    root.write_bytes_atomic(path, data)
+    return path

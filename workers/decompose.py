@@ -73,6 +73,13 @@ class CoacdParams:
         """Every setting, the budget included, as canonical JSON (sorted keys)."""
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
 
+    def key_json(self) -> str:
+        """The settings that shape the parts, as canonical JSON: the catalogue's key.
+
+        The time budget is left out, as in ``digest``: a new budget must not
+        add catalogue rows, a new threshold must."""
+        return json.dumps(self.coacd_kwargs(), sort_keys=True)
+
     def digest(self) -> str:
         """First 12 hex of a sha256 over the settings that shape the parts and
         the installed CoACD version. The budget is left out: a decomposition

@@ -38,11 +38,16 @@ def errors_table(records: list[ErrorRecord]) -> pa.Table:
 
 
 def write_errors(root: Root, scope: str, records: list[ErrorRecord]) -> str | None:
-    """Append the records as a new part of ``errors/<scope>/``; returns its path."""
+    """Add the records as a new part of ``errors/<scope>/``, named by its content digest; returns its path."""
+    import hashlib
+
+    from workers.storage import parquet_bytes
+
     if not records:
         return None
-    part = ERRORS_PART.format(scope=scope, part=len(root.list(ERRORS_DIR.format(scope=scope), ".parquet")))
-    root.write_table_atomic(part, errors_table(records))
+    data = parquet_bytes(errors_table(records))
+    part = ERRORS_PART.format(scope=scope, digest=hashlib.sha256(data).hexdigest()[:16])
+    root.write_bytes_atomic(part, data)
     return part
 
 
@@ -55,11 +60,12 @@ def read_errors(root: Root, scope: str) -> pa.Table:
     return pa.concat_tables([validate(root.read_table(p), "errors") for p in parts])
 
 
-def write_shard_errors(root: Root, round_index: int, shard: int, shards: int, records: list[ErrorRecord]) -> None:
-    """The quarantine of one shard, under a deterministic name: a redone shard replaces it."""
-    from schemas.layout import SHARD_ERRORS
+def write_shard_errors(root: Root, path: str, records: list[ErrorRecord]) -> None:
+    """The quarantine of one shard under its deterministic name (``SHARD_ERRORS``): a redone shard replaces it.
 
-    path = SHARD_ERRORS.format(round=round_index, shard=shard, shards=shards)
+    The shard's worker calls this just before writing the shard, so a shard
+    that exists always has its quarantine beside it.
+    """
     if records:
         root.write_table_atomic(path, errors_table(sorted(records, key=lambda r: (r.input, r.stage))))
     else:

@@ -1,26 +1,33 @@
-"""The per-shard stages of a labelling round: sample candidates, simulate them, write the shard.
+"""The stages of a labelling round: sample → simulate → write, over one shard at a time.
 
-``SampleStage`` and ``SimulateStage`` are plain classes with the stage contract
-of :mod:`orchestration.executors`; they keep their generator and trial backend
-per worker process, so an engine is built once and reused across shards.
-``write_shard`` turns the labelled rows into a validated Parquet shard, written
-atomically under its deterministic name.
+A round is the chain :func:`round_chain` declares; each stage is a plain
+class with the stage contract of :mod:`workers.stages` and keeps its heavy
+state (a generator built from its identity, a trial engine) on its own
+instance, built once per worker by ``setup()``. Work flows through the chain
+as a :class:`ShardWork`; the write stage ends it with a :class:`ShardOutcome`.
+A scoring stage (a discriminator ranking candidates) slots in between sample
+and simulate by adding it to the chain.
+
+Write order (DESIGN §5): the shard's quarantine first, then the shard, both
+under deterministic names, so a shard that exists always has its quarantine
+beside it, whatever was killed when.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pyarrow as pa
 
-from orchestration.executors import Resources
-from pipeline.plan import WorkItem, grasp_id
 from schemas import GRASPS, validate
-from schemas.layout import SHARD
-from ugg.conventions import N_CONTACTS
-from workers.errors import ErrorRecord
+from schemas.layout import SHARD, SHARD_ERRORS
+from ugg.conventions import N_CONTACTS, scale_key
+from ugg.generators.base import GeneratorIdentity
+from workers.errors import ErrorRecord, write_shard_errors
+from workers.plan import WorkItem, grasp_id
+from workers.stages import Resources
 from workers.storage import Root
 
 INPUTS_DIGEST_KEY = b"ugg.inputs_digest"
@@ -39,26 +46,70 @@ class ObjectRef:
     mesh_ref: str
     parts_ref: str
 
-    @classmethod
-    def from_catalogue_row(cls, row: dict) -> ObjectRef:
-        """The reference of a row of ``workers.catalogue.catalogue_rows``."""
-        return cls(
-            object_id=row["object_id"], name=row["name"], scale=round(float(row["scale"]), 6),
-            points=row["points"], normals=row["normals"], mesh_ref=row["mesh_ref"], parts_ref=row["parts_ref"],
-        )
+    @property
+    def key(self) -> tuple[str, float]:
+        return (self.object_id, scale_key(self.scale))
+
+
+def object_refs(catalogue: pa.Table) -> list[ObjectRef]:
+    """The references of catalogue rows (``Dataset.catalogue``); decodes only these rows' points."""
+    from workers.dataset import batch_points
+
+    points, normals = batch_points(catalogue, "points"), batch_points(catalogue, "normals")
+    plain = catalogue.select(["object_id", "name", "scale", "mesh_ref", "parts_ref"]).to_pylist()
+    return [
+        ObjectRef(row["object_id"], row["name"], scale_key(row["scale"]), points[i], normals[i], row["mesh_ref"], row["parts_ref"])
+        for i, row in enumerate(plain)
+    ]
+
+
+def load_instance(root_uri: str, ref: ObjectRef):
+    """The simulation-ready ``ObjectInstance`` of a catalogue reference (mesh and convex parts from ROOT)."""
+    from ugg.objects.instance import ObjectInstance
+    from workers.catalogue import load_mesh_npz
+    from workers.decompose import load_parts
+
+    root = Root.open(root_uri)
+    vertices, faces = load_mesh_npz(root, ref.mesh_ref)
+    parts = load_parts(root, ref.parts_ref)
+    return ObjectInstance(
+        object_id=ref.object_id,
+        name=ref.name,
+        scale=ref.scale,
+        vertices=vertices * ref.scale,
+        faces=faces,
+        parts=tuple((v * ref.scale, f) for v, f in parts),
+        points=ref.points,
+        normals=ref.normals,
+    )
+
+
+@dataclass
+class _InstanceCache:
+    """The last object loaded: a shard's items are sorted by object, so one is enough."""
+
+    key: tuple | None = None
+    instance: object = None
+
+    def get(self, root_uri: str, ref: ObjectRef):
+        key = (root_uri, *ref.key)
+        if key != self.key:
+            self.key, self.instance = key, load_instance(root_uri, ref)
+        return self.instance
 
 
 @dataclass(frozen=True)
 class ShardJob:
-    """One shard of a round: the unit of work and of retry."""
+    """One shard of one part of a round: the unit of work and of retry."""
 
     root_uri: str
     round: int
+    part: int
     shard: int
     shards: int
     items: tuple[WorkItem, ...]
     objects: dict[tuple[str, float], ObjectRef]
-    generator_spec: str
+    generator: GeneratorIdentity
     backend: str
     protocol_json: str
     inputs_digest: str
@@ -66,10 +117,18 @@ class ShardJob:
 
     @property
     def path(self) -> str:
-        return SHARD.format(round=self.round, shard=self.shard, shards=self.shards)
+        return SHARD.format(round=self.round, part=self.part, shard=self.shard, shards=self.shards)
+
+    @property
+    def errors_path(self) -> str:
+        return SHARD_ERRORS.format(round=self.round, part=self.part, shard=self.shard, shards=self.shards)
 
     def object_for(self, item: WorkItem) -> ObjectRef:
-        return self.objects[(item.object_id, round(item.scale, 6))]
+        return self.objects[item.key]
+
+    def single(self, item: WorkItem) -> ShardJob:
+        """This job reduced to one of its items (to isolate an item that kills its worker)."""
+        return replace(self, items=(item,), objects={item.key: self.object_for(item)})
 
 
 @dataclass(frozen=True)
@@ -80,12 +139,25 @@ class ItemCandidates:
     hand_poses: np.ndarray | None
     contact_anchors: np.ndarray | None
     error: str | None = None
+    disc_scores: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class ShardWork:
+    """A shard on its way through the chain: what each stage has added so far."""
+
+    job: ShardJob
+    sampled: tuple[ItemCandidates, ...] = ()
+    tables: tuple[pa.Table, ...] = ()
+    errors: tuple[ErrorRecord, ...] = ()
+    trials: int = 0
 
 
 @dataclass(frozen=True)
 class ShardOutcome:
     """A written shard: its manifest facts and the items it had to quarantine."""
 
+    part: int
     shard: int
     path: str
     rows: int
@@ -96,113 +168,101 @@ class ShardOutcome:
     errors: tuple[ErrorRecord, ...] = ()
 
 
-# Per-process caches: a Ray worker process serves many shards of one round.
-_GENERATORS: dict[str, object] = {}
-_BACKENDS: dict[tuple[str, str], object] = {}
-_INSTANCES: dict[tuple[str, str, float], object] = {}
-
-
-def _generator(spec: str):
-    from ugg.generators import make_generator
-
-    if spec not in _GENERATORS:
-        _GENERATORS[spec] = make_generator(spec)
-    return _GENERATORS[spec]
-
-
-def _backend(name: str, protocol_json: str):
-    from workers.trials import make_backend, protocol_from_json
-
-    key = (name, protocol_json)
-    if key not in _BACKENDS:
-        _BACKENDS[key] = make_backend(name, protocol_from_json(protocol_json))
-    return _BACKENDS[key]
-
-
-def load_instance(root_uri: str, ref: ObjectRef):
-    """The ``ObjectInstance`` of a catalogue reference, cached per process."""
-    from ugg.objects.instance import ObjectInstance
-    from workers.catalogue import load_mesh_npz
-    from workers.decompose import load_parts
-
-    key = (root_uri, ref.object_id, round(ref.scale, 6))
-    if key not in _INSTANCES:
-        root = Root.open(root_uri)
-        vertices, faces = load_mesh_npz(root, ref.mesh_ref)
-        parts = load_parts(root, ref.parts_ref)
-        _INSTANCES.clear()  # one object at a time: shards are sorted by object
-        _INSTANCES[key] = ObjectInstance(
-            object_id=ref.object_id,
-            name=ref.name,
-            scale=ref.scale,
-            vertices=vertices * ref.scale,
-            faces=faces,
-            parts=tuple((v * ref.scale, f) for v, f in parts),
-            points=ref.points,
-            normals=ref.normals,
-        )
-    return _INSTANCES[key]
-
-
 @dataclass
 class SampleStage:
-    """Generate the candidates of every item of a shard (a GPU each where the cluster has them)."""
+    """Draw the candidates of every item of a shard from the round's generator (built once per worker)."""
 
+    generator: GeneratorIdentity
     gpus: float = 0.0
     name: str = "sample"
-    resources: Resources = field(default_factory=Resources)
+    resources: Resources = field(init=False)
+    _built: object = field(default=None, init=False, repr=False)
+    _objects: _InstanceCache = field(default_factory=_InstanceCache, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.resources = Resources(cpus=1.0, gpus=self.gpus)
+        self.resources = Resources(cpus=self.generator.cpus, gpus=self.gpus)
 
-    def process(self, job: ShardJob) -> list[ItemCandidates]:
-        generator = _generator(job.generator_spec)
+    def setup(self) -> None:
+        if self._built is None:
+            from ugg.generators import build_generator
+
+            self._built = build_generator(self.generator)
+
+    def process(self, work: ShardWork) -> ShardWork:
+        self.setup()
+        job = work.job
+        if job.generator != self.generator:
+            raise ValueError(f"shard {job.shard} wants generator {job.generator.key}, this worker holds {self.generator.key}")
         out = []
         for item in job.items:
             try:
-                obj = load_instance(job.root_uri, job.object_for(item))
-                candidates = generator.sample_range(obj, item.first, item.count, item.seed)
+                obj = self._objects.get(job.root_uri, job.object_for(item))
+                candidates = self._built.sample_range(obj, item.first, item.count, item.seed)
+                if len(candidates) != item.count:
+                    raise ValueError(f"{item.count} candidates asked, {len(candidates)} drawn")
                 out.append(ItemCandidates(item, candidates.hand_poses, candidates.contact_anchors))
             except Exception as exc:  # one bad object must not sink the shard
                 out.append(ItemCandidates(item, None, None, error=f"{type(exc).__name__}: {exc}"))
-        return out
+        return replace(work, sampled=tuple(out))
 
 
 @dataclass
 class SimulateStage:
-    """Label a shard's candidates in the trial backend and write the shard (one CPU)."""
+    """Label a shard's candidates in the trial backend (one CPU; the engine is built once per worker)."""
 
+    backend: str
+    protocol_json: str
     name: str = "simulate"
     resources: Resources = field(default_factory=lambda: Resources(cpus=1.0))
+    _engine: object = field(default=None, init=False, repr=False)
+    _objects: _InstanceCache = field(default_factory=_InstanceCache, init=False, repr=False)
 
-    def process(self, work: tuple[ShardJob, list[ItemCandidates]]) -> ShardOutcome:
-        job, sampled = work
-        tables, errors = label_items(job, sampled)
-        return write_shard(job, tables, errors)
+    def setup(self) -> None:
+        if self._engine is None:
+            from workers.trials import make_backend, protocol_from_json
+
+            self._engine = make_backend(self.backend, protocol_from_json(self.protocol_json))
+
+    def process(self, work: ShardWork) -> ShardWork:
+        self.setup()
+        job = work.job
+        tables, errors, trials = list(work.tables), list(work.errors), work.trials
+        for entry in work.sampled:
+            item = entry.item
+            if entry.error is not None:
+                errors.append(ErrorRecord("sample", f"{item.object_name}@{item.scale:g}", entry.error, item.object_id))
+                continue
+            try:
+                obj = self._objects.get(job.root_uri, job.object_for(item))
+                labels = self._engine.run(obj, entry.hand_poses)
+                trials += len(entry.hand_poses)
+                table = shard_rows(job, item, entry, labels)
+                tables.append(table)
+                if job.record_mcap > 0:
+                    errors.extend(_record_some(job, self._engine, obj, table))
+            except Exception as exc:
+                errors.append(
+                    ErrorRecord("simulate", f"{item.object_name}@{item.scale:g}", f"{type(exc).__name__}: {exc}", item.object_id)
+                )
+        return replace(work, sampled=(), tables=tuple(tables), errors=tuple(errors), trials=trials)
 
 
-def label_items(job: ShardJob, sampled: list[ItemCandidates]) -> tuple[list[pa.Table], list[ErrorRecord]]:
-    """Run the trials of each item; an item that raises is quarantined, the others go on."""
-    backend = _backend(job.backend, job.protocol_json)
-    generator = _generator(job.generator_spec)
-    tables, errors = [], []
-    for entry in sampled:
-        item = entry.item
-        if entry.error is not None:
-            errors.append(ErrorRecord("sample", f"{item.object_name}@{item.scale:g}", entry.error, item.object_id))
-            continue
-        try:
-            obj = load_instance(job.root_uri, job.object_for(item))
-            labels = backend.run(obj, entry.hand_poses)
-            table = _rows(job, item, entry, labels, generator)
-            tables.append(table)
-            if job.record_mcap > 0:
-                errors.extend(_record_some(job, backend, obj, table))
-        except Exception as exc:
-            errors.append(
-                ErrorRecord("simulate", f"{item.object_name}@{item.scale:g}", f"{type(exc).__name__}: {exc}", item.object_id)
-            )
-    return tables, errors
+@dataclass
+class WriteStage:
+    """Validate and write the shard and its quarantine (light: runs beside the simulation)."""
+
+    name: str = "write"
+    resources: Resources = field(default_factory=lambda: Resources(cpus=1.0))
+
+    def process(self, work: ShardWork) -> ShardOutcome:
+        return write_shard(work)
+
+
+def round_chain(generator: GeneratorIdentity, backend: str, protocol_json: str, *, sample_gpus: float = 0.0):
+    """The declared chain of a labelling round (add a stage here, and only here)."""
+    from workers.stages import Chain
+
+    return Chain((SampleStage(generator, gpus=sample_gpus), SimulateStage(backend, protocol_json), WriteStage()))
 
 
 def selected_for_recording(grasp_id_: str, fraction: float) -> bool:
@@ -239,7 +299,8 @@ def _fixed(values: np.ndarray, value_type: pa.DataType, width: int) -> pa.FixedS
     return pa.FixedSizeListArray.from_arrays(pa.array(flat, value_type), width)
 
 
-def _rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels, generator) -> pa.Table:
+def shard_rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels) -> pa.Table:
+    """The ``grasps`` rows of one labelled draw."""
     n = item.count
     poses = np.asarray(entry.hand_poses, np.float32)
     if len(poses) != n or len(labels) != n:
@@ -248,40 +309,48 @@ def _rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels, generato
         anchors = pa.nulls(n, GRASPS.field("contact_anchors").type)
     else:
         anchors = _fixed(np.asarray(entry.contact_anchors, np.float32), pa.float32(), 3 * N_CONTACTS)
+    scores = pa.nulls(n, pa.float32()) if entry.disc_scores is None else pa.array(np.asarray(entry.disc_scores, np.float32))
     index = np.arange(item.first, item.first + n)
+    identity = job.generator
     columns = {
-        "grasp_id": [grasp_id(item.object_id, item.scale, generator.id, job.round, item.seed, int(i)) for i in index],
+        "grasp_id": [grasp_id(item.object_id, item.scale, identity.key, job.round, item.seed, int(i)) for i in index],
         "object_id": [item.object_id] * n,
         "object_name": [item.object_name] * n,
         "scale": pa.array(np.full(n, item.scale, np.float32)),
         "round": pa.array(np.full(n, job.round, np.int32)),
         "shard": pa.array(np.full(n, job.shard, np.int32)),
-        "generator": [generator.id] * n,
-        "generator_params": [generator.params_json()] * n,
+        "generator": [identity.id] * n,
+        "generator_params": [identity.params_json] * n,
         "seed": pa.array(np.full(n, item.seed, np.int64)),
         "hand_pose": _fixed(poses, pa.float32(), poses.shape[1]),
         "contact_anchors": anchors,
-        "disc_score": pa.nulls(n, pa.float32()),
+        "disc_score": scores,
         **labels.arrow_columns(),
     }
     return pa.Table.from_pydict({f.name: columns[f.name] for f in GRASPS}, schema=GRASPS)
 
 
-def write_shard(job: ShardJob, tables: list[pa.Table], errors: list[ErrorRecord]) -> ShardOutcome:
-    """Validate and atomically write a shard; its metadata ties it to the round's inputs."""
-    table = pa.concat_tables(tables) if tables else GRASPS.empty_table()
-    metadata = {**GRASPS.metadata, INPUTS_DIGEST_KEY: job.inputs_digest.encode(), SHARD_KEY: str(job.shard).encode()}
+def write_shard(work: ShardWork) -> ShardOutcome:
+    """Write the quarantine, then the validated shard, both atomically; the shard's metadata ties it to the round."""
+    job = work.job
+    table = pa.concat_tables(work.tables) if work.tables else GRASPS.empty_table()
+    metadata = {
+        **GRASPS.metadata, INPUTS_DIGEST_KEY: job.inputs_digest.encode(), SHARD_KEY: f"{job.part}/{job.shard}".encode(),
+    }
     table = validate(table.replace_schema_metadata(metadata), "grasps")
-    data = Root.open(job.root_uri).write_table_atomic(job.path, table)
+    root = Root.open(job.root_uri)
+    write_shard_errors(root, job.errors_path, list(work.errors))
+    data = root.write_table_atomic(job.path, table)
     return ShardOutcome(
+        part=job.part,
         shard=job.shard,
         path=job.path,
         rows=table.num_rows,
         successes=int(np.asarray(table.column("success")).sum()) if table.num_rows else 0,
         sha256=hashlib.sha256(data).hexdigest(),
         sim_time_s=float(np.asarray(table.column("sim_time_s")).sum()) if table.num_rows else 0.0,
-        trials=table.num_rows,
-        errors=tuple(errors),
+        trials=work.trials,
+        errors=tuple(work.errors),
     )
 
 

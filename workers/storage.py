@@ -63,6 +63,32 @@ class Root:
             out.write(data)
         self.fs.move(tmp, final)
 
+    @property
+    def is_local(self) -> bool:
+        return isinstance(self.fs, pafs.LocalFileSystem)
+
+    def create_exclusive(self, relative: str, data: bytes) -> bool:
+        """Create a file only if no file has that name; ``False`` if one exists.
+
+        On a local root this is atomic (``O_CREAT | O_EXCL``, then the bytes).
+        pyarrow exposes no conditional write for object stores, so there it is
+        check-then-write, and a caller that needs certainty reads the file back.
+        """
+        final = self.path(relative)
+        self.fs.create_dir(final.rsplit("/", 1)[0], recursive=True)
+        if self.is_local:
+            try:
+                fd = os.open(final, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                return False
+            with os.fdopen(fd, "wb") as out:
+                out.write(data)
+            return True
+        if self.exists(relative):
+            return False
+        self.write_bytes_atomic(relative, data)
+        return True
+
     def list(self, relative_dir: str, suffix: str = "") -> list[str]:
         """Root-relative paths of the files directly in a folder, sorted."""
         selector = pafs.FileSelector(self.path(relative_dir), allow_not_found=True)

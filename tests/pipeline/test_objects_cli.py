@@ -9,7 +9,8 @@ import pytest
 from schemas import validate
 from tests.conftest import run_cli
 from ugg.objects.mesh import read_obj_exact
-from workers.catalogue import load_mesh_npz, read_catalogue
+from workers.catalogue import load_mesh_npz
+from workers.dataset import Dataset
 from workers.errors import read_errors
 from workers.storage import Root
 
@@ -17,7 +18,7 @@ from workers.storage import Root
 def test_builtin8_is_catalogued_then_fully_cached(builtin8_root):
     root, first = builtin8_root
     assert "8 requested, 0 cached, 8 prepared" in first.stderr
-    catalogue = read_catalogue(Root.open(root))
+    catalogue = Dataset.open(root).catalogue()
     assert catalogue.num_rows == 8 * 5  # five default scales
     assert len(set(catalogue.column("object_id").to_pylist())) == 8
     assert set(catalogue.column("parts_method").to_pylist()) <= {"coacd", "convex_hull_fallback"}
@@ -26,7 +27,7 @@ def test_builtin8_is_catalogued_then_fully_cached(builtin8_root):
 
     second = run_cli("objects", "add", "builtin:8", "--root", str(root), "--executor", "inline")
     assert "8 requested, 8 cached, 0 prepared (0 decomposed" in second.stderr
-    assert read_catalogue(Root.open(root)).num_rows == 8 * 5
+    assert Dataset.open(root).catalogue().num_rows == 8 * 5
     assert sorted(p.name for p in (root / "cache" / "coacd").iterdir()) == parts_before
 
 
@@ -59,7 +60,7 @@ def test_bad_meshes_are_quarantined_and_the_good_ones_catalogued(tmp_path):
 
     result = run_cli("objects", "add", str(meshes), "--root", str(root), "--executor", "inline", "--scales", "0.08")
     assert result.returncode == 0
-    catalogue = read_catalogue(Root.open(root))
+    catalogue = Dataset.open(root).catalogue()
     assert sorted(catalogue.column("name").to_pylist()) == ["good_box", "nested/good_long_box"]
     errors = read_errors(Root.open(root), "objects")
     validate(errors, "errors")
@@ -79,7 +80,7 @@ def test_dexgraspnet_objects_keep_their_original_vertices(dexgraspnet_sample, tm
     root = tmp_path / "root"
     run_cli("objects", "add", f"dexgraspnet:{dexgraspnet_sample / 'meshdata'}", "--root", str(root), "--executor", "inline")
     store = Root.open(root)
-    catalogue = read_catalogue(store)
+    catalogue = Dataset(store).catalogue()
     assert set(catalogue.column("parts_method").to_pylist()) == {"source"}
     by_name = {row["name"]: row for row in catalogue.select(["name", "mesh_ref", "parts_count"]).to_pylist()}
     assert len(by_name) == 2
@@ -88,6 +89,29 @@ def test_dexgraspnet_objects_keep_their_original_vertices(dexgraspnet_sample, tm
         vertices, _stored_faces = load_mesh_npz(store, row["mesh_ref"])
         assert np.array_equal(vertices, original) and vertices.tobytes() == original.tobytes()
         assert row["parts_count"] > 1
+
+
+def test_catalogue_rows_are_keyed_by_the_parameters_that_shape_the_parts(tmp_path):
+    """A new CoACD threshold adds rows (new parts); a new time budget does not (same parts)."""
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    _write_box(meshes / "box.obj")
+    root = tmp_path / "root"
+    base = ["objects", "add", str(meshes), "--root", str(root), "--executor", "inline", "--scales", "0.08"]
+    run_cli(*base)
+    parts = sorted(p.name for p in (root / "objects").iterdir())
+    again = run_cli(*base, "--coacd-timeout", "77")
+    assert "1 cached" in again.stderr and sorted(p.name for p in (root / "objects").iterdir()) == parts
+
+    from orchestration.catalogue import add_objects
+    from orchestration.runner import InlineRunner
+    from workers.decompose import CoacdParams
+
+    report = add_objects(str(root), str(meshes), runner=InlineRunner(), scales=(0.08,), coacd_params=CoacdParams(threshold=0.2))
+    assert report.rows_written == 1 and report.cached == 0
+    catalogue = Dataset.open(root).catalogue()
+    assert catalogue.num_rows == 2 and len(set(catalogue.column("decompose_params").to_pylist())) == 2
+    assert len(set(catalogue.column("parts_ref").to_pylist())) == 2
 
 
 def test_catalogue_part_files_carry_the_schema(builtin8_root):

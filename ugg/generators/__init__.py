@@ -4,7 +4,9 @@ Importing this package does not import torch; ``make_generator`` imports a
 generator's dependencies only when that generator is made.
 """
 
-from ugg.generators.base import Candidates, Generator
-from ugg.generators.registry import KNOWN_SPECS, make_generator
+from ugg.generators.base import Candidates, Generator, GeneratorIdentity
+from ugg.generators.registry import KNOWN_SPECS, build_generator, describe_generator, make_generator
 
-__all__ = ["KNOWN_SPECS", "Candidates", "Generator", "make_generator"]
+__all__ = [
+    "KNOWN_SPECS", "Candidates", "Generator", "GeneratorIdentity", "build_generator", "describe_generator", "make_generator",
+]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import hashlib
 import json
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -52,6 +53,35 @@ class Candidates:
         return int(self.hand_poses.shape[0])
 
 
+@dataclass(frozen=True)
+class GeneratorIdentity:
+    """What a generator is and needs, as plain data: the driver records it and schedules with it
+    without building the model (no weights loaded, no torch needed to read it).
+
+    ``spec`` rebuilds the generator in a worker; ``id``, ``params_json`` and
+    ``checkpoint_sha256`` say which candidates it gives; ``block_size`` is how
+    many candidates one seeded draw holds (``workers.plan``); ``cpus`` and
+    ``gpus`` are what one sampling worker holds (``gpus`` is used only where the
+    cluster has GPUs).
+    """
+
+    spec: str
+    id: str
+    params_json: str
+    checkpoint_sha256: str | None
+    block_size: int
+    cpus: float = 1.0
+    gpus: float = 0.0
+    #: True for a replay: its records, not the request, fix the scales and counts per object.
+    decides_counts: bool = False
+
+    @property
+    def key(self) -> str:
+        """16 hex of sha256 over id, params and checkpoint: equal keys, equal candidates."""
+        text = f"{self.id}\x1f{self.params_json}\x1f{self.checkpoint_sha256 or ''}"
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 class Generator(abc.ABC):
     """A source of grasp candidates; subclasses set ``id`` and ``params``."""
 
@@ -59,6 +89,25 @@ class Generator(abc.ABC):
     id: ClassVar[str]
     #: Frozen dataclass of every setting that changes the output.
     params: Any
+    #: sha256 of the weights a generator loaded, or ``None`` for one without a checkpoint.
+    checkpoint_sha256: str | None = None
+    #: CPUs and GPUs one sampling worker holds (GPUs only where the cluster has them).
+    cpus: ClassVar[float] = 1.0
+    gpus: ClassVar[float] = 0.0
+
+    @property
+    def block_size(self) -> int:
+        """Candidates per seeded draw. A draw of ``count <= block_size`` candidates is
+        one call of ``sample_range``; the default is the ``batch_size`` param, else 32."""
+        return int(getattr(self.params, "batch_size", 32))
+
+    def identity(self, spec: str) -> GeneratorIdentity:
+        """This generator as data (see :class:`GeneratorIdentity`); ``spec`` is how it was made."""
+        return GeneratorIdentity(
+            spec=spec, id=self.id, params_json=self.params_json(), checkpoint_sha256=self.checkpoint_sha256,
+            block_size=self.block_size, cpus=self.cpus, gpus=self.gpus,
+            decides_counts=self.recorded_counts.__func__ is not Generator.recorded_counts,
+        )
 
     @abc.abstractmethod
     def sample(self, obj: ObjectInstance, n: int, seed: int) -> Candidates:
@@ -68,7 +117,8 @@ class Generator(abc.ABC):
         """Candidates ``first .. first + count - 1`` of ``obj``: how the pipeline asks for one work item.
 
         A sampling generator draws ``count`` fresh candidates from ``seed`` (the
-        pipeline derives a seed per item); a replay overrides this to slice its record.
+        pipeline derives a seed per draw, ``workers.plan``); a replay overrides
+        this to slice its record.
         """
         return self.sample(obj, count, seed)
 

@@ -37,6 +37,8 @@ class DexGraspNetReplay(Generator):
     """The recorded grasps of every object with a ``<code>.npy`` record in ``directory``."""
 
     id = "dexgraspnet-replay-v1"
+    #: Records per draw: a draw is a slice of the record, so this only sets how finely shards can be cut.
+    replay_block_size = 64
 
     def __init__(self, directory: str | Path):
         folder = Path(directory)
@@ -47,6 +49,10 @@ class DexGraspNetReplay(Generator):
         if not self._files:
             raise FileNotFoundError(f"no <code>.npy grasp records in {folder}")
         self._loaded: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    @property
+    def block_size(self) -> int:
+        return self.replay_block_size
 
     @property
     def codes(self) -> tuple[str, ...]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from ugg.generators.base import Generator
+from ugg.generators.base import Generator, GeneratorIdentity
 
 
 def _numeric_fields(params: object, prefix: str = "") -> dict[str, type]:
@@ -64,8 +64,7 @@ def _dexgraspnet(argument: str | None) -> Generator:
     return DexGraspNetReplay(argument)
 
 
-#: name → (spec form shown to users, factory). A trained generator will add
-#: ``ugg`` → ``ugg:CHECKPOINT`` here.
+#: name → (spec form shown to users, factory).
 _FACTORIES: dict[str, tuple[str, Callable[[str | None], Generator]]] = {
     "seed": ("seed", _seed),
     "dexgraspnet": ("dexgraspnet:DIR", _dexgraspnet),
@@ -84,3 +83,23 @@ def make_generator(spec: str) -> Generator:
     if name not in _FACTORIES:
         raise ValueError(f"unknown generator spec {spec!r}; known: {', '.join(KNOWN_SPECS)}")
     return _FACTORIES[name][1](argument or None)
+
+
+def describe_generator(spec: str) -> GeneratorIdentity:
+    """The identity and resources of the generator a spec names, as data.
+
+    The seed optimiser and the replay are cheap to construct (no weights), so
+    their identity is read off an instance; a checkpointed generator reads its
+    config only. Raises ``ValueError`` for an unknown or malformed spec.
+    """
+    return make_generator(spec).identity(spec)
+
+
+def build_generator(identity: GeneratorIdentity) -> Generator:
+    """The generator of ``identity``, built in a sampling worker; refuses one that came out different
+    (e.g. a checkpoint replaced between the driver's check and the worker's load)."""
+    generator = make_generator(identity.spec)
+    built = generator.identity(identity.spec)
+    if built != identity:
+        raise ValueError(f"generator {identity.spec!r} changed since the round was planned: {identity} != {built}")
+    return generator

@@ -17,6 +17,7 @@ from workers.trials.registry import (
     default_protocol_json,
     make_backend,
     protocol_from_json,
+    protocol_json_for,
     resolve_backend,
 )
 
@@ -32,5 +33,6 @@ __all__ = [
     "default_protocol_json",
     "make_backend",
     "protocol_from_json",
+    "protocol_json_for",
     "resolve_backend",
 ]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib
 
-from workers.trials.protocol import GravityProtocol
+from workers.trials.protocol import PROTOCOL_ID, GravityProtocol
 
 #: id → "module:Class"; the modules import their engine, so they are imported on demand.
 BACKENDS: dict[str, str] = {
@@ -52,3 +52,15 @@ def default_protocol_json(backend: str = DEFAULT_BACKEND) -> str:
     """The ``protocol_params`` JSON a backend uses by default (the same protocol for every backend)."""
     resolve_backend(backend)
     return GravityProtocol().to_json()
+
+
+def protocol_json_for(backend: str, protocol: str | None = None) -> str:
+    """The ``protocol_params`` JSON of the protocol id ``protocol`` (default: the current protocol) for ``backend``.
+
+    Raises ``ValueError`` naming the known protocol ids for any other id.
+    """
+    known = {PROTOCOL_ID: default_protocol_json}
+    chosen = protocol or PROTOCOL_ID
+    if chosen not in known:
+        raise ValueError(f"unknown trial protocol {chosen!r}; known: {', '.join(known)}")
+    return known[chosen](backend)

@@ -1,8 +1,10 @@
 """``objects add`` / ``objects list``: build and read the object catalogue.
 
 Adding is idempotent: a source already catalogued with the same preparation
-and decomposition parameters at every requested scale is reported as cached
-and not touched; new (object, scale) rows go into a new catalogue part.
+and decomposition parameters (the CoACD settings that shape the parts, not
+its time budget) at every requested scale is reported as cached and not
+touched; new rows go into a new catalogue part named by its content digest,
+so two runs adding objects at once never overwrite each other's part.
 """
 
 from __future__ import annotations
@@ -10,10 +12,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from orchestration.executors import StageFailure
 from schemas.layout import CATALOGUE_ERROR_SCOPE
-from ugg.conventions import SCALES
+from ugg.conventions import SCALES, scale_key
 from workers.errors import ErrorRecord, write_errors
+from workers.stages import StageFailure
 from workers.storage import Root
 
 
@@ -30,13 +32,15 @@ class AddReport:
     catalogue_part: str | None = None
     errors_part: str | None = None
     errors: list[ErrorRecord] = field(default_factory=list)
+    #: The object id of every source that is catalogued now (quarantined sources are absent).
+    object_ids: dict[str, str] = field(default_factory=dict)
 
 
 def add_objects(
     root_uri: str,
     spec: str,
     *,
-    executor,
+    runner,
     scales: tuple[float, ...] = SCALES,
     point_base_seed: int = 0,
     prepare_params=None,
@@ -45,7 +49,8 @@ def add_objects(
 ) -> AddReport:
     """Prepare and decompose every mesh of ``spec`` into the catalogue at ``root_uri``."""
     from ugg.objects.sources import resolve_objects
-    from workers.catalogue import PrepareObjectStage, next_catalogue_part, read_catalogue, rows_to_table
+    from workers.catalogue import PrepareObjectStage, write_catalogue_part
+    from workers.dataset import Dataset
 
     root = Root.open(root_uri)
     sources = resolve_objects(spec)
@@ -58,25 +63,27 @@ def add_objects(
     )
     report = AddReport(requested=len(sources))
 
-    catalogue = read_catalogue(root)
-    known = _catalogued(catalogue)
-    signature = (stage.prepare_params.to_json(), stage.coacd_params.to_json())
+    catalogue = Dataset(root).catalogue(["object_id", "source", "scale", "prepare_params", "decompose_params"])
+    signature = (stage.prepare_params.to_json(), stage.coacd_params.key_json())
+    columns = [catalogue.column(n).to_pylist() for n in ("object_id", "source", "scale", "prepare_params", "decompose_params")]
+    known = {(src, scale_key(sc), pp, dp) for _, src, sc, pp, dp in zip(*columns)}
+    # The catalogue key (workers.dataset.CATALOGUE_KEY): a row is new unless the same object, scale
+    # and parameters are there, whatever source file it came from.
+    present = {(oid, scale_key(sc), pp, dp) for oid, _, sc, pp, dp in zip(*columns)}
+    ids = {(src, pp, dp): oid for oid, src, _, pp, dp in zip(*columns)}
     todo = []
     for source in sources:
-        if all((source.uri, _scale_key(scale), *signature) in known for scale in stage.scales):
+        if all((source.uri, scale_key(scale), *signature) in known for scale in stage.scales):
             report.cached += 1
+            report.object_ids[source.uri] = ids[(source.uri, *signature)]
         else:
             todo.append(source)
-    present = {
-        (oid, _scale_key(sc))
-        for oid, sc in zip(catalogue.column("object_id").to_pylist(), catalogue.column("scale").to_pylist())
-    }
 
     rows = []
     done = report.cached
     if on_progress:
         on_progress(done, len(sources))
-    for index, outcome in executor.map(stage, todo):
+    for index, outcome in runner.map(stage, todo):
         source = todo[index]
         if isinstance(outcome, StageFailure):
             report.errors.append(
@@ -89,10 +96,11 @@ def add_objects(
             )
         else:
             report.prepared += 1
+            report.object_ids[source.uri] = outcome.object_id
             report.decomposed += 0 if outcome.parts_cached or outcome.parts_method == "source" else 1
             report.fallbacks += outcome.parts_method == "convex_hull_fallback"
             for row in outcome.rows:
-                key = (row["object_id"], _scale_key(row["scale"]))
+                key = (row["object_id"], scale_key(row["scale"]), row["prepare_params"], row["decompose_params"])
                 if key not in present:
                     present.add(key)
                     rows.append(row)
@@ -103,29 +111,18 @@ def add_objects(
     # Rows are sorted so that the part's bytes do not depend on completion order.
     rows.sort(key=lambda r: (r["source"], r["scale"]))
     if rows:
-        report.catalogue_part = next_catalogue_part(root)
-        root.write_table_atomic(report.catalogue_part, rows_to_table(rows))
+        report.catalogue_part = write_catalogue_part(root, rows)
         report.rows_written = len(rows)
     report.errors.sort(key=lambda e: e.input)
     report.errors_part = write_errors(root, CATALOGUE_ERROR_SCOPE, report.errors)
     return report
 
 
-def _scale_key(value: float) -> float:
-    # Scales are stored as float32: compare them at a precision both sides share.
-    return round(float(value), 6)
-
-
-def _catalogued(catalogue) -> set[tuple]:
-    columns = [catalogue.column(n).to_pylist() for n in ("source", "scale", "prepare_params", "decompose_params")]
-    return {(src, _scale_key(sc), pp, dp) for src, sc, pp, dp in zip(*columns)}
-
-
 def list_objects(root_uri: str) -> list[dict]:
     """One summary dict per catalogued object (its scales folded into one entry)."""
-    from workers.catalogue import read_catalogue
+    from workers.dataset import Dataset
 
-    table = read_catalogue(Root.open(root_uri))
+    table = Dataset.open(root_uri).catalogue()
     summary: dict[str, dict] = {}
     keep = ("object_id", "name", "source", "scale", "parts_count", "parts_method", "watertight")
     for row in table.select(list(keep)).to_pylist():

@@ -1,0 +1,131 @@
+"""A lease on a name in a dataset root: one driver of a round (or one refresh of a root) at a time.
+
+The lease file holds its owner (host, pid, a random tag), when it was taken
+and when it expires. The holder renews it from a background thread; a driver
+that is killed stops renewing, so its lease expires after ``ttl_s`` and the
+next run takes it over. On the same host a lease whose process is gone is
+taken over at once. Taking a lease is atomic on a local root
+(``Root.create_exclusive``); on object stores, whose pyarrow filesystems have
+no conditional write, it is write-then-read-back, which makes two
+simultaneous starts unlikely to both win but cannot rule it out.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import socket
+import threading
+import uuid
+from dataclasses import dataclass, field
+
+from workers.storage import Root
+
+
+class LeaseHeld(RuntimeError):
+    """Another live process holds the lease; the message says who and until when."""
+
+
+def _now() -> dt.datetime:
+    return dt.datetime.now(dt.timezone.utc)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@dataclass
+class Lease:
+    """``with Lease(root, path, what="round 3"):`` holds ``path`` for the duration of the block."""
+
+    root: Root
+    path: str
+    what: str
+    ttl_s: float = 120.0
+    owner: str = field(default_factory=lambda: f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}")
+    _stop: threading.Event = field(default_factory=threading.Event, repr=False)
+    _thread: threading.Thread | None = field(default=None, repr=False)
+
+    def _record(self) -> bytes:
+        now = _now()
+        return (json.dumps({
+            "owner": self.owner, "taken_at": now.isoformat(timespec="seconds"),
+            "expires_at": (now + dt.timedelta(seconds=self.ttl_s)).isoformat(timespec="seconds"),
+        }) + "\n").encode()
+
+    def _current(self) -> dict | None:
+        try:
+            return json.loads(self.root.read_bytes(self.path))
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError):
+            return {"owner": "unknown:0:corrupt", "expires_at": "1970-01-01T00:00:00+00:00"}
+
+    def _stale(self, record: dict) -> bool:
+        host, _, rest = str(record.get("owner", "")).partition(":")
+        pid = rest.partition(":")[0]
+        if host == socket.gethostname() and pid.isdigit() and not _pid_alive(int(pid)):
+            return True
+        try:
+            return dt.datetime.fromisoformat(record["expires_at"]) < _now()
+        except (KeyError, ValueError):
+            return True
+
+    def acquire(self) -> Lease:
+        for _ in range(3):
+            if self.root.create_exclusive(self.path, self._record()):
+                if self.root.is_local or (self._current() or {}).get("owner") == self.owner:
+                    self._start_renewing()
+                    return self
+                continue
+            held = self._current()
+            if held is None:
+                continue
+            if not self._stale(held):
+                raise LeaseHeld(
+                    f"{self.what} in {self.root.uri} is held by {held.get('owner')} "
+                    f"(lease until {held.get('expires_at')}); wait for it to finish, or for the lease to expire"
+                )
+            self._take_over(held)
+        raise LeaseHeld(f"{self.what} in {self.root.uri}: could not take the lease {self.path} (contended)")
+
+    def _take_over(self, stale: dict) -> None:
+        """Move a stale lease aside, unless it changed meanwhile (then put it back)."""
+        tomb = f"{self.path}.stale-{uuid.uuid4().hex[:8]}"
+        try:
+            self.root.fs.move(self.root.path(self.path), self.root.path(tomb))
+        except OSError:
+            return
+        moved = json.loads(self.root.read_bytes(tomb) or b"{}")
+        if moved.get("owner") != stale.get("owner"):
+            self.root.create_exclusive(self.path, self.root.read_bytes(tomb))
+        self.root.delete(tomb)
+
+    def _start_renewing(self) -> None:
+        def renew() -> None:
+            while not self._stop.wait(self.ttl_s / 4):
+                if (self._current() or {}).get("owner") == self.owner:
+                    self.root.write_bytes_atomic(self.path, self._record())
+
+        self._thread = threading.Thread(target=renew, name=f"lease {self.path}", daemon=True)
+        self._thread.start()
+
+    def release(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+        if (self._current() or {}).get("owner") == self.owner:
+            self.root.delete(self.path)
+
+    def __enter__(self) -> Lease:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
