@@ -33,12 +33,14 @@ from ugg.reference_data import DEXGRASPNET_SAMPLE as SAMPLE
 
 def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float, ...], per_object: int, backend_name: str) -> tuple[float, int]:
     """Trials per second of the backend alone, on the round's candidates, in this process."""
+    import pyarrow.compute as pc
     import torch
 
+    from ugg.conventions import scale_key
     from ugg.generators import make_generator
     from ugg.objects.sources import resolve_objects
-    from workers.catalogue import catalogue_rows, read_catalogue
-    from workers.labelling import ObjectRef, load_instance
+    from workers.dataset import Dataset
+    from workers.labelling import load_instance, object_refs
     from workers.storage import Root
     from workers.trials import make_backend
 
@@ -51,14 +53,12 @@ def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float,
     wanted = {s.uri for s in resolve_objects(objects)}
     backend = make_backend(backend_name)
     total, elapsed = 0, 0.0
-    for row in catalogue_rows(read_catalogue(store)):
-        if row["source"] not in wanted:
-            continue
-        recorded = generator.recorded_counts(row["name"])
-        count = recorded.get(round(row["scale"], 6), 0) if recorded is not None else (per_object if round(row["scale"], 6) in scales else 0)
+    for ref in object_refs(Dataset(store).catalogue(None, pc.field("source").isin(sorted(wanted)))):
+        recorded = generator.recorded_counts(ref.name)
+        count = recorded.get(ref.key[1], 0) if recorded is not None else (per_object if ref.key[1] in {scale_key(s) for s in scales} else 0)
         if not count:
             continue
-        obj = load_instance(store.uri, ObjectRef.from_catalogue_row(row))
+        obj = load_instance(store.uri, ref)
         poses = generator.sample_range(obj, 0, count, seed=0).hand_poses
         backend.run(obj, poses[:1])  # build the engine and cook the object outside the timing
         start = time.perf_counter()
@@ -91,7 +91,7 @@ def steady_rate(root: Path, workers: int) -> float | None:
     engine and object set-up), which a 20-second round cannot amortise."""
     import pyarrow.parquet as pq
 
-    shards = sorted((root / "rounds" / "round-0000").glob("shard-*.parquet"), key=lambda path: path.stat().st_mtime)
+    shards = sorted((root / "rounds" / "round-0000").glob("part-*.parquet"), key=lambda path: path.stat().st_mtime)
     if len(shards) <= workers:
         return None
     later = shards[workers:]

@@ -53,28 +53,26 @@ def joint_angle_entropy(joints: np.ndarray, lower: np.ndarray, upper: np.ndarray
 def catalogue(spec: str, scales: list[float], root_uri: str) -> list[str]:
     """Catalogue ``spec`` at ``scales`` into ``root_uri`` as ``ugg-pipeline objects add`` does
     (cached objects are skipped); the source URIs, in the spec's order."""
-    from orchestration.executors import InlineExecutor
-    from pipeline.catalogue import add_objects
+    from orchestration.catalogue import add_objects
+    from orchestration.runner import InlineRunner
     from ugg.objects.sources import resolve_objects
 
-    add_objects(root_uri, spec, executor=InlineExecutor(), scales=tuple(scales))
+    add_objects(root_uri, spec, runner=InlineRunner(), scales=tuple(scales))
     return [source.uri for source in resolve_objects(spec)]
 
 
 def catalogued_instances(root_uri: str, source_uri: str, scales: list[float]) -> list[ObjectInstance]:
     """The catalogued instances of one source at ``scales``, as a labelling worker loads them."""
-    from workers.catalogue import catalogue_rows, read_catalogue
-    from workers.labelling import ObjectRef, load_instance
-    from workers.storage import Root
+    import pyarrow.compute as pc
 
-    wanted = {round(scale, 6) for scale in scales}
-    rows = [
-        row
-        for row in catalogue_rows(read_catalogue(Root.open(root_uri)))
-        if row["source"] == source_uri and round(row["scale"], 6) in wanted
-    ]
-    # load_instance keeps one object per process; these share it, so take each one now.
-    return [load_instance(root_uri, ObjectRef.from_catalogue_row(row)) for row in sorted(rows, key=lambda r: r["scale"])]
+    from ugg.conventions import scale_key
+    from workers.dataset import Dataset
+    from workers.labelling import load_instance, object_refs
+
+    wanted = {scale_key(scale) for scale in scales}
+    refs = [ref for ref in object_refs(Dataset.open(root_uri).catalogue(None, pc.field("source") == source_uri))
+            if ref.key[1] in wanted]
+    return [load_instance(root_uri, ref) for ref in sorted(refs, key=lambda r: r.scale)]
 
 
 def make_seed_generator(spec: str, threads: int):
@@ -147,9 +145,13 @@ def main() -> None:
     parser.add_argument(
         "--density", type=float, help="object density of the trials, kg/m³ (default: the protocol's)"
     )
-    parser.add_argument("--root", default="/tmp/ugg-bench-root", help="dataset root the objects are catalogued in")
+    parser.add_argument("--root", default=None, help="dataset root the objects are catalogued in (default: a new temp folder)")
     parser.add_argument("--json", type=Path, help="write the per-(object, scale) rows and the summary here")
     args = parser.parse_args()
+    if args.root is None:
+        import tempfile
+
+        args.root = tempfile.mkdtemp(prefix="bench-seed-")
 
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context

@@ -22,6 +22,8 @@ class RaySession:
     address: str | None
     embedded: bool
     cpus: float
+    #: The embedded instance's own temp folder (removed by ``stop_ray``), never the shared /tmp/ray.
+    temp_dir: str | None = None
 
 
 def cluster_address(explicit: str | None) -> str | None:
@@ -43,8 +45,12 @@ def start_ray(address: str | None, workers: int | None) -> RaySession:
     if address:
         ray.init(address=address, log_to_driver=False)
         return RaySession(address=address, embedded=False, cpus=ray.cluster_resources().get("CPU", 0.0))
+    import tempfile
+
     os.environ.update(_LOOPBACK_ENV)
     cpus = workers or os.cpu_count() or 1
+    # Short (Ray's socket paths have a length limit) and private: nothing of another Ray is read or touched.
+    temp_dir = tempfile.mkdtemp(prefix="ugg-ray-", dir="/tmp" if os.path.isdir("/tmp") else None)
     ray.init(
         address="local",
         num_cpus=cpus,
@@ -53,8 +59,9 @@ def start_ray(address: str | None, workers: int | None) -> RaySession:
         _node_ip_address=LOOPBACK,
         # The embedded mode is for one laptop: keep Ray's own overhead small.
         object_store_memory=512 * 1024 * 1024,
+        _temp_dir=temp_dir,
     )
-    return RaySession(address=None, embedded=True, cpus=float(cpus))
+    return RaySession(address=None, embedded=True, cpus=float(cpus), temp_dir=temp_dir)
 
 
 def stop_ray(session: RaySession) -> None:
@@ -62,3 +69,7 @@ def stop_ray(session: RaySession) -> None:
 
     if ray.is_initialized():
         ray.shutdown()
+    if session.temp_dir:
+        import shutil
+
+        shutil.rmtree(session.temp_dir, ignore_errors=True)

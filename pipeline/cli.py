@@ -254,6 +254,8 @@ def objects_list(root: str, as_json: bool) -> None:
 @click.option("--protocol", default=None, metavar="ID", help="Trial protocol id (default: the current one).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--force", is_flag=True, help="Replace a round that was made from other inputs.")
+@click.option("--max-in-flight", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Shards submitted at once (default: twice the workers); bounds the driver's and object store's memory.")
 @click.option("--record-mcap", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True, metavar="FRACTION",
               help="Also write this fraction of the trials as MCAP under ROOT/mcap/ (Foxglove).")
 @workers_option
@@ -273,6 +275,7 @@ def label(
     protocol: str | None,
     seed: int,
     force: bool,
+    max_in_flight: int | None,
     record_mcap: float,
     workers: int | None,
     address: str | None,
@@ -308,6 +311,8 @@ def label(
         record_mcap=record_mcap,
     )
     runner, session = _runner(executor, address, workers, ctx)
+    if max_in_flight is not None and hasattr(runner, "max_in_flight"):
+        runner.max_in_flight = max_in_flight
     try:
         with _StageProgress(ctx.quiet) as progress:
             summary = run_round(config, runner=runner, on_event=progress.event)

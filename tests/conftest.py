@@ -10,7 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from ugg.reference_data import DEXGRASPNET_SAMPLE
+# Tests run from a checkout: where the variable is unset, use the development machines' copy beside
+# it (relative to this checkout, no machine path), before any module reads the variable.
+_BESIDE = Path(__file__).resolve().parents[2] / "shared" / "data" / "dexgraspnet-sample"
+if "UGG_DEXGRASPNET_SAMPLE" not in os.environ and _BESIDE.is_dir():
+    os.environ["UGG_DEXGRASPNET_SAMPLE"] = str(_BESIDE)
+
+from ugg.reference_data import DEXGRASPNET_SAMPLE, MISSING  # noqa: E402
 
 
 def run_cli(*args: str, check: bool = True, timeout: float = 900, env: dict | None = None) -> subprocess.CompletedProcess:
@@ -28,10 +34,34 @@ def run_cli(*args: str, check: bool = True, timeout: float = 900, env: dict | No
     return result
 
 
+def descendants(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of every live descendant of ``pid``, read from /proc: a test kills only
+    processes it started, never others' by name."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            children.setdefault(int(fields[1]), []).append(int(entry.name))
+        except (OSError, IndexError, ValueError):
+            continue
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            try:
+                cmdline = (Path("/proc") / str(child) / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            found.append((child, cmdline))
+            todo.append(child)
+    return found
+
+
 @pytest.fixture(scope="session")
 def dexgraspnet_sample() -> Path:
     if not (DEXGRASPNET_SAMPLE / "meshdata").is_dir():
-        pytest.skip(f"DexGraspNet sample not found at {DEXGRASPNET_SAMPLE} (external reference data, not in the repo)")
+        pytest.skip(MISSING)
     return DEXGRASPNET_SAMPLE
 
 

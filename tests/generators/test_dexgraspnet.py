@@ -8,7 +8,7 @@ from ugg.generators import make_generator
 from ugg.generators.dexgraspnet import DexGraspNetReplay
 from ugg.hand.description import JOINT_NAMES
 from ugg.objects.instance import ObjectInstance
-from ugg.reference_data import DEXGRASPNET_SAMPLE
+from ugg.reference_data import DEXGRASPNET_SAMPLE, MISSING
 
 SAMPLE = DEXGRASPNET_SAMPLE / "dataset"
 CODE = "core-mug-8570d9a8d24cb0acbebd3c0c0c70fb03"
@@ -75,7 +75,7 @@ def test_sample_ignores_count_and_seed(folder):
 
 def test_the_dexgraspnet_sample_replays_every_grasp_once():
     if not SAMPLE.is_dir():
-        pytest.skip(f"DexGraspNet sample not found at {SAMPLE} (external reference data, see DESIGN §8)")
+        pytest.skip(MISSING)
     replay = DexGraspNetReplay(SAMPLE)
     scales = replay.scales_for(CODE)
     assert len(scales) == 5 and np.allclose(scales, SCALES, rtol=1e-6)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 #: DexGraspNet's licence forbids committing the sample; it lives beside the checkout.
-from ugg.reference_data import DEXGRASPNET_SAMPLE
+from ugg.reference_data import DEXGRASPNET_SAMPLE, MISSING
 
 
 @dataclass(frozen=True)
@@ -59,10 +59,7 @@ def union_surface_samples(mesh_path: Path, count: int, seed: int) -> tuple[np.nd
 def dexgraspnet_sample() -> Path:
     """The DexGraspNet sample folder (``dataset/``, ``meshdata/``)."""
     if not (DEXGRASPNET_SAMPLE / "dataset").is_dir():
-        pytest.skip(
-            f"DexGraspNet sample not found at {DEXGRASPNET_SAMPLE}: it is external reference data "
-            "(CC BY-NC), never committed; place it there to run the grasp-import and squeeze tests"
-        )
+        pytest.skip(MISSING)
     return DEXGRASPNET_SAMPLE
 
 

@@ -7,10 +7,11 @@ from pathlib import Path
 import pytest
 
 from tests.objects.meshes import DEXGRASPNET_MESHDATA
+from ugg.reference_data import MISSING
 
 
 @pytest.fixture
 def dexgraspnet_meshdata() -> Path:
     if not DEXGRASPNET_MESHDATA.is_dir():
-        pytest.skip(f"DexGraspNet sample not found at {DEXGRASPNET_MESHDATA} (external data, read in place, never copied)")
+        pytest.skip(MISSING)
     return DEXGRASPNET_MESHDATA

@@ -82,7 +82,7 @@ def loopback_cluster():
 
 
 def _rows(root: Path) -> pa.Table:
-    paths = sorted((root / "rounds" / "round-0000").glob("shard-*.parquet"))
+    paths = sorted((root / "rounds" / "round-0000").glob("part-*.parquet"))
     assert len(paths) == 2
     table = pa.concat_tables([pq.read_table(p).drop_columns(list(GRASPS_TIMING_COLUMNS)) for p in paths])
     return table.replace_schema_metadata(None).sort_by("grasp_id")
@@ -106,12 +106,14 @@ def test_address_and_job_submit_give_the_local_rows(loopback_cluster, builtin8_r
         sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(roots["job"]), *ROUND,
     ]
     # The dashboard answers before its job agent is up; Ray then refuses with
-    # "No available agent": that is the head still starting, so ask again.
-    for _ in range(30):
+    # "No available agent": that is the head still starting, so ask again until
+    # a deadline a loaded 2-core machine meets (60 s was not enough there).
+    deadline = time.monotonic() + 300
+    while True:
         submit = subprocess.run(command, capture_output=True, text=True, timeout=900, env=loopback_cluster["env"])
-        if "No available agent" not in submit.stdout + submit.stderr:
+        if "No available agent" not in submit.stdout + submit.stderr or time.monotonic() > deadline:
             break
-        time.sleep(2)
+        time.sleep(3)
     assert submit.returncode == 0, submit.stdout + submit.stderr
     assert "succeeded" in submit.stdout + submit.stderr
 

@@ -29,7 +29,7 @@ def test_a_folder_of_good_and_broken_meshes_labels_the_good_and_quarantines_the_
         "--scales", "0.1", "--candidates-per-object", "2", "--shards", "2", "--executor", "inline",
     )
     names = set()
-    for path in sorted((root / "rounds" / "round-0000").glob("shard-*.parquet")):
+    for path in sorted((root / "rounds" / "round-0000").glob("part-*.parquet")):
         names |= set(validate(pq.read_table(path)).column("object_name").to_pylist())
     assert names == {"box", "ball"}
     errors = read_errors(Root.open(root), "objects")
@@ -53,11 +53,11 @@ def test_dexgraspnet_replay_labels_every_recorded_grasp_once_and_most_hold(dexgr
         "--shards", "2", "--workers", "2",
     )
     report = json.loads((root / "reports" / "round-0000.json").read_text())
-    import numpy as np
+    from ugg.hand.dexgraspnet import read_dexgraspnet_grasps
 
-    recorded = np.load(dexgraspnet_sample / "dataset" / f"{code}.npy", allow_pickle=True)
+    recorded, _scales = read_dexgraspnet_grasps(dexgraspnet_sample / "dataset" / f"{code}.npy")
     assert report["rows"] == len(recorded)
-    tables = [pq.read_table(p) for p in sorted((root / "rounds" / "round-0000").glob("shard-*.parquet"))]
+    tables = [pq.read_table(p) for p in sorted((root / "rounds" / "round-0000").glob("part-*.parquet"))]
     ids = [i for t in tables for i in t.column("grasp_id").to_pylist()]
     assert len(set(ids)) == len(recorded)
     assert {t.column("generator")[0].as_py() for t in tables} == {"dexgraspnet-replay-v1"}
@@ -71,7 +71,7 @@ def test_recorded_trials_and_replay_write_mcap_files(catalogued_root, tmp_path):
         "label", "--root", str(catalogued_root), "--objects", "builtin:1", "--generator", "seed:iterations=20",
         "--scales", "0.1", "--candidates-per-object", "2", "--shards", "1", "--executor", "inline", "--record-mcap", "1.0",
     )
-    [shard] = sorted((catalogued_root / "rounds" / "round-0000").glob("shard-*.parquet"))
+    [shard] = sorted((catalogued_root / "rounds" / "round-0000").glob("part-*.parquet"))
     grasp_ids = pq.read_table(shard).column("grasp_id").to_pylist()
     recorded = sorted(p.stem for p in (catalogued_root / "mcap" / "round-0000").glob("*.mcap"))
     assert recorded == sorted(grasp_ids)

@@ -15,6 +15,7 @@ import trimesh
 from tests.objects.meshes import DEXGRASPNET_MESHDATA, l_prism, read_obj_groups, write_obj
 from ugg.objects.mesh import PreparedMesh, prepare_mesh
 from ugg.objects.sources import MeshSource, resolve_objects
+from ugg.reference_data import MISSING
 from workers.decompose import CoacdParams, ConvexParts, ConvexPartsCache, decompose, load_parts
 from workers.storage import Root
 
@@ -225,7 +226,7 @@ def test_pre_decomposed_source_keeps_its_pieces(tmp_path):
 @pytest.fixture
 def dexgraspnet_meshdata() -> Path:
     if not DEXGRASPNET_MESHDATA.is_dir():
-        pytest.skip(f"DexGraspNet sample not found at {DEXGRASPNET_MESHDATA} (external data, read in place, never copied)")
+        pytest.skip(MISSING)
     return DEXGRASPNET_MESHDATA
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
-from ugg.reference_data import DEXGRASPNET_SAMPLE
+from ugg.reference_data import DEXGRASPNET_SAMPLE, MISSING
 from workers.trials.calibration import instance_from_parts
 
 SPHERE_RADIUS_M = 0.03
@@ -89,7 +89,7 @@ def power_grasp(sphere) -> np.ndarray:
 def dexgraspnet():
     """The DexGraspNet sample as CalibrationSets; the tests that need it skip where it is absent."""
     if not (DEXGRASPNET_SAMPLE / "dataset").is_dir():
-        pytest.skip(f"DexGraspNet sample not found at {DEXGRASPNET_SAMPLE} (set UGG_DEXGRASPNET_SAMPLE)")
+        pytest.skip(MISSING)
     from workers.trials.calibration import load_dexgraspnet_sample
 
     return load_dexgraspnet_sample()

@@ -1,0 +1,202 @@
+"""The round engine: `label`'s rate against an earlier commit, memory with and without the in-flight bound,
+and Ray Data's actor pool against the engine's own runner, on the same inputs in one run.
+
+Default inputs replay the DexGraspNet sample (494 grasps; no generator cost, so the numbers are the
+engine's own overhead over SAPIEN); the catalogue is built once before any timing, and every variant
+labels a fresh copy of it.
+
+- ``--before REV``: also run ``label`` from a git worktree of REV (e.g. the commit before the engine
+  was rewritten), alternating with the current code, ``--repeats`` times each; medians are printed.
+- memory: a ``--memory-shards`` round (64) with the default bound (twice the workers) and with
+  ``--max-in-flight`` equal to the shard count (everything submitted at once, as the earlier engine
+  did); peak RSS of the driver's whole process tree (driver, raylet, workers), sampled from /proc.
+- Ray Data: the same round driven in-process by ``orchestration.rounds.run_round`` with a runner that
+  maps the chain over a Ray Dataset with an actor pool (``Dataset.map`` with a callable class), against
+  ``RayRunner``.
+
+    PYTHONPATH=. python benchmarks/bench_round_engine.py --before 2eb80fb --json /tmp/bench_round_engine.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from ugg.reference_data import DEXGRASPNET_SAMPLE, MISSING, dexgraspnet_sample
+
+
+def _tree_rss(pid: int) -> int:
+    """Resident bytes of ``pid`` and all its descendants, from /proc."""
+    children: dict[int, list[int]] = {}
+    rss: dict[int, int] = {}
+    page = os.sysconf("SC_PAGE_SIZE")
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            children.setdefault(int(fields[1]), []).append(int(entry.name))
+            rss[int(entry.name)] = int(fields[21]) * page
+        except (OSError, IndexError, ValueError):
+            continue
+    total, todo = 0, [pid]
+    while todo:
+        current = todo.pop()
+        total += rss.get(current, 0)
+        todo.extend(children.get(current, []))
+    return total
+
+
+def run_label(root: Path, args: list[str], pythonpath: str, extra: tuple[str, ...] = ()) -> dict:
+    """One ``label`` command; wall time, the round's rate and the peak RSS of its process tree."""
+    env = {**os.environ, "PYTHONPATH": pythonpath}
+    start = time.perf_counter()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(root), *args, *extra],
+        env=env, start_new_session=True,
+    )
+    peak = 0
+    while process.poll() is None:
+        peak = max(peak, _tree_rss(process.pid))
+        time.sleep(0.1)
+    wall = time.perf_counter() - start
+    if process.returncode:
+        raise SystemExit(f"label {' '.join(args)} exited {process.returncode}")
+    report = json.loads((root / "reports" / "round-0000.json").read_text())
+    return {"wall_s": wall, "rows": report["rows"], "phase_rate": report["trials_per_s"],
+            "command_rate": report["rows"] / wall, "peak_tree_rss_mb": peak / 2**20}
+
+
+class RayDataRunner:
+    """The chain mapped over a Ray Dataset by an actor pool: the alternative to ``RayRunner`` measured here."""
+
+    name = "ray"
+
+    def __init__(self, workers: int):
+        self.workers = workers
+
+    def run(self, chain, items, on_retry=None):
+        import ray.data
+
+        from workers.stages import run_stages
+
+        stages = chain.stages
+
+        class ApplyChain:
+            def __call__(self, row: dict) -> dict:
+                return {"index": row["index"], "outcome": run_stages(stages, row["work"])}
+
+        dataset = ray.data.from_items([{"index": i, "work": w} for i, w in enumerate(items)], override_num_blocks=len(items))
+        mapped = dataset.map(ApplyChain, concurrency=self.workers, num_cpus=1)
+        for row in mapped.iter_rows():
+            yield row["index"], row["outcome"], 1
+
+    def map(self, stage, items):
+        from workers.stages import Chain
+
+        for index, outcome, _ in self.run(Chain((stage,)), items):
+            yield index, outcome
+
+
+def run_in_process(root: Path, request_args: dict, runner_kind: str, workers: int) -> dict:
+    from orchestration.rounds import RoundRequest, run_round
+    from orchestration.runner import RayRunner
+    from orchestration.runtime import start_ray, stop_ray
+
+    session = start_ray(None, workers)
+    try:
+        runner = RayDataRunner(workers) if runner_kind == "ray-data" else RayRunner()
+        start = time.perf_counter()
+        summary = run_round(RoundRequest(root=str(root), **request_args), runner=runner)
+        wall = time.perf_counter() - start
+    finally:
+        stop_ray(session)
+    return {"wall_s": wall, "rows": summary.rows, "phase_rate": summary.trials_per_s, "command_rate": summary.rows / wall}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--before", help="git revision to compare with (run from a temporary worktree)")
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--shards", type=int, default=8)
+    parser.add_argument("--memory-shards", type=int, default=64)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--json", type=Path)
+    options = parser.parse_args()
+    if dexgraspnet_sample() is None:
+        raise SystemExit(MISSING)
+    objects, generator = f"dexgraspnet:{DEXGRASPNET_SAMPLE / 'meshdata'}", f"dexgraspnet:{DEXGRASPNET_SAMPLE / 'dataset'}"
+    args = ["--objects", objects, "--generator", generator, "--workers", str(options.workers)]
+
+    here = str(Path(__file__).resolve().parents[1])
+    work = Path(tempfile.mkdtemp(prefix="bench-round-engine-"))
+    results: dict = {"inputs": args, "workers": options.workers}
+    try:
+        base = work / "catalogued"
+        subprocess.run([sys.executable, "-m", "pipeline.cli", "--quiet", "objects", "add", objects, "--root", str(base),
+                        "--executor", "inline"], check=True, env={**os.environ, "PYTHONPATH": here})
+        variants = {"current": here}
+        if options.before:
+            old = work / "before"
+            subprocess.run(["git", "-C", here, "worktree", "add", "--detach", str(old), options.before], check=True,
+                           capture_output=True)
+            variants[f"before ({options.before})"] = str(old)
+        runs: dict[str, list[dict]] = {name: [] for name in variants}
+        for repeat in range(options.repeats):
+            for name, path in variants.items():
+                root = work / f"{name.split()[0]}-{repeat}"
+                shutil.copytree(base, root)
+                runs[name].append(run_label(root, [*args, "--shards", str(options.shards)], path))
+                shutil.rmtree(root)
+        results["label"] = {
+            name: {key: statistics.median(r[key] for r in rs) for key in ("wall_s", "phase_rate", "command_rate", "peak_tree_rss_mb")}
+            for name, rs in runs.items()
+        }
+
+        memory = {}
+        for label_, extra in (("bounded (default)", ()), ("unbounded", ("--max-in-flight", str(options.memory_shards)))):
+            root = work / f"memory-{len(memory)}"
+            shutil.copytree(base, root)
+            memory[label_] = run_label(root, [*args, "--shards", str(options.memory_shards)], here, extra)
+            shutil.rmtree(root)
+        if options.before:
+            root = work / "memory-before"
+            shutil.copytree(base, root)
+            memory[f"before ({options.before})"] = run_label(root, [*args, "--shards", str(options.memory_shards)],
+                                                             variants[f"before ({options.before})"])
+        results["memory"] = memory
+
+        engines = {}
+        request = {"objects": objects, "generator": generator, "shards": options.shards}
+        for kind in ("ray-runner", "ray-data"):
+            root = work / kind
+            shutil.copytree(base, root)
+            engines[kind] = run_in_process(root, request, kind, options.workers)
+        results["runners"] = engines
+    finally:
+        if options.before:
+            subprocess.run(["git", "-C", here, "worktree", "remove", "--force", str(work / "before")], capture_output=True)
+        shutil.rmtree(work, ignore_errors=True)
+
+    for name, r in results["label"].items():
+        print(f"label {name}: {r['phase_rate']:.2f} rows/s in the round phase, {r['command_rate']:.2f} rows/s whole command "
+              f"({r['wall_s']:.1f} s), peak tree RSS {r['peak_tree_rss_mb']:.0f} MiB")
+    for name, r in results["memory"].items():
+        print(f"{options.memory_shards} shards, {name}: peak tree RSS {r['peak_tree_rss_mb']:.0f} MiB, {r['wall_s']:.1f} s")
+    for name, r in results["runners"].items():
+        print(f"in-process round, {name}: {r['phase_rate']:.2f} rows/s in the round phase, {r['wall_s']:.1f} s")
+    if options.json:
+        options.json.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
