@@ -98,9 +98,13 @@ class Dataset:
 
     def grasps_dataset(self, rounds: Sequence[int] | None = None) -> pads.Dataset:
         """The shards as one ``pyarrow.dataset`` (schema ``grasps``), for scans in batches."""
+        return self.grasps_dataset_of(self.shard_paths(rounds))
+
+    def grasps_dataset_of(self, shard_paths: Sequence[str]) -> pads.Dataset:
+        """Given root-relative shard paths as one ``pyarrow.dataset`` (schema ``grasps``)."""
         import pyarrow.dataset as pads
 
-        paths = [self.root.path(p) for p in self.shard_paths(rounds)]
+        paths = [self.root.path(p) for p in shard_paths]
         return pads.dataset(paths, schema=GRASPS, format="parquet", filesystem=self.root.fs)
 
     def grasps(

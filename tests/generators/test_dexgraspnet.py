@@ -7,6 +7,7 @@ from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION,
 from ugg.generators import make_generator
 from ugg.generators.dexgraspnet import DexGraspNetReplay
 from ugg.hand.description import JOINT_NAMES
+from ugg.hand.dexgraspnet import load_dexgraspnet_records
 from ugg.objects.instance import ObjectInstance
 from ugg.reference_data import DEXGRASPNET_SAMPLE, MISSING
 
@@ -80,5 +81,19 @@ def test_the_dexgraspnet_sample_replays_every_grasp_once():
     scales = replay.scales_for(CODE)
     assert len(scales) == 5 and np.allclose(scales, SCALES, rtol=1e-6)
     poses = [replay.grasps_for(CODE, scale).hand_poses for scale in scales]
-    assert sum(len(p) for p in poses) == len(np.load(SAMPLE / f"{CODE}.npy", allow_pickle=True))
+    assert sum(len(p) for p in poses) == len(load_dexgraspnet_records(SAMPLE / f"{CODE}.npy"))
     assert all(p.shape[1] == POSE_DIM and np.isfinite(p).all() for p in poses)
+
+
+def test_a_record_file_that_names_any_other_global_is_refused_without_running_it(tmp_path):
+    class Payload:
+        def __reduce__(self):
+            return (print, ("this must never run",))
+
+    evil = tmp_path / "evil.npy"
+    np.save(evil, np.array([{"qpos": {}, "scale": 0.1, "x": Payload()}], dtype=object), allow_pickle=True)
+    with pytest.raises(ValueError, match=r"evil.npy: unreadable records .*refuses to load builtins.print"):
+        load_dexgraspnet_records(evil)
+    (tmp_path / "plain.npy").write_bytes(b"not numpy")
+    with pytest.raises(ValueError, match="plain.npy: not a .npy file"):
+        load_dexgraspnet_records(tmp_path / "plain.npy")

@@ -8,7 +8,7 @@ import torch
 import transforms3d
 
 from ugg.hand.description import JOINT_NAMES
-from ugg.hand.dexgraspnet import read_dexgraspnet_grasps
+from ugg.hand.dexgraspnet import load_dexgraspnet_records, read_dexgraspnet_grasps
 from ugg.hand.distance import hand_signed_distance
 from ugg.hand.rotations import matrix_to_rot6d
 
@@ -26,7 +26,7 @@ def closest_approach(poses: np.ndarray, scales: np.ndarray, points: np.ndarray) 
 
 def test_reader_keeps_file_order_and_conventions(dexgraspnet_sample):
     grasp_file = sorted((dexgraspnet_sample / "dataset").glob("*.npy"))[0]
-    records = np.load(grasp_file, allow_pickle=True)
+    records = load_dexgraspnet_records(grasp_file)
     poses, scales = read_dexgraspnet_grasps(grasp_file)
     assert poses.dtype == np.float32 and poses.shape == (len(records), 31) and scales.shape == (len(records),)
     for index in (0, len(records) // 2, len(records) - 1):
@@ -50,7 +50,7 @@ def test_imported_grasps_touch_without_penetrating(dexgraspnet_objects):
 def test_intrinsic_euler_would_be_caught(dexgraspnet_sample, dexgraspnet_objects):
     # Negative control: reading WRJR* as intrinsic xyz (R = Rx Ry Rz) must fail the check above.
     sample = dexgraspnet_objects[0]
-    records = np.load(dexgraspnet_sample / "dataset" / f"{sample.code}.npy", allow_pickle=True)
+    records = load_dexgraspnet_records(dexgraspnet_sample / "dataset" / f"{sample.code}.npy")
     poses = sample.poses.astype(np.float64)
     for index, record in enumerate(records):
         angles = [record["qpos"][key] for key in ("WRJRx", "WRJRy", "WRJRz")]
