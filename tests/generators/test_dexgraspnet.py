@@ -95,5 +95,5 @@ def test_a_record_file_that_names_any_other_global_is_refused_without_running_it
     with pytest.raises(ValueError, match=r"evil.npy: unreadable records .*refuses to load builtins.print"):
         load_dexgraspnet_records(evil)
     (tmp_path / "plain.npy").write_bytes(b"not numpy")
-    with pytest.raises(ValueError, match="plain.npy: not a .npy file"):
+    with pytest.raises(ValueError, match=r"plain\.npy: not a \.npy file"):
         load_dexgraspnet_records(tmp_path / "plain.npy")

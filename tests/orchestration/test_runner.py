@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 from dataclasses import dataclass, field
 
@@ -95,7 +96,7 @@ def test_ray_runner_gives_the_inline_results_with_fused_stages_in_one_worker_and
         # With one item in flight, no two items are ever processed at once, though two workers exist.
         timed = {i: o for i, o, _ in RayRunner(max_in_flight=1).run(Chain((SpanStage(),)), list(range(6)))}
         spans = sorted(timed.values())
-        assert all(earlier[1] <= later[0] for earlier, later in zip(spans, spans[1:]))
+        assert all(earlier[1] <= later[0] for earlier, later in itertools.pairwise(spans))
         assert ray.is_initialized()
     finally:
         stop_ray(session)
