@@ -136,7 +136,7 @@ def run_round(
 ) -> RoundSummary:
     """Label ``request`` into its round and return the summary (also written to ``reports/``)."""
     from orchestration.catalogue import add_objects
-    from orchestration.versions import package_versions
+    from orchestration.package_versions import package_versions
     from ugg.generators import describe_generator, make_generator
     from ugg.objects.mesh import PrepareParams
     from ugg.objects.sources import resolve_objects

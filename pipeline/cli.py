@@ -128,7 +128,7 @@ def cli(click_ctx: click.Context, quiet: bool, debug: bool) -> None:
 @cli.command()
 def version() -> None:
     """Print the versions of this package, its schema and its engines."""
-    from orchestration.versions import package_versions
+    from orchestration.package_versions import package_versions
     from schemas.version import SCHEMA_VERSION
 
     versions = package_versions()
