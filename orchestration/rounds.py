@@ -128,6 +128,13 @@ def remove_round(root: Root, round_index: int) -> None:
     root.delete(REPORT.format(round=round_index))
 
 
+def round_lease(root: Root, round_index: int):
+    """The lease a driver of ``round_index`` holds (``workers.lease.Lease``)."""
+    from workers.lease import Lease
+
+    return Lease(root, ROUND_LEASE.format(round=round_index), what=f"round {round_index}")
+
+
 def run_round(
     request: RoundRequest,
     *,
@@ -142,7 +149,6 @@ def run_round(
     from ugg.objects.sources import resolve_objects
     from workers.dataset import Dataset
     from workers.decompose import CoacdParams
-    from workers.lease import Lease
     from workers.trials import protocol_json_for, resolve_backend
 
     root = Root.open(request.root)
@@ -157,7 +163,7 @@ def run_round(
     scales_needed = {s for counts in recorded.values() for s in (counts or {})} if replay else set(request.scales)
     catalogue_params = {"prepare": json.loads(PrepareParams().to_json()), "decompose": json.loads(CoacdParams().key_json())}
 
-    with Lease(root, ROUND_LEASE.format(round=request.round), what=f"round {request.round}"):
+    with round_lease(root, request.round):
         report = add_objects(
             root.uri, request.objects, runner=runner, scales=tuple(sorted(scales_needed)) or SCALES,
             on_progress=lambda done, total: on_event("prepare", {"done": done, "total": total}),

@@ -287,6 +287,8 @@ def label(
     skipped; only missing or damaged shards are redone. A rerun that asks for
     more candidates, objects or scales labels only what is new.
     """
+    import os
+
     from orchestration.rounds import RoundRequest, run_round
     from ugg.generators import describe_generator
     from ugg.objects.sources import resolve_objects
@@ -296,6 +298,11 @@ def label(
     resolve_objects(objects_spec)
     describe_generator(generator)
     protocol_json_for(resolve_backend(backend), protocol)
+    if "://" in root or os.path.isdir(root):
+        from orchestration.rounds import round_lease
+        from workers.storage import Root
+
+        round_lease(Root.open(root), round_index).check_free()  # refuse before Ray starts
     config = RoundRequest(
         root=root,
         objects=objects_spec,

@@ -78,6 +78,18 @@ class Lease:
         except (KeyError, ValueError):
             return True
 
+    def check_free(self) -> None:
+        """Raise ``LeaseHeld`` if a live holder has the lease now (a cheap early refusal; ``acquire`` decides)."""
+        held = self._current()
+        if held is not None and not self._stale(held):
+            raise LeaseHeld(self._held_message(held))
+
+    def _held_message(self, held: dict) -> str:
+        return (
+            f"{self.what} in {self.root.uri} is held by {held.get('owner')} "
+            f"(lease until {held.get('expires_at')}); wait for it to finish, or for the lease to expire"
+        )
+
     def acquire(self) -> Lease:
         for _ in range(3):
             if self.root.create_exclusive(self.path, self._record()):
@@ -89,10 +101,7 @@ class Lease:
             if held is None:
                 continue
             if not self._stale(held):
-                raise LeaseHeld(
-                    f"{self.what} in {self.root.uri} is held by {held.get('owner')} "
-                    f"(lease until {held.get('expires_at')}); wait for it to finish, or for the lease to expire"
-                )
+                raise LeaseHeld(self._held_message(held))
             self._take_over(held)
         raise LeaseHeld(f"{self.what} in {self.root.uri}: could not take the lease {self.path} (contended)")
 

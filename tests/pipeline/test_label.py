@@ -233,13 +233,14 @@ def test_sigkill_of_a_trial_worker_retries_its_shard(reference_round, catalogued
 def test_a_second_driver_of_the_same_round_refuses_in_one_line_and_nothing_is_overwritten(builtin8_root, tmp_path):
     root = tmp_path / "root"
     shutil.copytree(builtin8_root[0], root)
-    first = _start_label(root, "--shards", "2", "--workers", "1")
+    # The first driver optimises its grasps for longer, so that it still holds the round when the second comes.
+    first = _start_label(root, "--shards", "2", "--workers", "1", "--generator", "seed:iterations=300,batch_size=2")
     try:
         _wait_for(lambda: (root / "rounds" / "round-0000" / "_lease.json").exists(), 300, "the first driver's lease")
         second = label(root, "--shards", "2", "--workers", "1", check=False)
         assert second.returncode == 75, second.stderr
-        [line] = [ln for ln in second.stderr.splitlines() if ln.startswith("error:")]
-        assert "round 0" in line and "held by" in line
+        [line] = second.stderr.strip().splitlines()
+        assert line.startswith("error: round 0") and "held by" in line
         assert first.wait(900) == 0, first.stderr.read() if first.stderr else ""
     finally:
         if first.poll() is None:
