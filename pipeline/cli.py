@@ -334,6 +334,66 @@ def label(
         ctx.say(f"round {summary.round} already holds every requested candidate: nothing to do ({summary.rows} rows)")
 
 
+def _parse_rounds(text: str | None) -> tuple[int, ...] | None:
+    if not text:
+        return None
+    try:
+        rounds = tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise click.BadParameter(f"'{text}' is not a comma-separated list of round numbers", param_hint="--rounds") from None
+    if not rounds or any(r < 0 for r in rounds):
+        raise click.BadParameter("round numbers are non-negative integers", param_hint="--rounds")
+    return rounds
+
+
+@cli.command("train-disc")
+@root_option
+@click.option("--rounds", default=None, metavar="K1,K2,...", help="Rounds to train from (default: all).")
+@click.option("--label", "label_column", type=click.Choice(["success", "success_all6"]), default="success", show_default=True)
+@click.option("--epochs", type=click.IntRange(min=1), default=20, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=2), default=64, show_default=True)
+@click.option("--validation-fraction", type=click.FloatRange(0.01, 0.9), default=0.2, show_default=True,
+              help="Share of the objects held out (split by object, never by row).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the split and the batch order.")
+@click.option("--out", default=None, metavar="DIR", help="Checkpoint folder (default: ROOT/checkpoints/disc/<label>-<data digest>).")
+@click.option("--ray-workers", type=click.IntRange(min=1), default=1, show_default=True, help="Ray Train workers (with --address).")
+@address_option
+@click.pass_obj
+def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str, epochs: int, batch_size: int,
+               validation_fraction: float, seed: int, out: str | None, ray_workers: int, address: str | None) -> None:
+    """Train the physics discriminator from ROOT's labelled shards (resumes after a kill).
+
+    Locally it runs plain torch on the CPU; with --address (or RAY_ADDRESS) the same
+    training function runs on Ray Train's TorchTrainer.
+    """
+    import json
+    import os
+
+    from orchestration.runtime import cluster_address
+    from orchestration.train_disc import DiscTrainRequest
+    from orchestration.train_disc import train_disc as run
+
+    if "://" not in root and not os.path.isdir(root):
+        raise click.BadParameter(f"{root} is not a folder", param_hint="--root")
+    request = DiscTrainRequest(root=root, rounds=_parse_rounds(rounds), label=label_column, epochs=epochs, out=out,
+                               seed=seed, validation_fraction=validation_fraction, batch_size=batch_size,
+                               workers=ray_workers, address=cluster_address(address))
+    session = None
+    if request.address:
+        from orchestration.runtime import start_ray
+
+        session = start_ray(request.address, None)
+    try:
+        result = run(request, log=ctx.say)
+    finally:
+        if session is not None:
+            from orchestration.runtime import stop_ray
+
+            stop_ray(session)
+    ctx.say(f"checkpoint: {result['out']}")
+    click.echo(json.dumps(result["metrics"], indent=2, default=str))
+
+
 @cli.group()
 def dataset() -> None:
     """Inspect a dataset root: rounds, rows, success rates, objects, errors."""

@@ -95,7 +95,8 @@ class GraspSource:
 
     def batches(self, batch_size: int, seed: int | None = None, shuffle_buffer: int = 4096) -> Iterator[dict]:
         """Dicts of numpy arrays: ``points`` (B, N, 3), ``hand_pose`` (B, 31), ``anchors`` (B, 5, 3),
-        ``anchor_mask`` (B,), ``label`` (B,) int64, ``object_id`` and ``grasp_id`` lists.
+        ``anchor_mask`` (B,), ``label`` (B,) int64, ``object_id``, ``group_key`` (object@scale) and
+        ``grasp_id`` lists.
 
         With a ``seed``, shards are visited in a seeded order and rows shuffled
         within a buffer of ``shuffle_buffer`` rows (memory stays bounded).
@@ -144,6 +145,8 @@ class GraspSource:
             "anchor_mask": mask,
             "label": np.asarray(table.column(self.label).to_numpy(zero_copy_only=False), dtype=np.int64),
             "object_id": table.column("object_id").to_pylist(),
+            # The unit of "n kept of m": one (object, scale).
+            "group_key": [f"{oid}@{sc:g}" for oid, sc in keys],
             "grasp_id": table.column("grasp_id").to_pylist(),
         }
 

@@ -1,0 +1,117 @@
+"""``ugg-pipeline train-disc``: the physics discriminator trained from a root's labelled shards.
+
+The data comes from the dataset reader in batches (``workers.training_data``):
+``success`` or ``success_all6`` as the target, rows with an error status left
+out and counted, the split by object (seeded hash, never by row). Training is
+``ugg.disc.train.train_discriminator``: plain torch on this machine's CPU, or,
+with a cluster address, the same function as Ray Train's
+``train_loop_per_worker`` in a ``TorchTrainer``. The output folder holds the
+checkpoint (``model.safetensors`` + ``config.json`` with the config, the
+training shards' digests, the split and the metrics), the validation metrics
+and the Fig. 8 plots; a killed run resumes from its last epoch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from schemas.layout import CHECKPOINTS
+from workers.dataset import Dataset
+from workers.training_data import GraspSource, split_objects
+
+
+@dataclass(frozen=True)
+class DiscTrainRequest:
+    root: str
+    rounds: tuple[int, ...] | None = None
+    label: str = "success"
+    epochs: int = 20
+    out: str | None = None
+    seed: int = 0
+    validation_fraction: float = 0.2
+    batch_size: int = 64
+    #: Ray Train workers when a cluster address is given.
+    workers: int = 1
+    address: str | None = None
+
+
+def default_out(root: Dataset, name: str) -> str:
+    return root.root.path(f"{CHECKPOINTS.format(kind='disc')}/{name}")
+
+
+def _shard_digests(dataset: Dataset, rounds: Sequence[int]) -> dict[str, str]:
+    return {record.path: record.sha256 for k in rounds for _, _, record in dataset.manifest(k).shard_records()}
+
+
+def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) -> dict:
+    """Train (or resume) the discriminator of ``request``; returns the last validation metrics and the paths."""
+    from ugg.disc.train import TrainConfig, train_discriminator
+
+    dataset = Dataset.open(request.root)
+    rounds = list(request.rounds) if request.rounds is not None else dataset.rounds()
+    if not rounds:
+        raise ValueError(f"{dataset.root.uri} has no labelled rounds to train from")
+    missing = sorted(set(rounds) - set(dataset.rounds()))
+    if missing:
+        raise ValueError(f"--rounds: {dataset.root.uri} has no round {missing[0]} (it has {dataset.rounds()})")
+    split = split_objects(dataset, rounds, request.seed, request.validation_fraction)
+    if not split.train_objects or not split.validation_objects:
+        raise ValueError(f"need objects on both sides of the split, got {len(split.train_objects)} train and "
+                         f"{len(split.validation_objects)} validation objects")
+    train = GraspSource(dataset, rounds, request.label, objects=frozenset(split.train_objects))
+    validation = GraspSource(dataset, rounds, request.label, objects=frozenset(split.validation_objects))
+    balance = {"train": train.counts(), "validation": validation.counts()}
+    for side, counts in balance.items():
+        total = max(counts["rows"], 1)
+        log(f"{side}: {counts['rows']} rows of {len(split.train_objects if side == 'train' else split.validation_objects)} "
+            f"objects, {100 * counts['positives'] / total:.1f} % {request.label}; {counts['error_rows']} error rows left out")
+
+    digests = _shard_digests(dataset, rounds)
+    data_key = hashlib.sha256(json.dumps([sorted(digests.items()), request.label, split.to_dict()]).encode()).hexdigest()[:12]
+    out = request.out or default_out(dataset, f"{request.label}-{data_key}")
+    batch_size, seed = request.batch_size, request.seed
+
+    def train_batches(epoch: int, rank: int, world_size: int):
+        for index, batch in enumerate(train.batches(batch_size, seed=seed * 100_003 + epoch)):
+            if index % world_size == rank:
+                yield batch
+
+    def validation_batches():
+        return validation.batches(batch_size)
+
+    config = TrainConfig(epochs=request.epochs, seed=request.seed, torch_threads=1 if request.address is None else None)
+    data_digests = {"shards": digests, "label": request.label, "rounds": rounds, "split": split.to_dict(),
+                    "class_balance": balance}
+    extra = {"command": "ugg-pipeline train-disc", "request": {k: v for k, v in request.__dict__.items() if k != "address"}}
+    if request.address is None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        result = train_discriminator(config, train_batches, validation_batches, out, data_digests=data_digests,
+                                     extra=extra, log=log)
+        metrics = result.metrics
+    else:
+        metrics = _train_on_ray(config, train_batches, validation_batches, out, data_digests, extra, request)
+    return {"out": str(out), "metrics": metrics, "split": split.to_dict(), "class_balance": balance}
+
+
+def _train_on_ray(config, train_batches, validation_batches, out, data_digests, extra, request) -> dict:
+    """The same training function under Ray Train's ``TorchTrainer`` (CPU or GPU workers of the cluster)."""
+    import ray
+    from ray.train import RunConfig, ScalingConfig
+    from ray.train.torch import TorchTrainer
+    from ugg.disc.train import train_loop_per_worker
+
+    use_gpu = ray.cluster_resources().get("GPU", 0) >= request.workers
+    trainer = TorchTrainer(
+        train_loop_per_worker,
+        train_loop_config={"train_config": config.to_dict(), "train_batches": train_batches,
+                           "validation_batches": validation_batches, "out_dir": str(out),
+                           "data_digests": data_digests, "extra": extra},
+        scaling_config=ScalingConfig(num_workers=request.workers, use_gpu=use_gpu),
+        run_config=RunConfig(name=f"train-disc-{Path(str(out)).name}", storage_path=str(Path(str(out)).parent / "ray-train")),
+    )
+    result = trainer.fit()
+    return dict(result.metrics or {})

@@ -1,0 +1,83 @@
+"""Training batches from real labelled shards: split by object, error rows left out, every row once per epoch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.compute as pc
+import pytest
+import trimesh
+
+from tests.conftest import run_cli
+from workers.dataset import Dataset
+from workers.training_data import GraspSource, in_validation, split_objects
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def labelled_root(tmp_path_factory):
+    """Four small meshes, 3 candidates each at one scale, labelled in SAPIEN (cheap seed settings)."""
+    base = tmp_path_factory.mktemp("training-data")
+    meshes = base / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box(extents=(1.0, 0.7, 0.5)).export(meshes / "box.obj")
+    trimesh.creation.icosphere(subdivisions=2).export(meshes / "ball.obj")
+    trimesh.creation.cylinder(radius=0.4, height=1.0).export(meshes / "can.obj")
+    trimesh.creation.capsule(radius=0.3, height=0.8).export(meshes / "pill.obj")
+    root = base / "root"
+    run_cli("label", "--root", str(root), "--objects", str(meshes), "--generator", "seed:iterations=10,batch_size=2",
+            "--scales", "0.1", "--candidates-per-object", "3", "--shards", "3", "--executor", "inline")
+    return root
+
+
+def test_every_kept_row_comes_once_per_epoch_in_a_seeded_order_with_its_objects_points(labelled_root):
+    dataset = Dataset.open(labelled_root)
+    source = GraspSource(dataset, None)
+    ids = [i for b in source.batches(5, seed=1) for i in b["grasp_id"]]
+    assert sorted(ids) == sorted(dataset.grasps(columns=["grasp_id"]).column("grasp_id").to_pylist())
+    assert ids == [i for b in source.batches(5, seed=1) for i in b["grasp_id"]]
+    assert ids != [i for b in source.batches(5, seed=2) for i in b["grasp_id"]]
+    joined = dataset.grasps_with_objects(columns=["grasp_id", "object_id", "scale"], object_columns=["points"])
+    points = {row["grasp_id"]: np.asarray(row["points"], np.float32) for row in joined.to_pylist()}
+    batch = next(source.batches(4))
+    for grasp, cloud in zip(batch["grasp_id"], batch["points"]):
+        assert np.array_equal(points[grasp], cloud)
+    assert batch["hand_pose"].shape == (4, 31) and batch["anchors"].shape == (4, 5, 3) and batch["anchor_mask"].all()
+
+
+def test_split_is_by_object_seeded_and_independent_of_rows(labelled_root):
+    dataset = Dataset.open(labelled_root)
+    split = split_objects(dataset, None, seed=3, fraction=0.5)
+    assert set(split.train_objects).isdisjoint(split.validation_objects)
+    assert len(split.train_objects) + len(split.validation_objects) == 4
+    assert split == split_objects(dataset, None, seed=3, fraction=0.5)
+    assert all(in_validation(o, 3, 0.5) for o in split.validation_objects)
+    validation = GraspSource(dataset, None, objects=frozenset(split.validation_objects))
+    seen = {o for b in validation.batches(3) for o in b["object_id"]}
+    assert seen == set(split.validation_objects)
+
+
+def test_rows_with_an_error_status_are_left_out_and_counted(labelled_root, tmp_path):
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from schemas.manifest import RoundManifest
+
+    root = tmp_path / "root"
+    shutil.copytree(labelled_root, root)
+    dataset = Dataset.open(root)
+    path = dataset.shard_paths()[0]
+    table = pq.read_table(root / path)
+    status = pa.array(["simulation_error"] + ["ok"] * (table.num_rows - 1))
+    pq.write_table(table.set_column(table.schema.get_field_index("status"), "status", status), root / path)
+    # The manifest's digest of that shard is now stale: the reader still lists it (it trusts the manifest's list).
+    RoundManifest.from_json((root / "rounds/round-0000/_manifest.json").read_text())
+    counts = GraspSource(Dataset.open(root), None).counts()
+    total = Dataset.open(root).grasps(columns=["status"]).num_rows
+    assert counts["error_rows"] == 1 and counts["rows"] == total - 1
+    kept = [g for b in GraspSource(Dataset.open(root), None).batches(4) for g in b["grasp_id"]]
+    assert len(kept) == total - 1
+    assert counts["positives"] == int(pc.sum(pc.cast(Dataset.open(root).grasps(
+        columns=["success"], filter=pc.field("status") == "ok").column("success"), pa.int64())).as_py() or 0)
