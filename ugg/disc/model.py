@@ -1,0 +1,276 @@
+"""The physics discriminator (paper §3.4, appendix B.4): will this grasp hold in the simulator?
+
+Tokens: the object point cloud by farthest-point sampling + kNN grouping
+(:class:`ugg.models.pointcloud.PointTokenizer`), the hand pose as three tokens
+(joints, rotation, translation) each from its own linear layer, and the contact
+anchors as tokens where a row has them. Two pre-norm attention blocks (as in
+U-ViT) mix the sequence; object tokens and hand tokens are pooled separately,
+concatenated, and an MLP gives two logits, trained with cross-entropy (eq. 4):
+logit 1 is "success".
+
+Inputs are in the scaled object frame, metres (DESIGN §3). The model
+normalises them itself so the object's scale reaches the network as geometry,
+not as an input range: positions (points, anchors, the hand translation) are
+divided by ``TRANSLATION_RANGE_M`` (the paper's [-0.3, 0.3] -> [-1, 1]), offsets
+within a point group by ``local_scale_m``, and joints are mapped to [-1, 1] by
+the MJCF limits of :mod:`ugg.hand`, the one source of the limits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from ugg.conventions import (
+    N_CONTACTS,
+    N_FINGER_JOINTS,
+    N_ROT6D,
+    N_TRANSLATION,
+    POSE_DIM,
+    POSE_JOINTS,
+    POSE_ROT6D,
+    POSE_TRANSLATION,
+    TRANSLATION_RANGE_M,
+)
+from ugg.models.checkpoint import (
+    CONFIG_FILE,
+    WEIGHTS_FILE,
+    CheckpointError,
+    atomic_write_bytes,
+    checkpoint_files,
+    load_checkpoint,
+    load_checkpoint_files,
+)
+from ugg.models.pointcloud import PointTokenizer
+
+#: ``kind`` of a discriminator checkpoint (``ugg.models.checkpoint``).
+CHECKPOINT_KIND = "physics-discriminator"
+
+
+@dataclass(frozen=True)
+class DiscriminatorConfig:
+    """Sizes of the discriminator; defaults are CPU-sized (the official code used width 128, depth 2, 4 heads)."""
+
+    width: int = 64
+    depth: int = 2
+    heads: int = 4
+    mlp_ratio: float = 2.0
+    #: Object tokens (FPS centres) and points per kNN group.
+    n_centres: int = 64
+    group_size: int = 32
+    #: Offsets inside a point group are divided by this (metres) to be of order one.
+    local_scale_m: float = 0.02
+    #: Positions are divided by this (metres): the paper's translation range.
+    position_scale_m: float = TRANSLATION_RANGE_M
+    #: Octaves of the Fourier position encoding shared by object centres, palm and anchors:
+    #: the highest resolves about position_scale_m / 2**position_frequencies (2 cm at 4).
+    position_frequencies: int = 4
+    #: Seed of the weight initialisation.
+    init_seed: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> DiscriminatorConfig:
+        """Build from a dict, refusing keys this version does not know (a config from other code)."""
+        known = {field.name for field in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown discriminator config key(s): {', '.join(unknown)}")
+        return cls(**values)
+
+
+class _AttentionBlock(nn.Module):
+    """Pre-norm self-attention + MLP with residuals (the U-ViT block without time tokens)."""
+
+    def __init__(self, width: int, heads: int, mlp_ratio: float) -> None:
+        super().__init__()
+        self.attention_norm = nn.LayerNorm(width)
+        self.attention = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.mlp_norm = nn.LayerNorm(width)
+        hidden = round(width * mlp_ratio)
+        self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.GELU(), nn.Linear(hidden, width))
+
+    def forward(self, tokens: torch.Tensor, padding: torch.Tensor) -> torch.Tensor:
+        normed = self.attention_norm(tokens)
+        attended, _ = self.attention(normed, normed, normed, key_padding_mask=padding, need_weights=False)
+        tokens = tokens + attended
+        return tokens + self.mlp(self.mlp_norm(tokens))
+
+
+class _PositionEncoding(nn.Module):
+    """Fourier features of a normalised position through an MLP: one encoder for every token that has a
+    place (object centres, the palm, anchors), so attention can compare places across token types."""
+
+    def __init__(self, width: int, n_frequencies: int) -> None:
+        super().__init__()
+        self.register_buffer("frequencies", math.pi * 2.0 ** torch.arange(n_frequencies), persistent=False)
+        self.mlp = nn.Sequential(nn.Linear(3 + 6 * n_frequencies, width), nn.GELU(), nn.Linear(width, width))
+
+    def forward(self, positions: torch.Tensor) -> torch.Tensor:
+        angles = (positions.unsqueeze(-1) * self.frequencies).flatten(-2)
+        return self.mlp(torch.cat([positions, angles.sin(), angles.cos()], dim=-1))
+
+
+class PhysicsDiscriminator(nn.Module):
+    """``forward(points (B,N,3), hand_pose (B,31), anchors (B,5,3), anchor_mask (B,)) -> logits (B, 2)``."""
+
+    def __init__(self, config: DiscriminatorConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or DiscriminatorConfig()
+        config = self.config
+        from ugg.hand import JOINT_LOWER, JOINT_UPPER
+
+        # Not persistent: the limits come from the installed MJCF, never from a checkpoint.
+        self.register_buffer("joint_lower", torch.tensor(JOINT_LOWER, dtype=torch.float32), persistent=False)
+        self.register_buffer("joint_upper", torch.tensor(JOINT_UPPER, dtype=torch.float32), persistent=False)
+        width = config.width
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.init_seed)
+            self.tokenizer = PointTokenizer(
+                n_centres=config.n_centres,
+                k=config.group_size,
+                width=width,
+                position_scale=config.position_scale_m,
+                local_scale=config.local_scale_m,
+            )
+            self.joints_embedding = nn.Linear(N_FINGER_JOINTS, width)
+            self.rotation_embedding = nn.Linear(N_ROT6D, width)
+            self.translation_embedding = nn.Linear(N_TRANSLATION, width)
+            self.anchor_embedding = nn.Linear(3, width)
+            self.position_encoding = _PositionEncoding(width, config.position_frequencies)
+            # One learned vector per token type (object, joints, rotation, translation, anchor).
+            self.type_embedding = nn.Parameter(torch.randn(5, width) * 0.02)
+            self.blocks = nn.ModuleList(
+                _AttentionBlock(width, config.heads, config.mlp_ratio) for _ in range(config.depth)
+            )
+            self.output_norm = nn.LayerNorm(width)
+            self.head = nn.Sequential(nn.Linear(2 * width, width), nn.GELU(), nn.Linear(width, 2))
+
+    def forward(
+        self,
+        points: torch.Tensor,
+        hand_pose: torch.Tensor,
+        anchors: torch.Tensor | None = None,
+        anchor_mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Two logits per row (index 1 = success).
+
+        ``anchors`` ``(B, 5, 3)`` are used only in rows where ``anchor_mask``
+        ``(B,)`` is true; with ``anchors=None`` no row has anchors.
+        """
+        batch = points.shape[0]
+        if hand_pose.shape != (batch, POSE_DIM):
+            raise ValueError(f"hand_pose must be ({batch}, {POSE_DIM}), got {tuple(hand_pose.shape)}")
+        if anchors is None:
+            anchors = points.new_zeros(batch, N_CONTACTS, 3)
+            anchor_mask = torch.zeros(batch, dtype=torch.bool, device=points.device)
+        elif anchor_mask is None:
+            anchor_mask = torch.ones(batch, dtype=torch.bool, device=points.device)
+        scale = self.config.position_scale_m
+        centres, object_tokens = self.tokenizer(points)
+        object_tokens = object_tokens + self.type_embedding[0] + self.position_encoding(centres / scale)
+        translation = hand_pose[:, POSE_TRANSLATION] / scale
+        joints = 2.0 * (hand_pose[:, POSE_JOINTS] - self.joint_lower) / (self.joint_upper - self.joint_lower) - 1.0
+        hand_tokens = torch.stack(
+            [
+                self.joints_embedding(joints) + self.type_embedding[1],
+                self.rotation_embedding(hand_pose[:, POSE_ROT6D]) + self.type_embedding[2],
+                self.translation_embedding(translation) + self.type_embedding[3] + self.position_encoding(translation),
+            ],
+            dim=1,
+        )
+        # Rows without anchors get zeroed anchors, masked out of attention and pooling.
+        anchors = torch.where(anchor_mask.view(-1, 1, 1), anchors, torch.zeros_like(anchors))
+        anchor_tokens = (
+            self.anchor_embedding(anchors / scale) + self.type_embedding[4] + self.position_encoding(anchors / scale)
+        )
+        tokens = torch.cat([object_tokens, hand_tokens, anchor_tokens], dim=1)
+        n_object, n_hand = object_tokens.shape[1], hand_tokens.shape[1]
+        padding = torch.zeros(batch, tokens.shape[1], dtype=torch.bool, device=points.device)
+        padding[:, n_object + n_hand :] = ~anchor_mask.view(-1, 1)
+        for block in self.blocks:
+            tokens = block(tokens, padding)
+        tokens = self.output_norm(tokens)
+        object_pooled = tokens[:, :n_object].amax(dim=1)
+        # Hand pooling: mean over the three hand tokens and the row's anchors, if any.
+        keep = (~padding[:, n_object:]).to(tokens.dtype).unsqueeze(-1)
+        hand_pooled = (tokens[:, n_object:] * keep).sum(dim=1) / keep.sum(dim=1)
+        return self.head(torch.cat([object_pooled, hand_pooled], dim=-1))
+
+    def success_probability(self, *args: torch.Tensor) -> torch.Tensor:
+        """Softmax probability of class 1 (success), ``(B,)``."""
+        return torch.softmax(self(*args), dim=-1)[:, 1]
+
+
+def discriminator_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """Eq. 4: two-class cross-entropy, labels 1 = success, 0 = failure; mean over the batch."""
+    return nn.functional.cross_entropy(logits, labels)
+
+
+def discriminator_checkpoint_files(
+    model: PhysicsDiscriminator,
+    *,
+    metrics: dict[str, Any] | None = None,
+    data_digests: dict[str, Any] | None = None,
+    train_config: dict[str, Any] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, bytes]:
+    """The checkpoint files of ``model``: its weights and a config.json whose ``config`` is
+    ``{"model": DiscriminatorConfig, "train": train_config}``; ``extra`` adds top-level keys
+    (a command line, the split, the objects held out)."""
+    document = {
+        "kind": CHECKPOINT_KIND,
+        "config": {"model": model.config.to_dict(), "train": train_config or {}},
+        "metrics": metrics or {},
+        "data_digests": data_digests or {},
+        **(extra or {}),
+    }
+    return checkpoint_files(model.state_dict(), document)
+
+
+def discriminator_from_checkpoint_files(
+    weights: bytes, config: bytes, source: str
+) -> tuple[PhysicsDiscriminator, dict[str, Any]]:
+    """``(model in eval mode, config document)`` from a checkpoint's bytes; :class:`CheckpointError` if untrusted."""
+    tensors, document = load_checkpoint_files(weights, config, source, CHECKPOINT_KIND)
+    return _model_from(tensors, document, source), document
+
+
+def save_discriminator(directory: str | os.PathLike, model: PhysicsDiscriminator, **fields: Any) -> dict[str, Any]:
+    """Write ``model`` as a checkpoint folder (atomic per file); ``fields`` as for :func:`discriminator_checkpoint_files`."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    files = discriminator_checkpoint_files(model, **fields)
+    for name in (WEIGHTS_FILE, CONFIG_FILE):
+        atomic_write_bytes(directory / name, files[name])
+    return json.loads(files[CONFIG_FILE])
+
+
+def load_discriminator(directory: str | os.PathLike) -> tuple[PhysicsDiscriminator, dict[str, Any]]:
+    """``(model in eval mode, config document)`` from a local checkpoint folder."""
+    tensors, document = load_checkpoint(directory, CHECKPOINT_KIND)
+    return _model_from(tensors, document, str(directory)), document
+
+
+def _model_from(tensors: dict[str, torch.Tensor], document: dict[str, Any], source: str) -> PhysicsDiscriminator:
+    try:
+        config = DiscriminatorConfig.from_dict(document["config"]["model"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise CheckpointError(f"{source}/{CONFIG_FILE}", f"bad model config ({error})") from None
+    model = PhysicsDiscriminator(config)
+    try:
+        model.load_state_dict(tensors, strict=True)
+    except RuntimeError as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise CheckpointError(f"{source}/{WEIGHTS_FILE}", f"weights do not fit the model config ({reason})") from None
+    return model.eval()

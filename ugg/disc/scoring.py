@@ -1,0 +1,77 @@
+"""Ranking candidates with a trained discriminator: probabilities, then the top n of m per group (paper B.4)."""
+
+from __future__ import annotations
+
+from collections.abc import Hashable, Sequence
+
+import numpy as np
+import torch
+
+from ugg.disc.model import PhysicsDiscriminator
+
+
+def score(
+    model: PhysicsDiscriminator,
+    points: np.ndarray | torch.Tensor,
+    hand_poses: np.ndarray | torch.Tensor,
+    anchors: np.ndarray | torch.Tensor | None = None,
+    anchor_mask: np.ndarray | torch.Tensor | None = None,
+    *,
+    batch_size: int = 256,
+) -> np.ndarray:
+    """Success probabilities ``(B,)`` float32 of ``B`` candidates, in batches, without gradients.
+
+    ``points`` is ``(B, N, 3)``, or ``(N, 3)`` for one object shared by every
+    candidate (no copy per row is made up front); ``hand_poses`` ``(B, 31)``;
+    ``anchors`` ``(B, 5, 3)`` with ``anchor_mask`` ``(B,)`` (default: every row
+    that has anchors uses them). The model is put in eval mode. A row's
+    probability does not depend on the batch it is scored in.
+    """
+    hand_poses = torch.as_tensor(np.asarray(hand_poses, dtype=np.float32))
+    points = torch.as_tensor(np.asarray(points, dtype=np.float32))
+    count = hand_poses.shape[0]
+    shared_cloud = points.ndim == 2
+    if not shared_cloud and points.shape[0] != count:
+        raise ValueError(f"{points.shape[0]} point clouds for {count} hand poses")
+    if anchors is not None:
+        anchors = torch.as_tensor(np.asarray(anchors, dtype=np.float32))
+        anchor_mask = (
+            torch.ones(count, dtype=torch.bool)
+            if anchor_mask is None
+            else torch.as_tensor(np.asarray(anchor_mask, dtype=bool))
+        )
+    model.eval()
+    probabilities = np.empty(count, dtype=np.float32)
+    with torch.no_grad():
+        for start in range(0, count, batch_size):
+            rows = slice(start, min(start + batch_size, count))
+            size = rows.stop - rows.start
+            batch_points = points.expand(size, *points.shape) if shared_cloud else points[rows]
+            batch_anchors = None if anchors is None else anchors[rows]
+            batch_mask = None if anchors is None else anchor_mask[rows]
+            probabilities[rows] = model.success_probability(batch_points, hand_poses[rows], batch_anchors, batch_mask)
+    return probabilities
+
+
+def top_n_per_group(scores: Sequence[float] | np.ndarray, group_keys: Sequence[Hashable], n: int) -> np.ndarray:
+    """Indices (ascending) of the ``n`` highest scores in each group, e.g. per ``(object_id, scale)``.
+
+    Ties go to the lower index, so the same scores keep the same rows on any
+    machine; a group with at most ``n`` rows is kept whole. NaN scores are refused.
+    """
+    scores = np.asarray(scores, dtype=np.float64)
+    if scores.ndim != 1 or len(group_keys) != len(scores):
+        raise ValueError(f"{len(group_keys)} group keys for {scores.shape} scores")
+    if np.isnan(scores).any():
+        raise ValueError("scores contain NaN")
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    codes: dict[Hashable, int] = {}
+    group = np.array([codes.setdefault(key, len(codes)) for key in group_keys], dtype=np.int64)
+    index = np.arange(len(scores))
+    # Last key is primary: group, then score descending, then index ascending.
+    order = np.lexsort((index, -scores, group))
+    sorted_groups = group[order]
+    starts = np.searchsorted(sorted_groups, sorted_groups, side="left")
+    rank_in_group = np.arange(len(order)) - starts
+    return np.sort(order[rank_in_group < n])
