@@ -1,0 +1,115 @@
+"""The discriminator's forward pass: shapes, batch independence, masking, normalisation, checkpoints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from tests.disc.synthetic import synthetic_rows
+from ugg.disc.model import (
+    CHECKPOINT_KIND,
+    DiscriminatorConfig,
+    PhysicsDiscriminator,
+    discriminator_checkpoint_files,
+    discriminator_from_checkpoint_files,
+    discriminator_loss,
+    load_discriminator,
+    save_discriminator,
+)
+from ugg.hand import JOINT_LOWER, JOINT_UPPER
+from ugg.models.checkpoint import CONFIG_FILE, WEIGHTS_FILE, CheckpointError, checkpoint_files
+
+TINY = DiscriminatorConfig(width=16, n_centres=8, group_size=8, heads=2)
+
+
+def _inputs(rows: int = 6, points: int = 64, seed: int = 0):
+    data = synthetic_rows(2, rows // 2, points, seed=seed)
+    return tuple(torch.from_numpy(data[key]) for key in ("points", "hand_pose", "anchors", "anchor_mask"))
+
+
+def test_two_logits_per_row_and_a_finite_loss():
+    model = PhysicsDiscriminator(TINY)
+    logits = model(*_inputs())
+    assert logits.shape == (6, 2)
+    loss = discriminator_loss(logits, torch.tensor([0, 1, 0, 1, 1, 0]))
+    assert torch.isfinite(loss)
+    loss.backward()
+    assert all(p.grad is not None for p in model.parameters())
+
+
+def test_a_row_scores_the_same_alone_or_in_a_batch():
+    model = PhysicsDiscriminator(TINY).eval()
+    inputs = _inputs()
+    with torch.no_grad():
+        together = model(*inputs)
+        alone = torch.cat([model(*(x[i : i + 1] for x in inputs)) for i in range(6)])
+    torch.testing.assert_close(together, alone, rtol=1e-5, atol=1e-6)
+
+
+def test_anchors_of_rows_without_them_are_ignored_and_used_where_present():
+    model = PhysicsDiscriminator(TINY).eval()
+    points, pose, anchors, _ = _inputs()
+    mask = torch.tensor([True, False, True, False, True, False])
+    moved = anchors + 0.05
+    with torch.no_grad():
+        before = model(points, pose, anchors, mask)
+        after = model(points, pose, moved, mask)
+        none = model(points, pose, None, None)
+    torch.testing.assert_close(before[~mask], after[~mask])
+    torch.testing.assert_close(before[~mask], none[~mask])
+    assert not torch.allclose(before[mask], after[mask])
+
+
+def test_joints_are_normalised_by_the_mjcf_limits():
+    model = PhysicsDiscriminator(TINY)
+    assert np.array_equal(model.joint_lower.numpy(), np.asarray(JOINT_LOWER, dtype=np.float32))
+    assert np.array_equal(model.joint_upper.numpy(), np.asarray(JOINT_UPPER, dtype=np.float32))
+    # The limits are not weights: they come from ugg.hand, never from a checkpoint.
+    assert "joint_lower" not in model.state_dict()
+
+
+def test_same_init_seed_same_weights_other_seed_other_weights():
+    first = PhysicsDiscriminator(TINY).state_dict()
+    second = PhysicsDiscriminator(TINY).state_dict()
+    other = PhysicsDiscriminator(DiscriminatorConfig(**{**TINY.to_dict(), "init_seed": 1})).state_dict()
+    assert all(torch.equal(first[name], second[name]) for name in first)
+    assert not all(torch.equal(first[name], other[name]) for name in first)
+
+
+def test_pose_of_the_wrong_width_is_refused():
+    points, pose, _, _ = _inputs()
+    with pytest.raises(ValueError, match="hand_pose"):
+        PhysicsDiscriminator(TINY)(points, pose[:, :30])
+
+
+def test_checkpoint_round_trip_scores_identically(tmp_path):
+    model = PhysicsDiscriminator(TINY)
+    with torch.no_grad():
+        next(model.parameters()).add_(0.5)  # not the freshly initialised weights
+    inputs = _inputs()
+    written = save_discriminator(tmp_path, model, metrics={"roc_auc": 0.8}, extra={"command": "train-disc"})
+    loaded, document = load_discriminator(tmp_path)
+    assert document == written and document["kind"] == CHECKPOINT_KIND and document["command"] == "train-disc"
+    assert DiscriminatorConfig.from_dict(document["config"]["model"]) == TINY
+    with torch.no_grad():
+        assert model.eval()(*inputs).numpy().tobytes() == loaded(*inputs).numpy().tobytes()
+    files = discriminator_checkpoint_files(model, metrics={"roc_auc": 0.8}, extra={"command": "train-disc"})
+    from_bytes, _ = discriminator_from_checkpoint_files(files[WEIGHTS_FILE], files[CONFIG_FILE], "mem://d")
+    with torch.no_grad():
+        assert from_bytes(*inputs).numpy().tobytes() == loaded(*inputs).numpy().tobytes()
+
+
+def test_weights_that_do_not_fit_the_config_are_refused():
+    model = PhysicsDiscriminator(TINY)
+    document = {"kind": CHECKPOINT_KIND, "config": {"model": {**TINY.to_dict(), "width": 32}, "train": {}}}
+    files = checkpoint_files(model.state_dict(), document)
+    with pytest.raises(CheckpointError, match="do not fit") as caught:
+        discriminator_from_checkpoint_files(files[WEIGHTS_FILE], files[CONFIG_FILE], "mem://d")
+    assert "\n" not in str(caught.value)
+    bad = json.loads(files[CONFIG_FILE])
+    bad["config"]["model"]["colour"] = "red"
+    with pytest.raises(CheckpointError, match="unknown discriminator config key"):
+        discriminator_from_checkpoint_files(files[WEIGHTS_FILE], json.dumps(bad).encode(), "mem://d")
