@@ -8,6 +8,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from ugg.models.pointcloud import (
+    GroupingCache,
     PointTokenizer,
     PointUpsampler,
     farthest_point_sample,
@@ -135,3 +136,36 @@ def test_same_seed_same_bytes():
         return tokenizer(_cloud(2, 64, seed=11).float())[1].detach().numpy().tobytes()
 
     assert run() == run()
+
+
+def test_a_given_grouping_gives_the_same_tokens_and_the_cache_equals_fresh_groupings():
+    tokenizer = PointTokenizer(n_centres=8, k=6, width=16)
+    points = _cloud(4, 64, seed=12).float()
+    points[2] = points[0]  # the same cloud twice in one batch
+    fresh = tokenizer.group(points)
+    assert torch.equal(tokenizer(points)[1], tokenizer(points, grouping=fresh)[1])
+    calls = []
+
+    def counting_group(batch):
+        calls.append(batch.shape[0])
+        return tokenizer.group(batch)
+
+    cache = GroupingCache(counting_group, max_entries=10)
+    first = cache(points)
+    again = cache(points[[3, 2, 1]])
+    assert calls == [3]  # three distinct clouds grouped once each, nothing regrouped
+    assert torch.equal(first.centre_index, fresh.centre_index)
+    assert torch.equal(first.neighbour_index, fresh.neighbour_index)
+    assert torch.equal(again.neighbour_index, fresh.neighbour_index[[3, 2, 1]])
+    assert (cache.hits, cache.misses) == (4, 3)
+    shared = tokenizer.group(points[:1]).expand(3)
+    assert torch.equal(tokenizer(points[[0, 0, 2]], grouping=shared)[1], tokenizer(points[[0, 0, 2]])[1])
+
+
+def test_grouping_cache_keeps_at_most_its_size():
+    tokenizer = PointTokenizer(n_centres=4, k=4, width=8)
+    cache = GroupingCache(tokenizer.group, max_entries=2)
+    points = _cloud(3, 32, seed=13).float()
+    grouping = cache(points)  # more distinct clouds than room: still right
+    assert torch.equal(grouping.neighbour_index, tokenizer.group(points).neighbour_index)
+    assert len(cache._entries) == 2

@@ -49,7 +49,7 @@ from ugg.models.checkpoint import (
     load_checkpoint,
     load_checkpoint_files,
 )
-from ugg.models.pointcloud import PointTokenizer
+from ugg.models.pointcloud import PointGrouping, PointTokenizer
 
 #: ``kind`` of a discriminator checkpoint (``ugg.models.checkpoint``).
 CHECKPOINT_KIND = "physics-discriminator"
@@ -162,11 +162,13 @@ class PhysicsDiscriminator(nn.Module):
         hand_pose: torch.Tensor,
         anchors: torch.Tensor | None = None,
         anchor_mask: torch.Tensor | None = None,
+        grouping: PointGrouping | None = None,
     ) -> torch.Tensor:
         """Two logits per row (index 1 = success).
 
         ``anchors`` ``(B, 5, 3)`` are used only in rows where ``anchor_mask``
         ``(B,)`` is true; with ``anchors=None`` no row has anchors.
+        ``grouping`` is :meth:`group` of ``points``, for callers that reuse it.
         """
         batch = points.shape[0]
         if hand_pose.shape != (batch, POSE_DIM):
@@ -177,7 +179,7 @@ class PhysicsDiscriminator(nn.Module):
         elif anchor_mask is None:
             anchor_mask = torch.ones(batch, dtype=torch.bool, device=points.device)
         scale = self.config.position_scale_m
-        centres, object_tokens = self.tokenizer(points)
+        centres, object_tokens = self.tokenizer(points, grouping=grouping)
         object_tokens = object_tokens + self.type_embedding[0] + self.position_encoding(centres / scale)
         translation = hand_pose[:, POSE_TRANSLATION] / scale
         joints = 2.0 * (hand_pose[:, POSE_JOINTS] - self.joint_lower) / (self.joint_upper - self.joint_lower) - 1.0
@@ -207,9 +209,13 @@ class PhysicsDiscriminator(nn.Module):
         hand_pooled = (tokens[:, n_object:] * keep).sum(dim=1) / keep.sum(dim=1)
         return self.head(torch.cat([object_pooled, hand_pooled], dim=-1))
 
-    def success_probability(self, *args: torch.Tensor) -> torch.Tensor:
-        """Softmax probability of class 1 (success), ``(B,)``."""
-        return torch.softmax(self(*args), dim=-1)[:, 1]
+    def group(self, points: torch.Tensor) -> PointGrouping:
+        """The object tokenizer's FPS + kNN grouping of ``points (B, N, 3)`` (depends on coordinates only)."""
+        return self.tokenizer.group(points)
+
+    def success_probability(self, *args: Any, **kwargs: Any) -> torch.Tensor:
+        """Softmax probability of class 1 (success), ``(B,)``; arguments as for ``forward``."""
+        return torch.softmax(self(*args, **kwargs), dim=-1)[:, 1]
 
 
 def discriminator_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:

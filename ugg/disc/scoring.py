@@ -43,13 +43,20 @@ def score(
     model.eval()
     probabilities = np.empty(count, dtype=np.float32)
     with torch.no_grad():
+        # One object for every candidate: its FPS + kNN grouping is computed once.
+        shared_grouping = model.group(points.unsqueeze(0)) if shared_cloud else None
         for start in range(0, count, batch_size):
             rows = slice(start, min(start + batch_size, count))
             size = rows.stop - rows.start
-            batch_points = points.expand(size, *points.shape) if shared_cloud else points[rows]
+            if shared_cloud:
+                batch_points, grouping = points.expand(size, *points.shape), shared_grouping.expand(size)
+            else:
+                batch_points, grouping = points[rows], None
             batch_anchors = None if anchors is None else anchors[rows]
             batch_mask = None if anchors is None else anchor_mask[rows]
-            probabilities[rows] = model.success_probability(batch_points, hand_poses[rows], batch_anchors, batch_mask)
+            probabilities[rows] = model.success_probability(
+                batch_points, hand_poses[rows], batch_anchors, batch_mask, grouping=grouping
+            )
     return probabilities
 
 

@@ -54,6 +54,7 @@ import torch
 from ugg.disc.metrics import discriminator_metrics, write_metrics_report
 from ugg.disc.model import DiscriminatorConfig, PhysicsDiscriminator, discriminator_loss, save_discriminator
 from ugg.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from ugg.models.pointcloud import GroupingCache
 
 STATE_KIND = "physics-discriminator-train-state"
 STATE_FOLDER = "train-state"
@@ -80,6 +81,8 @@ class TrainConfig:
     #: torch intra-op threads while training (None: leave as is). On a shared CPU one
     #: thread can be many times faster than two that wait for each other.
     torch_threads: int | None = None
+    #: Distinct point clouds whose FPS + kNN grouping is kept between steps (about 4 KiB each).
+    grouping_cache_size: int = 4096
 
     @classmethod
     def from_value(cls, value: TrainConfig | Mapping[str, Any]) -> TrainConfig:
@@ -138,8 +141,11 @@ def batch_tensors(batch: Batch) -> dict[str, torch.Tensor | None]:
     return tensors
 
 
-def predict(model: PhysicsDiscriminator, batches: Iterable[Batch]) -> dict[str, Any]:
+def predict(
+    model: PhysicsDiscriminator, batches: Iterable[Batch], groupings: GroupingCache | None = None
+) -> dict[str, Any]:
     """Success probabilities, labels and group keys over ``batches`` (no gradients, eval mode)."""
+    groupings = groupings or GroupingCache(model.group)
     model.eval()
     probabilities, labels, groups = [], [], []
     with torch.no_grad():
@@ -147,7 +153,11 @@ def predict(model: PhysicsDiscriminator, batches: Iterable[Batch]) -> dict[str, 
             tensors = batch_tensors(batch)
             probabilities.append(
                 model.success_probability(
-                    tensors["points"], tensors["hand_pose"], tensors["anchors"], tensors["anchor_mask"]
+                    tensors["points"],
+                    tensors["hand_pose"],
+                    tensors["anchors"],
+                    tensors["anchor_mask"],
+                    grouping=groupings(tensors["points"]),
                 ).numpy()
             )
             labels.append(tensors["label"].numpy())
@@ -261,6 +271,8 @@ def _train_with_threads(
         import ray.train.torch
 
         trained = ray.train.torch.prepare_model(model)
+    # FPS + kNN depend on the cloud only: computed once per distinct cloud, not per row and epoch.
+    groupings = GroupingCache(model.group, config.grouping_cache_size)
     metrics: dict[str, Any] = history[-1]["validation"] if history else {}
     for epoch in range(start_epoch, config.epochs):
         learning_rate = config.learning_rate_at(epoch)
@@ -273,7 +285,13 @@ def _train_with_threads(
             torch.manual_seed(_epoch_seed(config.seed, epoch))
             for batch in train_batches(epoch, rank, world_size):
                 tensors = batch_tensors(batch)
-                logits = trained(tensors["points"], tensors["hand_pose"], tensors["anchors"], tensors["anchor_mask"])
+                logits = trained(
+                    tensors["points"],
+                    tensors["hand_pose"],
+                    tensors["anchors"],
+                    tensors["anchor_mask"],
+                    grouping=groupings(tensors["points"]),
+                )
                 loss = discriminator_loss(logits, tensors["label"])
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -292,7 +310,7 @@ def _train_with_threads(
         }
         state_dir = None
         if rank == 0:
-            predictions = predict(model, validation_batches())
+            predictions = predict(model, validation_batches(), groupings)
             metrics = discriminator_metrics(
                 predictions["labels"], predictions["probabilities"], predictions["group_keys"]
             )
@@ -346,10 +364,11 @@ def _group_keys(batch: Batch) -> list:
 
 
 def _state_identity(config: TrainConfig) -> dict[str, Any]:
-    """What must match for a train state to be continued: everything in the config but how many states are kept."""
+    """What must match for a train state to be continued: the config but for bookkeeping settings."""
     identity = config.to_dict()
     identity["model"] = config.model_config().to_dict()
-    identity.pop("keep_states")
+    for setting in ("keep_states", "grouping_cache_size"):  # how, not what, is trained
+        identity.pop(setting)
     return identity
 
 

@@ -13,7 +13,11 @@ tokens alone or inside any batch.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
+from collections import OrderedDict
+from collections.abc import Callable
+from typing import NamedTuple
 
 import torch
 from torch import nn
@@ -80,6 +84,24 @@ def _mlp(sizes: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+class PointGrouping(NamedTuple):
+    """Which points a tokenizer groups: FPS ``centre_index`` (B, M) and kNN ``neighbour_index`` (B, M, k).
+
+    It depends only on the coordinates, so callers that see one cloud many times
+    (every candidate of an object, every epoch) compute it once and pass it back.
+    """
+
+    centre_index: torch.Tensor
+    neighbour_index: torch.Tensor
+
+    def expand(self, batch: int) -> PointGrouping:
+        """The grouping of one cloud (batch 1) repeated for ``batch`` rows of that same cloud, without copies."""
+        return PointGrouping(self.centre_index.expand(batch, -1), self.neighbour_index.expand(batch, -1, -1))
+
+    def select(self, rows: torch.Tensor | slice) -> PointGrouping:
+        return PointGrouping(self.centre_index[rows], self.neighbour_index[rows])
+
+
 class PointTokenizer(nn.Module):
     """A cloud ``(B, N, 3)`` (+ optional features ``(B, N, F)``) -> ``n_centres`` tokens of ``width``.
 
@@ -114,13 +136,30 @@ class PointTokenizer(nn.Module):
         self.local = _mlp([3 + in_features, hidden, width])
         self.position = _mlp([3, hidden, width])
 
-    def forward(self, points: torch.Tensor, features: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Return ``(centres (B, M, 3), tokens (B, M, width))`` with ``M = n_centres``."""
+    def group(self, points: torch.Tensor) -> PointGrouping:
+        """FPS centres and their kNN groups of ``points (B, N, 3)``; no gradients flow through indices."""
+        with torch.no_grad():
+            centre_index = farthest_point_sample(points, self.n_centres)
+            neighbours = knn(gather_points(points, centre_index), points, self.k)
+        return PointGrouping(centre_index, neighbours)
+
+    def forward(
+        self,
+        points: torch.Tensor,
+        features: torch.Tensor | None = None,
+        grouping: PointGrouping | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return ``(centres (B, M, 3), tokens (B, M, width))`` with ``M = n_centres``.
+
+        ``grouping`` is :meth:`group` of these same points, computed earlier;
+        passing it gives the same tokens without the FPS and kNN work.
+        """
         if (features is None) != (self.in_features == 0):
             raise ValueError(f"this tokenizer takes {self.in_features} per-point features, got {features is not None}")
-        centre_index = farthest_point_sample(points, self.n_centres)
-        centres = gather_points(points, centre_index)
-        neighbours = knn(centres, points, self.k)
+        if grouping is None:
+            grouping = self.group(points)
+        centres = gather_points(points, grouping.centre_index)
+        neighbours = grouping.neighbour_index
         offsets = (group_points(points, neighbours) - centres.unsqueeze(2)) / self.local_scale
         if features is not None:
             offsets = torch.cat([offsets, group_points(features, neighbours)], dim=-1)
@@ -174,3 +213,60 @@ class PointUpsampler(nn.Module):
         if skip is not None:
             parts.append(skip)
         return self.mlp(torch.cat(parts, dim=-1))
+
+
+class GroupingCache:
+    """Remembers the grouping of each distinct cloud, keyed by a digest of its coordinates' bytes.
+
+    Training and validation see each (object, scale) cloud in many rows and
+    every epoch; FPS + kNN of 2048 points costs as much as the rest of a
+    discriminator step. ``group`` is a tokenizer's ``group``; the cache holds at
+    most ``max_entries`` clouds (oldest dropped first) as int16 indices when
+    ``N`` fits. A cached grouping equals a fresh one: both are per-row and
+    deterministic.
+    """
+
+    def __init__(self, group: Callable[[torch.Tensor], PointGrouping], max_entries: int = 4096) -> None:
+        self._group = group
+        self._max_entries = max_entries
+        self._entries: OrderedDict[bytes, tuple[torch.Tensor, torch.Tensor]] = OrderedDict()
+        self.hits = 0
+        self.misses = 0
+
+    def __call__(self, points: torch.Tensor) -> PointGrouping:
+        rows = points.detach().cpu().contiguous()
+        keys = [_cloud_digest(row) for row in rows]
+        unique_missing: dict[bytes, int] = {}
+        for index, key in enumerate(keys):
+            if key not in self._entries and key not in unique_missing:
+                unique_missing[key] = index
+        if unique_missing:
+            fresh = self._group(points[list(unique_missing.values())])
+            small = points.shape[1] <= torch.iinfo(torch.int16).max
+            for position, key in enumerate(unique_missing):
+                centre, neighbours = fresh.centre_index[position], fresh.neighbour_index[position]
+                if small:
+                    centre, neighbours = centre.to(torch.int16), neighbours.to(torch.int16)
+                self._entries[key] = (centre.cpu(), neighbours.cpu())
+            while len(self._entries) > self._max_entries:
+                self._entries.popitem(last=False)
+        self.misses += len(unique_missing)
+        self.hits += len(keys) - len(unique_missing)
+        centres, neighbours = [], []
+        for key in keys:
+            entry = self._entries.get(key)
+            if entry is None:  # evicted within this very call (max_entries smaller than the batch)
+                return self._group(points)
+            centres.append(entry[0])
+            neighbours.append(entry[1])
+        return PointGrouping(
+            torch.stack(centres).to(device=points.device, dtype=torch.long),
+            torch.stack(neighbours).to(device=points.device, dtype=torch.long),
+        )
+
+
+def _cloud_digest(cloud: torch.Tensor) -> bytes:
+    digest = hashlib.blake2b(digest_size=16)
+    digest.update(f"{cloud.dtype}{tuple(cloud.shape)}".encode())
+    digest.update(cloud.numpy().tobytes())
+    return digest.digest()
