@@ -65,7 +65,7 @@ class DiscriminatorConfig:
     mlp_ratio: float = 2.0
     #: Object tokens (FPS centres) and points per kNN group.
     n_centres: int = 64
-    group_size: int = 32
+    group_size: int = 16
     #: Offsets inside a point group are divided by this (metres) to be of order one.
     local_scale_m: float = 0.02
     #: Positions are divided by this (metres): the paper's translation range.
