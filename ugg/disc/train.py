@@ -28,10 +28,10 @@ so the epoch number is the whole RNG state. Nothing is pickled.
 
 The same function runs as a Ray Train ``train_loop_per_worker`` through
 :func:`train_loop_per_worker` (a config dict): then the model is wrapped for
-data-parallel training, rank 0 writes the folder and every worker calls
-``ray.train.report`` each epoch with rank 0's train state as the checkpoint,
-and a restarted run resumes from ``ray.train.get_checkpoint()`` or the
-folder, whichever is further along.
+data-parallel training (``ray.train.torch.prepare_model``), rank 0 writes the
+folder and every worker calls ``ray.train.report`` each epoch with rank 0's
+train state as the checkpoint, and a restarted run resumes from
+``ray.train.get_checkpoint()`` (Ray keeps it under the run's storage path).
 """
 
 from __future__ import annotations
@@ -75,6 +75,8 @@ class TrainConfig:
     min_learning_rate: float = 1e-5
     weight_decay: float = 1e-4
     grad_clip_norm: float = 1.0
+    #: Seeds anything stochastic inside a training step (nothing by default). The weight
+    #: initialisation has its own seed (``model["init_seed"]``); the data order is the batch source's.
     seed: int = 0
     #: Train states kept in OUT/train-state (the newest ones).
     keep_states: int = 2
@@ -417,16 +419,12 @@ def _prune_states(state_root: Path, keep: int) -> None:
 
 
 def _latest_state(state_root: Path, identity: dict[str, Any], ray_context, log) -> tuple[dict, dict] | None:
-    """The newest readable train state in the folder or Ray Train's checkpoint, checked against this run."""
+    """The newest readable train state, checked against this run.
+
+    Under Ray Train only ``ray.train.get_checkpoint()`` counts: every worker
+    sees the same one, where the output folder may be on rank 0's node only.
+    """
     candidates: list[tuple[int, dict, dict]] = []
-    for folder in sorted(state_root.glob("epoch-*"), reverse=True):
-        try:
-            tensors, document = load_checkpoint(folder, STATE_KIND)
-        except CheckpointError as error:
-            log(f"skipping unreadable train state: {error}")
-            continue
-        candidates.append((document["epochs_done"], tensors, document))
-        break
     if ray_context is not None:
         import ray.train
 
@@ -435,6 +433,15 @@ def _latest_state(state_root: Path, identity: dict[str, Any], ray_context, log) 
             with checkpoint.as_directory() as folder:
                 tensors, document = load_checkpoint(folder, STATE_KIND)
             candidates.append((document["epochs_done"], tensors, document))
+    else:
+        for folder in sorted(state_root.glob("epoch-*"), reverse=True):
+            try:
+                tensors, document = load_checkpoint(folder, STATE_KIND)
+            except CheckpointError as error:
+                log(f"skipping unreadable train state: {error}")
+                continue
+            candidates.append((document["epochs_done"], tensors, document))
+            break
     if not candidates:
         return None
     _, tensors, document = max(candidates, key=lambda candidate: candidate[0])
