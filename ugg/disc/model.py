@@ -8,6 +8,12 @@ U-ViT) mix the sequence; object tokens and hand tokens are pooled separately,
 concatenated, and an MLP gives two logits, trained with cross-entropy (eq. 4):
 logit 1 is "success".
 
+One addition to the paper's description: every token that has a place (object
+centres, the palm translation, anchors) also gets the same Fourier-feature
+position encoding, so attention can compare places across token types. Without
+it the synthetic "palm within 3 cm of the surface" rule stayed near AUC 0.6
+after 8 epochs; with it, 0.94 (tests/disc/test_train.py sizes).
+
 Inputs are in the scaled object frame, metres (DESIGN §3). The model
 normalises them itself so the object's scale reaches the network as geometry,
 not as an input range: positions (points, anchors, the hand translation) are
