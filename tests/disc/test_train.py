@@ -100,6 +100,7 @@ def test_resume_after_a_kill_gives_the_same_weights(tmp_path):
 
     resumed = train_discriminator(config, train_batches, validation_batches, tmp_path / "killed")
     assert resumed.start_epoch == 2 and resumed.epochs_done == 4
+    assert load_discriminator(tmp_path / "killed")[1]["run_starts"] == [0, 2]
     assert (tmp_path / "killed" / WEIGHTS_FILE).read_bytes() == (tmp_path / "straight" / WEIGHTS_FILE).read_bytes()
     straight_history = [{k: v for k, v in e.items() if k != "train_samples_per_second"} for e in straight.history]
     resumed_history = [{k: v for k, v in e.items() if k != "train_samples_per_second"} for e in resumed.history]

@@ -261,12 +261,14 @@ def _train_with_threads(
         for leftover in state_root.glob(".tmp-*"):
             shutil.rmtree(leftover, ignore_errors=True)
     resumed = _latest_state(state_root, identity, ray_context, log)
-    start_epoch, history = 0, []
+    start_epoch, history, starts = 0, [], []
     if resumed is not None:
         tensors, document = resumed
         _restore(model, optimizer, tensors, document)
-        start_epoch, history = document["epochs_done"], document["history"]
+        start_epoch, history, starts = document["epochs_done"], document["history"], document["run_starts"]
         log(f"resuming after epoch {start_epoch} of {config.epochs}")
+    # The epoch each call (first run, every resume) began at: the checkpoint's own record of its restarts.
+    starts = [*starts, start_epoch]
 
     trained = model
     if world_size > 1:
@@ -324,12 +326,12 @@ def _train_with_threads(
                 metrics=metrics,
                 data_digests=data_digests,
                 train_config=config.to_dict(),
-                extra={**extra, "epochs_done": epoch + 1, "history": history},
+                extra={**extra, "epochs_done": epoch + 1, "history": history, "run_starts": starts},
             )
             write_metrics_report(
                 out_dir, predictions["labels"], predictions["probabilities"], predictions["group_keys"]
             )
-            state_dir = _save_state(state_root, model, optimizer, config, identity, epoch + 1, history, metrics)
+            state_dir = _save_state(state_root, model, optimizer, identity, epoch + 1, history, starts, metrics)
             _prune_states(state_root, config.keep_states)
             log(
                 f"epoch {epoch + 1}/{config.epochs}: train loss {entry['train_loss']:.4f}, "
@@ -378,10 +380,10 @@ def _save_state(
     state_root: Path,
     model: PhysicsDiscriminator,
     optimizer: torch.optim.Optimizer,
-    config: TrainConfig,
     identity: dict[str, Any],
     epochs_done: int,
     history: list[dict[str, Any]],
+    run_starts: list[int],
     metrics: dict[str, Any],
 ) -> Path:
     """Write the train state for ``epochs_done`` into a temporary folder, then rename it into place."""
@@ -401,6 +403,7 @@ def _save_state(
         "data_digests": identity["data_digests"],
         "epochs_done": epochs_done,
         "history": history,
+        "run_starts": run_starts,
         "optimizer_param_groups": optimizer_state["param_groups"],
         "optimizer_scalars": scalars,
     }
