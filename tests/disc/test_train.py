@@ -122,3 +122,17 @@ def test_unreadable_newest_state_falls_back_to_the_previous_one(tmp_path):
     resumed = train_discriminator(config, train_batches, validation_batches, tmp_path / "out")
     assert resumed.start_epoch == 1 and resumed.epochs_done == 2
     assert np.isfinite(resumed.history[-1]["train_loss"])
+
+
+def test_an_epoch_without_batches_is_logged_not_a_crash(tmp_path):
+    _, _, validation_batches = _resume_setup()
+    lines = []
+    result = train_discriminator(
+        {"model": TINY_MODEL, "epochs": 1, "torch_threads": 1},
+        lambda epoch, rank, world_size: iter(()),
+        validation_batches,
+        tmp_path / "out",
+        log=lines.append,
+    )
+    assert result.history[0]["train_samples"] == 0 and result.history[0]["train_loss"] is None
+    assert "train loss n/a" in lines[-1]

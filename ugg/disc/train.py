@@ -334,8 +334,9 @@ def _train_with_threads(
             state_dir = _save_state(state_root, model, optimizer, identity, epoch + 1, history, starts, metrics)
             _prune_states(state_root, config.keep_states)
             log(
-                f"epoch {epoch + 1}/{config.epochs}: train loss {entry['train_loss']:.4f}, "
-                f"{entry['train_samples_per_second']:.0f} samples/s; validation AUC {_format(metrics['roc_auc'])}, "
+                f"epoch {epoch + 1}/{config.epochs}: train loss {_format(entry['train_loss'], 4)}, "
+                f"{_format(entry['train_samples_per_second'], 0)} samples/s; "
+                f"validation AUC {_format(metrics['roc_auc'])}, "
                 f"accuracy {_format(metrics['accuracy'])}, ECE {_format(metrics['expected_calibration_error'])}"
             )
         else:
@@ -352,8 +353,8 @@ def _train_with_threads(
 _SUMMARY_KEYS = ("rows", "positive_rate", "roc_auc", "accuracy", "expected_calibration_error", "log_loss")
 
 
-def _format(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.3f}"
+def _format(value: float | None, digits: int = 3) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
 
 
 def _epoch_seed(seed: int, epoch: int) -> int:
