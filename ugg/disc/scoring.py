@@ -24,8 +24,9 @@ def score(
     ``points`` is ``(B, N, 3)``, or ``(N, 3)`` for one object shared by every
     candidate (no copy per row is made up front); ``hand_poses`` ``(B, 31)``;
     ``anchors`` ``(B, 5, 3)`` with ``anchor_mask`` ``(B,)`` (default: every row
-    that has anchors uses them). The model is put in eval mode. A row's
-    probability does not depend on the batch it is scored in.
+    that has anchors uses them). The model is put in eval mode and runs on its
+    own device; the result is a numpy array. A row's probability does not
+    depend on the batch it is scored in.
     """
     hand_poses = torch.as_tensor(np.asarray(hand_poses, dtype=np.float32))
     points = torch.as_tensor(np.asarray(points, dtype=np.float32))
@@ -41,6 +42,10 @@ def score(
             else torch.as_tensor(np.asarray(anchor_mask, dtype=bool))
         )
     model.eval()
+    device = next(model.parameters()).device
+    points, hand_poses = points.to(device), hand_poses.to(device)
+    if anchors is not None:
+        anchors, anchor_mask = anchors.to(device), anchor_mask.to(device)
     probabilities = np.empty(count, dtype=np.float32)
     with torch.no_grad():
         # One object for every candidate: its FPS + kNN grouping is computed once.
@@ -54,8 +59,10 @@ def score(
                 batch_points, grouping = points[rows], None
             batch_anchors = None if anchors is None else anchors[rows]
             batch_mask = None if anchors is None else anchor_mask[rows]
-            probabilities[rows] = model.success_probability(
-                batch_points, hand_poses[rows], batch_anchors, batch_mask, grouping=grouping
+            probabilities[rows] = (
+                model.success_probability(batch_points, hand_poses[rows], batch_anchors, batch_mask, grouping=grouping)
+                .cpu()
+                .numpy()
             )
     return probabilities
 

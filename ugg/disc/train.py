@@ -85,6 +85,8 @@ class TrainConfig:
     torch_threads: int | None = None
     #: Distinct point clouds whose FPS + kNN grouping is kept between steps (about 4 KiB each).
     grouping_cache_size: int = 4096
+    #: Where the model trains ("cpu", "cuda"); under Ray Train, prepare_model picks the worker's device.
+    device: str = "cpu"
 
     @classmethod
     def from_value(cls, value: TrainConfig | Mapping[str, Any]) -> TrainConfig:
@@ -122,8 +124,8 @@ class TrainResult:
     model: PhysicsDiscriminator
 
 
-def batch_tensors(batch: Batch) -> dict[str, torch.Tensor | None]:
-    """A numpy batch as model inputs: float32 points, pose, anchors; bool mask; int64 labels (if any)."""
+def batch_tensors(batch: Batch, device: torch.device | str = "cpu") -> dict[str, torch.Tensor | None]:
+    """A numpy batch as model inputs on ``device``: float32 points, pose, anchors; bool mask; int64 labels (if any)."""
     points = torch.from_numpy(np.ascontiguousarray(batch["points"], dtype=np.float32))
     tensors: dict[str, torch.Tensor | None] = {
         "points": points,
@@ -140,7 +142,7 @@ def batch_tensors(batch: Batch) -> dict[str, torch.Tensor | None]:
         )
     if batch.get("label") is not None:
         tensors["label"] = torch.from_numpy(np.asarray(batch["label"], dtype=np.int64))
-    return tensors
+    return {name: None if value is None else value.to(device) for name, value in tensors.items()}
 
 
 def predict(
@@ -149,10 +151,11 @@ def predict(
     """Success probabilities, labels and group keys over ``batches`` (no gradients, eval mode)."""
     groupings = groupings or GroupingCache(model.group)
     model.eval()
+    device = next(model.parameters()).device
     probabilities, labels, groups = [], [], []
     with torch.no_grad():
         for batch in batches:
-            tensors = batch_tensors(batch)
+            tensors = batch_tensors(batch, device)
             probabilities.append(
                 model.success_probability(
                     tensors["points"],
@@ -160,9 +163,11 @@ def predict(
                     tensors["anchors"],
                     tensors["anchor_mask"],
                     grouping=groupings(tensors["points"]),
-                ).numpy()
+                )
+                .cpu()
+                .numpy()
             )
-            labels.append(tensors["label"].numpy())
+            labels.append(tensors["label"].cpu().numpy())
             groups.extend(_group_keys(batch))
     return {
         "probabilities": np.concatenate(probabilities) if probabilities else np.zeros(0, np.float32),
@@ -251,7 +256,7 @@ def _train_with_threads(
 ) -> TrainResult:
     rank = ray_context.get_world_rank() if ray_context is not None else 0
     world_size = ray_context.get_world_size() if ray_context is not None else 1
-    model = PhysicsDiscriminator(config.model_config())
+    model = PhysicsDiscriminator(config.model_config()).to(config.device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     identity = {"config": _state_identity(config), "data_digests": data_digests}
 
@@ -275,6 +280,7 @@ def _train_with_threads(
         import ray.train.torch
 
         trained = ray.train.torch.prepare_model(model)
+    device = next(model.parameters()).device
     # FPS + kNN depend on the cloud only: computed once per distinct cloud, not per row and epoch.
     groupings = GroupingCache(model.group, config.grouping_cache_size)
     metrics: dict[str, Any] = history[-1]["validation"] if history else {}
@@ -288,7 +294,7 @@ def _train_with_threads(
             # Anything stochastic in a layer (none by default) draws from (seed, epoch) only.
             torch.manual_seed(_epoch_seed(config.seed, epoch))
             for batch in train_batches(epoch, rank, world_size):
-                tensors = batch_tensors(batch)
+                tensors = batch_tensors(batch, device)
                 logits = trained(
                     tensors["points"],
                     tensors["hand_pose"],
@@ -372,7 +378,7 @@ def _state_identity(config: TrainConfig) -> dict[str, Any]:
     """What must match for a train state to be continued: the config but for bookkeeping settings."""
     identity = config.to_dict()
     identity["model"] = config.model_config().to_dict()
-    for setting in ("keep_states", "grouping_cache_size"):  # how, not what, is trained
+    for setting in ("keep_states", "grouping_cache_size", "device"):  # how, not what, is trained
         identity.pop(setting)
     return identity
 
