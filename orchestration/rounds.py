@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from schemas.layout import MANIFEST, REPORT, ROUND_DIR, ROUND_LEASE, round_scope
+from schemas.layout import MANIFEST, REPORT, ROUND_DIR, ROUND_LEASE, SHARD, round_scope
 from schemas.manifest import DrawRecord, RoundInputs, RoundManifest, RoundPart, ShardRecord
 from ugg.conventions import SCALES, scale_key
 from workers.plan import ObjectScale, WorkItem, assign_shards, new_draws
@@ -286,8 +286,7 @@ def _pending_jobs(root, dataset, manifest, identity, backend, protocol_json, dig
         for d in part.draws:
             by_shard.setdefault(d.shard, []).append(WorkItem(d.object_id, d.object_name, d.scale, d.first, d.count, d.seed))
         for shard in range(part.shards):
-            job_path = ShardJob(root.uri, manifest.round, part.part, shard, part.shards, (), {}, identity, backend,
-                                protocol_json, digest).path
+            job_path = SHARD.format(round=manifest.round, part=part.part, shard=shard, shards=part.shards)
             record = part.written.get(shard)
             if root.exists(job_path):
                 recorded_digest, sha = read_shard_identity(root, job_path)

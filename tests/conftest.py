@@ -79,3 +79,21 @@ def catalogued_root(builtin8_root, tmp_path) -> Path:
     copy = tmp_path / "root"
     shutil.copytree(builtin8_root[0], copy)
     return copy
+
+
+@pytest.fixture(scope="session")
+def small_labelled_root(tmp_path_factory) -> Path:
+    """Four small meshes, 3 candidates each at one scale, labelled in SAPIEN with cheap seed settings."""
+    import trimesh
+
+    base = tmp_path_factory.mktemp("small-labelled")
+    meshes = base / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box(extents=(1.0, 0.7, 0.5)).export(meshes / "box.obj")
+    trimesh.creation.icosphere(subdivisions=2).export(meshes / "ball.obj")
+    trimesh.creation.cylinder(radius=0.4, height=1.0).export(meshes / "can.obj")
+    trimesh.creation.capsule(radius=0.3, height=0.8).export(meshes / "pill.obj")
+    root = base / "root"
+    run_cli("label", "--root", str(root), "--objects", str(meshes), "--generator", "seed:iterations=10,batch_size=2",
+            "--scales", "0.1", "--candidates-per-object", "3", "--shards", "3", "--executor", "inline")
+    return root

@@ -5,29 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pyarrow.compute as pc
 import pytest
-import trimesh
 
-from tests.conftest import run_cli
 from workers.dataset import Dataset
 from workers.training_data import GraspSource, in_validation, split_objects
 
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def labelled_root(tmp_path_factory):
-    """Four small meshes, 3 candidates each at one scale, labelled in SAPIEN (cheap seed settings)."""
-    base = tmp_path_factory.mktemp("training-data")
-    meshes = base / "meshes"
-    meshes.mkdir()
-    trimesh.creation.box(extents=(1.0, 0.7, 0.5)).export(meshes / "box.obj")
-    trimesh.creation.icosphere(subdivisions=2).export(meshes / "ball.obj")
-    trimesh.creation.cylinder(radius=0.4, height=1.0).export(meshes / "can.obj")
-    trimesh.creation.capsule(radius=0.3, height=0.8).export(meshes / "pill.obj")
-    root = base / "root"
-    run_cli("label", "--root", str(root), "--objects", str(meshes), "--generator", "seed:iterations=10,batch_size=2",
-            "--scales", "0.1", "--candidates-per-object", "3", "--shards", "3", "--executor", "inline")
-    return root
+@pytest.fixture
+def labelled_root(small_labelled_root):
+    return small_labelled_root
 
 
 def test_every_kept_row_comes_once_per_epoch_in_a_seeded_order_with_its_objects_points(labelled_root):
