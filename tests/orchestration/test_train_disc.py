@@ -24,7 +24,7 @@ def test_train_disc_writes_a_checkpoint_with_its_shard_digests_split_and_metrics
     out = tmp_path / "disc"
     result = run_cli("train-disc", "--root", str(small_labelled_root), "--out", str(out), *TRAIN)
     assert "error rows left out" in result.stderr and "% success" in result.stderr
-    model, document = load_discriminator(out)
+    _model, document = load_discriminator(out)
     digests = document["data_digests"]
     expected = {r.path: r.sha256 for _, _, r in Dataset.open(small_labelled_root).manifest(0).shard_records()}
     assert digests["shards"] == expected
