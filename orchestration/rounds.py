@@ -53,6 +53,10 @@ class RoundRequest:
     force: bool = False
     #: Fraction of grasps whose trial is also written as MCAP (not an input: labels do not depend on it).
     record_mcap: float = 0.0
+    #: A discriminator checkpoint (folder, URI or ``default``) that scores every candidate before simulation.
+    disc: str | None = None
+    #: With ``disc``: simulate only the top ``keep`` of each (object, scale)'s candidates drawn by this run.
+    keep: int | None = None
 
 
 @dataclass
@@ -155,6 +159,13 @@ def run_round(
     backend = resolve_backend(request.backend)
     protocol_json = protocol_json_for(backend, request.protocol)
     identity = describe_generator(request.generator)
+    if request.keep is not None and request.disc is None:
+        raise ValueError("--keep needs --disc: candidates are ranked by a discriminator")
+    scorer = None
+    if request.disc is not None:
+        from workers.scorers import describe_scorer
+
+        scorer = describe_scorer(request.disc, request.keep)
     sources = resolve_objects(request.objects)
     # A replay decides scales and counts per object from its records; a sampler takes the requested ones.
     replayed = make_generator(request.generator) if identity.decides_counts else None
@@ -174,6 +185,7 @@ def run_round(
             generator=identity.id, generator_params=json.loads(identity.params_json),
             checkpoint_sha256=identity.checkpoint_sha256, block_size=identity.block_size, backend=backend,
             protocol=protocol["id"], protocol_params=protocol, seed=request.seed, catalogue_params=catalogue_params,
+            scorer=None if scorer is None else scorer.as_inputs(),
         )
         digest = inputs.digest()
         manifest = read_manifest(root, request.round)
@@ -208,7 +220,7 @@ def run_round(
 
         draws = new_draws(requested, manifest.drawn(), identity.block_size, request.seed)
         if draws:
-            cut = assign_shards(draws, request.shards)
+            cut = assign_shards(draws, request.shards, keep_pairs_together=scorer is not None and scorer.keep is not None)
             part = RoundPart(
                 part=len(manifest.parts), shards=len(cut),
                 request={"objects": request.objects, "candidates_per_object": request.candidates_per_object,
@@ -230,7 +242,7 @@ def run_round(
 
         started = time.perf_counter()
         if jobs:
-            _run_jobs(root, manifest, jobs, identity, backend, protocol_json, runner, summary, on_event)
+            _run_jobs(root, manifest, jobs, identity, backend, protocol_json, runner, summary, on_event, scorer)
         summary.simulate_wall_s = time.perf_counter() - started
 
         manifest.status = "complete" if all(p.complete for p in manifest.parts) else "running"
@@ -310,11 +322,11 @@ def _pending_jobs(root, dataset, manifest, identity, backend, protocol_json, dig
     ]
 
 
-def _run_jobs(root, manifest, jobs, identity, backend, protocol_json, runner, summary, on_event) -> None:
+def _run_jobs(root, manifest, jobs, identity, backend, protocol_json, runner, summary, on_event, scorer=None) -> None:
     from workers.labelling import ShardWork, round_chain, write_shard
 
     sample_gpus = _sample_gpus(runner, identity)
-    chain = round_chain(identity, backend, protocol_json, sample_gpus=sample_gpus)
+    chain = round_chain(identity, backend, protocol_json, sample_gpus=sample_gpus, scorer=scorer)
 
     def record(outcome, attempts: int) -> None:
         part = manifest.parts[outcome.part]

@@ -254,6 +254,10 @@ def objects_list(root: str, as_json: bool) -> None:
 @click.option("--protocol", default=None, metavar="ID", help="Trial protocol id (default: the current one).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--force", is_flag=True, help="Replace a round that was made from other inputs.")
+@click.option("--disc", default=None, metavar="DIR|default",
+              help="Score every candidate with this discriminator checkpoint (the disc_score column).")
+@click.option("--keep", type=click.IntRange(min=1), default=None, metavar="N",
+              help="With --disc: simulate only the top N of each (object, scale)'s candidates drawn by this run.")
 @click.option("--max-in-flight", type=click.IntRange(min=1), default=None, metavar="N",
               help="Shards submitted at once (default: twice the workers); bounds the driver's and object store's memory.")
 @click.option("--record-mcap", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True, metavar="FRACTION",
@@ -275,6 +279,8 @@ def label(
     protocol: str | None,
     seed: int,
     force: bool,
+    disc: str | None,
+    keep: int | None,
     max_in_flight: int | None,
     record_mcap: float,
     workers: int | None,
@@ -298,6 +304,12 @@ def label(
     resolve_objects(objects_spec)
     describe_generator(generator)
     protocol_json_for(resolve_backend(backend), protocol)
+    if keep is not None and disc is None:
+        raise click.BadParameter("needs --disc: candidates are ranked by a discriminator", param_hint="--keep")
+    if disc is not None:
+        from workers.scorers import describe_scorer
+
+        describe_scorer(disc, keep)
     if "://" in root or os.path.isdir(root):
         from orchestration.rounds import round_lease
         from workers.storage import Root
@@ -316,6 +328,8 @@ def label(
         seed=seed,
         force=force,
         record_mcap=record_mcap,
+        disc=disc,
+        keep=keep,
     )
     runner, session = _runner(executor, address, workers, ctx)
     if max_in_flight is not None and hasattr(runner, "max_in_flight"):

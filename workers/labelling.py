@@ -140,6 +140,8 @@ class ItemCandidates:
     contact_anchors: np.ndarray | None
     error: str | None = None
     disc_scores: np.ndarray | None = None
+    #: Candidate indices of the rows, when a scoring stage kept only some of the draw (default: the whole draw).
+    indices: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -206,6 +208,70 @@ class SampleStage:
         return replace(work, sampled=tuple(out))
 
 
+@dataclass(frozen=True)
+class ScorerIdentity:
+    """A discriminator that ranks candidates before simulation, as data: where it is, its weights hash,
+    and how many of each (object, scale)'s candidates of a shard to keep (``None``: score, keep all)."""
+
+    spec: str
+    weights_sha256: str
+    keep: int | None = None
+
+    def as_inputs(self) -> dict:
+        return {"disc": self.spec, "weights_sha256": self.weights_sha256, "keep": self.keep}
+
+
+@dataclass
+class ScoreStage:
+    """Score every candidate with the discriminator (``disc_score``) and keep the top n per (object, scale)."""
+
+    scorer: ScorerIdentity
+    name: str = "score"
+    resources: Resources = field(default_factory=lambda: Resources(cpus=1.0))
+    _model: object = field(default=None, init=False, repr=False)
+
+    def setup(self) -> None:
+        if self._model is None:
+            from workers.scorers import load_scorer
+
+            self._model = load_scorer(self.scorer)
+
+    def process(self, work: ShardWork) -> ShardWork:
+        from ugg.disc.scoring import score, top_n_per_group
+
+        self.setup()
+        job = work.job
+        scored = []
+        for entry in work.sampled:
+            if entry.error is not None:
+                scored.append(entry)
+                continue
+            ref = job.object_for(entry.item)
+            probabilities = score(self._model, ref.points, entry.hand_poses, entry.contact_anchors)
+            scored.append(replace(entry, disc_scores=probabilities))
+        if self.scorer.keep is None:
+            return replace(work, sampled=tuple(scored))
+        # Rank each (object, scale) over all its candidates in the shard (the planner keeps them together).
+        rows = [(i, k) for i, e in enumerate(scored) if e.error is None for k in range(len(e.hand_poses))]
+        if not rows:
+            return replace(work, sampled=tuple(scored))
+        scores = np.concatenate([scored[i].disc_scores[k : k + 1] for i, k in rows])
+        keys = [scored[i].item.key for i, _ in rows]
+        kept = {rows[j] for j in top_n_per_group(scores, keys, self.scorer.keep)}
+        out = []
+        for i, entry in enumerate(scored):
+            if entry.error is not None:
+                out.append(entry)
+                continue
+            mask = np.array([(i, k) in kept for k in range(len(entry.hand_poses))], dtype=bool)
+            out.append(replace(
+                entry, hand_poses=entry.hand_poses[mask],
+                contact_anchors=None if entry.contact_anchors is None else entry.contact_anchors[mask],
+                disc_scores=entry.disc_scores[mask], indices=entry.item.first + np.flatnonzero(mask),
+            ))
+        return replace(work, sampled=tuple(out))
+
+
 @dataclass
 class SimulateStage:
     """Label a shard's candidates in the trial backend (one CPU; the engine is built once per worker)."""
@@ -231,6 +297,8 @@ class SimulateStage:
             item = entry.item
             if entry.error is not None:
                 errors.append(ErrorRecord("sample", f"{item.object_name}@{item.scale:g}", entry.error, item.object_id))
+                continue
+            if len(entry.hand_poses) == 0:  # a scorer kept none of this draw
                 continue
             try:
                 obj = self._objects.get(job.root_uri, job.object_for(item))
@@ -258,11 +326,18 @@ class WriteStage:
         return write_shard(work)
 
 
-def round_chain(generator: GeneratorIdentity, backend: str, protocol_json: str, *, sample_gpus: float = 0.0):
-    """The declared chain of a labelling round (add a stage here, and only here)."""
+def round_chain(
+    generator: GeneratorIdentity, backend: str, protocol_json: str, *, sample_gpus: float = 0.0,
+    scorer: ScorerIdentity | None = None,
+):
+    """The declared chain of a labelling round: sample → [score] → simulate → write (add a stage here, and only here)."""
     from workers.stages import Chain
 
-    return Chain((SampleStage(generator, gpus=sample_gpus), SimulateStage(backend, protocol_json), WriteStage()))
+    stages = [SampleStage(generator, gpus=sample_gpus)]
+    if scorer is not None:
+        stages.append(ScoreStage(scorer))
+    stages += [SimulateStage(backend, protocol_json), WriteStage()]
+    return Chain(tuple(stages))
 
 
 def selected_for_recording(grasp_id_: str, fraction: float) -> bool:
@@ -301,7 +376,8 @@ def _fixed(values: np.ndarray, value_type: pa.DataType, width: int) -> pa.FixedS
 
 def shard_rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels) -> pa.Table:
     """The ``grasps`` rows of one labelled draw."""
-    n = item.count
+    index = np.arange(item.first, item.first + item.count) if entry.indices is None else np.asarray(entry.indices)
+    n = len(index)
     poses = np.asarray(entry.hand_poses, np.float32)
     if len(poses) != n or len(labels) != n:
         raise ValueError(f"{n} candidates expected, got {len(poses)} poses and {len(labels)} labels")
@@ -310,7 +386,6 @@ def shard_rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels) -> 
     else:
         anchors = _fixed(np.asarray(entry.contact_anchors, np.float32), pa.float32(), 3 * N_CONTACTS)
     scores = pa.nulls(n, pa.float32()) if entry.disc_scores is None else pa.array(np.asarray(entry.disc_scores, np.float32))
-    index = np.arange(item.first, item.first + n)
     identity = job.generator
     columns = {
         "grasp_id": [grasp_id(item.object_id, item.scale, identity.key, job.round, item.seed, int(i)) for i in index],

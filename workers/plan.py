@@ -94,24 +94,32 @@ def new_draws(
     return sorted(items, key=lambda i: (i.object_id, i.scale, i.first))
 
 
-def assign_shards(items: list[WorkItem], shards: int) -> list[list[WorkItem]]:
+def assign_shards(items: list[WorkItem], shards: int, *, keep_pairs_together: bool = False) -> list[list[WorkItem]]:
     """Cut ``items`` (in their order) into at most ``shards`` contiguous, non-empty shards of near-equal size.
 
-    A draw is never split; each draw goes to the shard its middle candidate
-    falls in, so the cut depends only on the items.
+    A draw is never split; each unit (a draw, or with ``keep_pairs_together``
+    all draws of one (object, scale), so a scorer can rank them together) goes
+    to the shard its middle candidate falls in, so the cut depends only on the items.
     """
     if shards < 1:
         raise ValueError(f"--shards must be at least 1, got {shards}")
+    units: list[list[WorkItem]] = []
+    for item in items:
+        if keep_pairs_together and units and units[-1][-1].key == item.key:
+            units[-1].append(item)
+        else:
+            units.append([item])
     total = sum(item.count for item in items)
     if not total:
         return []
-    plan: list[list[WorkItem]] = [[] for _ in range(min(shards, len(items)))]
+    plan: list[list[WorkItem]] = [[] for _ in range(min(shards, len(units)))]
     count = len(plan)
     before = 0
-    for item in items:
-        index = min(count - 1, (2 * before + item.count) * count // (2 * total))
-        plan[index].append(item)
-        before += item.count
+    for unit in units:
+        size = sum(item.count for item in unit)
+        index = min(count - 1, (2 * before + size) * count // (2 * total))
+        plan[index].extend(unit)
+        before += size
     return [items_ for items_ in plan if items_]
 
 

@@ -60,3 +60,35 @@ def test_a_killed_train_disc_resumes_and_ends_with_the_uninterrupted_weights(sma
 def test_train_disc_refuses_a_round_that_is_not_there(small_labelled_root, tmp_path):
     result = run_cli("train-disc", "--root", str(small_labelled_root), "--rounds", "7", "--out", str(tmp_path / "x"), check=False)
     assert result.returncode == 2 and "no round 7" in result.stderr
+
+
+def test_label_with_disc_scores_every_candidate_and_keep_simulates_only_the_best(small_labelled_root, tmp_path):
+    import shutil
+
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "root"
+    shutil.copytree(small_labelled_root, root)
+    disc = tmp_path / "disc"
+    run_cli("train-disc", "--root", str(root), "--out", str(disc), *TRAIN)
+    meshes = small_labelled_root.parent / "meshes"
+    common = ["label", "--root", str(root), "--objects", str(meshes), "--generator", "seed:iterations=10,batch_size=2",
+              "--scales", "0.1", "--candidates-per-object", "3", "--shards", "2", "--executor", "inline", "--disc", str(disc)]
+    run_cli(*common, "--round", "1")
+    run_cli(*common, "--round", "2", "--keep", "1")
+
+    def rows(k: int) -> list[dict]:
+        paths = sorted((root / "rounds" / f"round-{k:04d}").glob("part-*.parquet"))
+        return [r for p in paths for r in pq.read_table(p).select(["object_id", "hand_pose", "disc_score"]).to_pylist()]
+
+    scored, kept = rows(1), rows(2)
+    assert len(scored) == 4 * 3 and all(r["disc_score"] is not None for r in scored)
+    assert len(kept) == 4 and json.loads((root / "reports" / "round-0002.json").read_text())["trials_simulated"] == 4
+    for row in kept:  # the kept one is the best scored of its object's three (same seed, same draws)
+        candidates = [r for r in scored if r["object_id"] == row["object_id"]]
+        best = max(candidates, key=lambda r: r["disc_score"])
+        assert np.array_equal(np.asarray(best["hand_pose"]), np.asarray(row["hand_pose"]))
+    manifest = Dataset.open(root).manifest(2)
+    assert manifest.inputs.scorer["keep"] == 1 and len(manifest.inputs.scorer["weights_sha256"]) == 64
+    assert sum(manifest.drawn().values()) == 12

@@ -1,0 +1,71 @@
+"""Discriminators that rank candidates before simulation (``label --disc DIR|default``).
+
+A scorer is named by a checkpoint folder (a local path or a pyarrow
+filesystem URI such as ``s3://bucket/ugg/checkpoints/disc/x``), or ``default``
+for the checkpoint shipped with the package (``ugg/checkpoints/disc-default``).
+The driver reads only its ``config.json`` to learn the weights hash it
+records; each scoring worker loads the weights once, refusing a folder whose
+weights no longer match that hash.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from workers.labelling import ScorerIdentity
+
+#: The discriminator shipped with the package (``--disc default``).
+DEFAULT_DISC = Path(__file__).resolve().parents[1] / "ugg" / "checkpoints" / "disc-default"
+
+
+def _location(spec: str) -> str:
+    if spec == "default":
+        if not (DEFAULT_DISC / "config.json").is_file():
+            raise ValueError("--disc default: no discriminator is shipped with this version; pass a checkpoint folder")
+        return str(DEFAULT_DISC)
+    return spec
+
+
+def _read(location: str, name: str) -> bytes:
+    import pyarrow.fs as pafs
+
+    if "://" in location:
+        fs, base = pafs.FileSystem.from_uri(location)
+    else:
+        fs, base = pafs.LocalFileSystem(), str(Path(location).expanduser().resolve())
+    path = f"{base.rstrip('/')}/{name}"
+    try:
+        with fs.open_input_stream(path) as stream:
+            return stream.read()
+    except FileNotFoundError:
+        raise ValueError(f"--disc {location}: no {name} there (a checkpoint folder holds model.safetensors and config.json)") from None
+
+
+def describe_scorer(spec: str, keep: int | None) -> ScorerIdentity:
+    """The identity of ``spec`` from its config.json alone (no weights loaded); ``ValueError`` if it is not a discriminator."""
+    from ugg.disc.model import CHECKPOINT_KIND
+
+    location = _location(spec)
+    try:
+        document = json.loads(_read(location, "config.json"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--disc {location}/config.json: not JSON ({exc})") from None
+    if not isinstance(document, dict) or document.get("kind") != CHECKPOINT_KIND or "weights_sha256" not in document:
+        raise ValueError(f"--disc {location}/config.json: not a {CHECKPOINT_KIND} checkpoint")
+    if keep is not None and keep < 1:
+        raise ValueError(f"--keep must be at least 1, got {keep}")
+    return ScorerIdentity(spec=spec, weights_sha256=str(document["weights_sha256"]), keep=keep)
+
+
+def load_scorer(identity: ScorerIdentity):
+    """The discriminator model of ``identity``; refuses weights whose hash is not the recorded one."""
+    from ugg.disc.model import discriminator_from_checkpoint_files
+
+    location = _location(identity.spec)
+    model, document = discriminator_from_checkpoint_files(
+        _read(location, "model.safetensors"), _read(location, "config.json"), location
+    )
+    if document["weights_sha256"] != identity.weights_sha256:
+        raise ValueError(f"--disc {location}: weights changed since the round was planned")
+    return model
