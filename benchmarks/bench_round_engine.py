@@ -89,6 +89,8 @@ class RayDataRunner:
         from workers.stages import run_stages
 
         stages = chain.stages
+        if not items:
+            return
 
         class ApplyChain:
             def __call__(self, row: dict) -> dict:
@@ -120,6 +122,13 @@ def run_in_process(root: Path, request_args: dict, runner_kind: str, workers: in
     finally:
         stop_ray(session)
     return {"wall_s": wall, "rows": summary.rows, "phase_rate": summary.trials_per_s, "command_rate": summary.rows / wall}
+
+
+def _dump(results: dict, path: Path | None) -> None:
+    """Results so far (a long benchmark that fails late keeps what it measured)."""
+    print(json.dumps(results, default=str), flush=True)
+    if path:
+        path.write_text(json.dumps(results, indent=2, default=str) + "\n")
 
 
 def main() -> None:
@@ -160,6 +169,8 @@ def main() -> None:
             name: {key: statistics.median(r[key] for r in rs) for key in ("wall_s", "phase_rate", "command_rate", "peak_tree_rss_mb")}
             for name, rs in runs.items()
         }
+        results["label_runs"] = runs
+        _dump(results, options.json)
 
         memory = {}
         for label_, extra in (("bounded (default)", ()), ("unbounded", ("--max-in-flight", str(options.memory_shards)))):
@@ -173,6 +184,7 @@ def main() -> None:
             memory[f"before ({options.before})"] = run_label(root, [*args, "--shards", str(options.memory_shards)],
                                                              variants[f"before ({options.before})"])
         results["memory"] = memory
+        _dump(results, options.json)
 
         engines = {}
         request = {"objects": objects, "generator": generator, "shards": options.shards}
