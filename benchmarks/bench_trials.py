@@ -1,6 +1,8 @@
 """Six-direction gravity trials per second per core, per backend, on the DexGraspNet sample.
 
-    PYTHONPATH=. python benchmarks/bench_trials.py [--every 1] [--repeats 3] [--backends sapien-gravity-v1 ...]
+    PYTHONPATH=. python benchmarks/bench_trials.py [--every 1] [--repeats 3] [--backends sapien-gravity-v2 ...]
+    PYTHONPATH=. python benchmarks/bench_trials.py --sweep --every 2 \
+        --variant v1=gravity-6dir-v1 --variant "arm+32=gravity-6dir-v2:solver_position_iterations=32" ...
 
 Per backend and repeat, labels every ``--every``-th grasp of the sample with a
 fresh backend and measures, in CPU seconds of this process (the engines and
@@ -21,6 +23,13 @@ machine does not count):
 
 Prints a Markdown table of medians over the repeats and the labels' success
 rates; ``--json`` writes all numbers.
+
+``--sweep``: one SAPIEN run per ``--variant NAME=PROTOCOL_ID[:FIELD=VALUE,...]``
+(values as JSON: ``true``, ``16``, ``0.002``), each labelling the grasps, the
+same grasps pushed 1-3 cm off and moved 10 cm back (the negative control: no
+finger reaches the object), and printing one table row: success, all six,
+trials/s/core on the grasps, the controls' success, and the share of grasps
+whose labels equal the first variant's.
 """
 
 from __future__ import annotations
@@ -103,24 +112,96 @@ def _agreement(labels, reference) -> dict:
     return out
 
 
+def parse_variant(text: str):
+    """``NAME=PROTOCOL_ID[:FIELD=VALUE,...]`` → (name, protocol), values parsed as JSON."""
+    from workers.trials import protocol_by_id
+
+    name, _, spec = text.partition("=")
+    protocol_id, _, changes = spec.partition(":")
+    fields = {}
+    for item in filter(None, changes.split(",")):
+        key, _, value = item.partition("=")
+        fields[key] = json.loads(value)
+    return name, protocol_by_id(protocol_id, **fields)
+
+
+def _cat(labels, name: str) -> np.ndarray:
+    return np.concatenate([np.asarray(getattr(label, name)) for label in labels])
+
+
+def sweep(args, sets) -> dict:
+    """One SAPIEN run per variant on the grasps and both controls; prints a Markdown table."""
+    from workers.trials import make_backend
+    from workers.trials.calibration import moved_back, pushed_off
+
+    grasps = [dataclasses.replace(s, poses=s.poses[::args.every]) for s in sets]
+    pushed = [dataclasses.replace(s, poses=pushed_off(s.poses, seed)) for seed, s in enumerate(grasps)]
+    back = [dataclasses.replace(s, poses=moved_back(s.poses, 0.10)) for s in grasps]
+    results, first = {}, None
+    print("| variant | success | success_all6 | trials/s/core | physics steps/candidate | pushed off 1-3 cm: success "
+          "| moved back 10 cm: success | labels = first row's (success, all6, dir_held) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for spec in args.variant:
+        name, protocol = parse_variant(spec)
+        backend = make_backend("sapien", protocol)
+        assert backend.slots == 1, "the step count assumes one trial in flight"
+        labels, n, total, clock = _label_all(backend, grasps, 1)
+        pushed_labels = [backend.run(s.obj, s.poses) for s in pushed]
+        back_labels = [backend.run(s.obj, s.poses) for s in back]
+        backend.close()
+        row = {
+            "protocol": json.loads(protocol.to_json()),
+            "backend": backend.name,
+            "candidates": n,
+            "trials_per_s_core": n / total,
+            "steps_per_trial": clock["steps"] / n,
+            "rates": _rates(labels),
+            "pushed_off": _rates(pushed_labels),
+            "moved_back_10cm": _rates(back_labels),
+            "labels": {key: _cat(labels, key).tolist() for key in ("success", "success_all6")},
+            "max_penetration_m": _cat(labels, "max_penetration_m").tolist(),
+            "dir_held": _cat(labels, "dir_held").tolist(),
+            "dir_contact": _cat(labels, "dir_contact").tolist(),
+            "dir_displacement_m": _cat(labels, "dir_displacement_m").tolist(),
+            "scale": np.concatenate([np.full(len(s.poses), s.obj.scale) for s in grasps]).tolist(),
+        }
+        first = first or labels
+        same = _agreement(labels, first)
+        row["agreement_with_first"] = same
+        results[name] = row
+        print(f"| {name} | {row['rates']['success']:.1%} | {row['rates']['success_all6']:.1%} | "
+              f"{row['trials_per_s_core']:.2f} | {row['steps_per_trial']:.0f} | {row['pushed_off']['success']:.1%} | "
+              f"{row['moved_back_10cm']['success']:.1%} | {same['success']:.3f}, {same['success_all6']:.3f}, "
+              f"{same['dir_held']:.3f} |", flush=True)
+    return results
+
+
 def main(argv=None) -> int:
     import torch
 
     from ugg.reference_data import DEXGRASPNET_SAMPLE
-    from workers.trials import GravityProtocol, make_backend
+    from workers.trials import make_backend
     from workers.trials.calibration import load_dexgraspnet_sample, pushed_off
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--backends", nargs="+", default=["sapien-gravity-v1", "pybullet-gravity-v1"])
+    parser.add_argument("--backends", nargs="+", default=["sapien-gravity-v2", "pybullet-gravity-v2"])
     parser.add_argument("--every", type=int, default=1, help="label every n-th grasp of the sample")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--full-check", nargs="*", default=["sapien-gravity-v1"],
+    parser.add_argument("--full-check", nargs="*", default=["sapien-gravity-v1", "sapien-gravity-v2"],
                         help="backends whose early-stop labels are compared with the full protocol")
+    parser.add_argument("--sweep", action="store_true", help="run the --variant protocols in SAPIEN instead")
+    parser.add_argument("--variant", action="append", default=[],
+                        help="NAME=PROTOCOL_ID[:FIELD=VALUE,...] (with --sweep; repeatable)")
     parser.add_argument("--json", type=Path, help="write every measurement here")
     args = parser.parse_args(argv)
 
     torch.set_num_threads(1)  # a trial worker owns one core
     sets = load_dexgraspnet_sample(DEXGRASPNET_SAMPLE)
+    if args.sweep:
+        results = sweep(args, sets)
+        if args.json:
+            args.json.write_text(json.dumps(results))
+        return 0
     results, labels_of = {}, {}
     for name in args.backends:
         runs = []
@@ -140,7 +221,7 @@ def main(argv=None) -> int:
         result = {key: statistics.median(run[key] for run in runs) for key in runs[0]}
         result.update(candidates=n, runs=runs, rates=_rates(labels))
         if name in args.full_check:
-            full = make_backend(name, GravityProtocol(early_stop=False))
+            full = make_backend(name, dataclasses.replace(backend.protocol, early_stop=False))
             full_labels, _, full_total, _ = _label_all(full, sets, args.every)
             full.close()
             result["full_protocol"] = {"trials_per_s_core": n / full_total, "agreement": _agreement(labels, full_labels)}
@@ -160,18 +241,23 @@ def main(argv=None) -> int:
               f"{r['engine_share']:.0%} | {r['prepare_share']:.0%} | {r['steps_per_trial']:.0f} | "
               f"{r['rates']['success']:.1%} | {r['rates']['success_all6']:.1%} | {agreement} |")
     if len(args.backends) == 2:
+        from workers.trials.calibration import moved_back
+
         first, second = args.backends
         pushed_sets = [dataclasses.replace(s, poses=pushed_off(s.poses[::args.every], seed))
                        for seed, s in enumerate(sets)]
-        pushed = {}
+        back_sets = [dataclasses.replace(s, poses=moved_back(s.poses[::args.every], 0.10)) for s in sets]
+        pushed, back = {}, {}
         for name in args.backends:
             backend = make_backend(name)
             pushed[name] = [backend.run(s.obj, s.poses) for s in pushed_sets]
+            back[name] = [backend.run(s.obj, s.poses) for s in back_sets]
             backend.close()
         results["agreement"] = {
             "grasps": _agreement(labels_of[first], labels_of[second]),
             "pushed_off": _agreement(pushed[first], pushed[second]),
             "pushed_off_rates": {name: _rates(pushed[name]) for name in args.backends},
+            "moved_back_10cm_rates": {name: _rates(back[name]) for name in args.backends},
         }
         print(f"\nagreement {first} vs {second} (fraction of equal labels):")
         for part in ("grasps", "pushed_off"):
@@ -180,6 +266,8 @@ def main(argv=None) -> int:
                   f"dir_held {a['dir_held']:.3f}")
         for name, rates in results["agreement"]["pushed_off_rates"].items():
             print(f"- pushed off, {name}: success {rates['success']:.1%}, success_all6 {rates['success_all6']:.1%}")
+        for name, rates in results["agreement"]["moved_back_10cm_rates"].items():
+            print(f"- moved back 10 cm, {name}: success {rates['success']:.1%}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

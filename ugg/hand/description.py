@@ -54,12 +54,22 @@ _SCENE_FILE = "reach.xml"
 
 @dataclass(frozen=True)
 class Joint:
-    """A hinge joint at the origin of its child link: rotation by q about ``axis`` (unit, link frame)."""
+    """A hinge joint at the origin of its child link: rotation by q about ``axis`` (unit, link frame).
+
+    Its dynamics as the MJCF gives them (its own attributes over its default
+    class's, MuJoCo's built-in 0 where neither sets one): ``armature`` (kg m²,
+    rotor inertia added to the joint's generalised inertia), ``damping``
+    (N m s/rad, passive, against the joint velocity) and ``frictionloss``
+    (N m, dry friction).
+    """
 
     name: str
     axis: np.ndarray
     lower: float
     upper: float
+    armature: float = 0.0
+    damping: float = 0.0
+    frictionloss: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -248,6 +258,14 @@ class _Compiler:
         raise ValueError(f"{what}: orientation attribute {key!r} is not supported by this parser")
 
 
+def _non_negative(attrs: dict[str, str], key: str, what: str) -> float:
+    """A scalar joint attribute (MuJoCo's default 0 when unset), refused when negative."""
+    value = float(_floats(attrs.get(key, "0"), 1)[0])
+    if not value >= 0:
+        raise ValueError(f"joint {what}: {key} must be non-negative, got {value}")
+    return value
+
+
 def _inertial(body: ET.Element, compiler: _Compiler, name: str) -> Inertial:
     element = body.find("inertial")
     if element is None or "diaginertia" not in element.attrib:
@@ -308,7 +326,12 @@ def parse_hand(scene: Path) -> HandDescription:
                 raise ValueError(f"joint {attrs['name']}: expected a limited joint")
             axis = _floats(attrs.get("axis", "0 0 1"), 3)
             lower, upper = _floats(attrs["range"], 2) * compiler.angle_scale
-            joint = Joint(attrs["name"], axis / np.linalg.norm(axis), float(lower), float(upper))
+            joint = Joint(
+                attrs["name"], axis / np.linalg.norm(axis), float(lower), float(upper),
+                armature=_non_negative(attrs, "armature", attrs["name"]),
+                damping=_non_negative(attrs, "damping", attrs["name"]),
+                frictionloss=_non_negative(attrs, "frictionloss", attrs["name"]),
+            )
         links.append(
             Link(
                 name=name,
@@ -369,9 +392,20 @@ def _limits() -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
+def _read_only(values: np.ndarray) -> np.ndarray:
+    values.setflags(write=False)
+    return values
+
+
 #: Link names in FK output order (palm first, then MJCF document order).
 LINK_NAMES: tuple[str, ...] = hand_description().link_names
 #: Joint limits (rad) in JOINT_NAMES order, read from the MJCF; read-only arrays.
 JOINT_LOWER, JOINT_UPPER = _limits()
+#: The MJCF's joint dynamics in JOINT_NAMES order (read-only): armature (kg m²), damping
+#: (N m s/rad), frictionloss (N m).
+JOINT_ARMATURE, JOINT_DAMPING, JOINT_FRICTIONLOSS = (
+    _read_only(np.array([getattr(link.joint, key) for link in hand_description().links[1:]]))
+    for key in ("armature", "damping", "frictionloss")
+)
 #: Digest of every MJCF file the hand was read from; keys the simulator-export cache.
 MJCF_DIGEST: str = hand_description().digest

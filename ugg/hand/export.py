@@ -10,6 +10,20 @@ Capsules are written as URDF ``<capsule radius length>`` along z, length being
 the segment between the cap centres (2 x MuJoCo's half-length): PyBullet reads
 them so, and SAPIEN's loader turns them onto its own x-axis capsules.
 
+Joint dynamics: URDF has no joint armature, and neither loader applies what
+URDF's ``<dynamics>`` could carry (SAPIEN's drops the friction and sets the
+damping as a drive that the trials replace; PyBullet's is overridden by
+``changeDynamics``), so the URDF carries none and the MJCF's values
+(``ugg.hand.description``: ``JOINT_ARMATURE``, ``JOINT_DAMPING``,
+``JOINT_FRICTIONLOSS``) are set on the loaded hand: in SAPIEN by
+:func:`set_sapien_joint_dynamics` (armature exactly; damping as drive damping
+against a zero velocity target, which is MuJoCo's passive damping; the
+friction loss has no PhysX counterpart: PhysX's joint friction is a unitless
+coefficient on the force the joint transmits), in PyBullet by
+:func:`set_pybullet_joint_dynamics` (damping only: Bullet's multibody has no
+armature, and its joint friction needs the joint's one motor, which the
+position drive occupies).
+
 The file is generated into a cache folder, never into the installed package,
 named by the digest of the MJCF it was made from and of its own text, so a
 changed hand model or a changed generator never reuses a stale file.
@@ -25,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ugg.hand.description import JOINT_NAMES, MJCF_DIGEST, hand_description
+from ugg.hand.description import JOINT_ARMATURE, JOINT_DAMPING, JOINT_NAMES, MJCF_DIGEST, hand_description
 from ugg.hand.rotations import matrix_to_euler_sxyz, quaternion_to_matrix
 
 ROBOT_NAME = "ugg_shadowhand"
@@ -113,15 +127,37 @@ def joint_permutation(simulator_joint_names) -> np.ndarray:
     return np.array([JOINT_NAMES.index(name) for name in names])
 
 
-def load_in_sapien(scene, cache_dir: str | Path | None = None):
-    """Load the hand into a SAPIEN 3 scene with its root (palm) fixed.
+def set_sapien_joint_dynamics(articulation, *, armature: bool = True, damping: bool = True) -> None:
+    """Give a SAPIEN articulation of the hand the MJCF's joint armature and/or damping, by joint name.
+
+    The armature is set as is (kg m², added to each joint's generalised
+    inertia, as MuJoCo does). The damping is *added* to each joint drive's
+    damping, keeping its stiffness: with a zero velocity target a drive's
+    damping is MuJoCo's passive joint damping, so call this after setting the
+    drives. Joints that are not the hand's are refused.
+    """
+    for joint in articulation.get_active_joints():
+        if joint.name not in JOINT_NAMES:
+            raise ValueError(f"joint {joint.name!r} is not one of the hand's joints")
+        k = JOINT_NAMES.index(joint.name)
+        if armature:
+            joint.set_armature(np.array([JOINT_ARMATURE[k]], np.float32))
+        if damping:
+            joint.set_drive_properties(joint.stiffness, joint.damping + float(JOINT_DAMPING[k]))
+
+
+def load_in_sapien(scene, cache_dir: str | Path | None = None, *, armature: bool = True, damping: bool = True):
+    """Load the hand into a SAPIEN 3 scene with its root (palm) fixed and the MJCF's joint dynamics.
 
     Returns (articulation, order) with ``order`` from ``joint_permutation`` for its
-    active joints. Place the palm with ``articulation.set_root_pose``.
+    active joints. Place the palm with ``articulation.set_root_pose``. The
+    joints carry the MJCF's armature and damping (:func:`set_sapien_joint_dynamics`)
+    unless told otherwise; their drives have no stiffness.
     """
     loader = scene.create_urdf_loader()
     loader.fix_root_link = True
     articulation = loader.load(str(physics_urdf(cache_dir)))
+    set_sapien_joint_dynamics(articulation, armature=armature, damping=damping)
     return articulation, joint_permutation(joint.name for joint in articulation.get_active_joints())
 
 
@@ -145,6 +181,19 @@ def load_in_pybullet(client: int, cache_dir: str | Path | None = None) -> tuple[
         for index in range(pybullet.getNumJoints(body, physicsClientId=client))
     ]
     return body, np.array([names.index(name) for name in JOINT_NAMES])
+
+
+def set_pybullet_joint_dynamics(client: int, body: int, joint_indices, *, damping: bool = True) -> None:
+    """Give the hand loaded by :func:`load_in_pybullet` the MJCF's joint damping (``jointDamping``:
+    Bullet applies -damping x joint velocity as a joint torque each step), or none (``damping=False``).
+
+    The MJCF's armature and friction loss cannot be given (see the module docstring).
+    """
+    import pybullet
+
+    for k, index in enumerate(joint_indices):
+        value = float(JOINT_DAMPING[k]) if damping else 0.0
+        pybullet.changeDynamics(body, int(index), jointDamping=value, physicsClientId=client)
 
 
 def set_pybullet_root_pose(client: int, body: int, translation, quaternion_wxyz) -> None:

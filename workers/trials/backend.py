@@ -29,7 +29,7 @@ import numpy as np
 from ugg.conventions import DIRECTION_NAMES, DIRECTIONS, N_FINGER_JOINTS, POSE_DIM
 from ugg.objects.instance import ObjectInstance
 from workers.trials.labels import N_DIRECTIONS, STATUS_OK, TrialLabels
-from workers.trials.protocol import GravityProtocol
+from workers.trials.protocol import GravityProtocol, GravityProtocolBase
 
 
 @dataclass(frozen=True)
@@ -147,7 +147,7 @@ class Prepared:
     wall_s: float
 
 
-def direction_held(protocol: GravityProtocol, contact: bool, displacement_m: float) -> bool:
+def direction_held(protocol: GravityProtocolBase, contact: bool, displacement_m: float) -> bool:
     """DESIGN §4: a direction holds when the hand touches the object at the end and it moved less
     than the threshold (a NaN displacement never holds)."""
     return bool(contact) and displacement_m < protocol.held_displacement_m
@@ -171,18 +171,23 @@ class TrialBackend(ABC):
 
     The engine is built on first use and reused across calls and objects.
     Subclasses set ``name`` (the registry id, recorded in the ``backend``
-    column) and ``engine_settings`` (their fixed engine-specific settings) and
+    column), ``engine_settings`` (their fixed engine-specific settings) and
+    ``protocol_class`` (the protocol version they run; another is refused) and
     implement :meth:`_make_engine`.
     """
 
     name: ClassVar[str]
     engine_settings: ClassVar[dict]
+    protocol_class: ClassVar[type[GravityProtocolBase]] = GravityProtocol
     #: Trials an engine holds at once (stepped in turn). More slots pay off only where an engine
     #: steps several of them in one call; each backend says what suits it.
     default_slots: ClassVar[int] = 1
 
-    def __init__(self, protocol: GravityProtocol | None = None, *, slots: int | None = None):
-        self.protocol = protocol if protocol is not None else GravityProtocol()
+    def __init__(self, protocol: GravityProtocolBase | None = None, *, slots: int | None = None):
+        self.protocol = protocol if protocol is not None else self.protocol_class()
+        if type(self.protocol) is not self.protocol_class:
+            raise ValueError(f"{type(self).__name__} runs {self.protocol_class.PROTOCOL_ID}, "
+                             f"not {self.protocol.id} ({type(self.protocol).__name__})")
         self.slots = self.default_slots if slots is None else slots
         if self.slots < 1:
             raise ValueError(f"slots must be at least 1, got {self.slots}")

@@ -109,6 +109,22 @@ def pushed_off(poses: np.ndarray, seed: int, low_m: float = 0.01, high_m: float 
     return out
 
 
+#: The palm frame's +y axis points out of the back of the hand, away from any grasp.
+PALM_BACK_AXIS = 1
+
+
+def moved_back(poses: np.ndarray, distance_m: float) -> np.ndarray:
+    """The poses (n, 31) with the palm moved ``distance_m`` along its back (+y of the palm frame),
+    away from the grasp: at 10 cm no finger reaches the object, a negative control."""
+    from ugg.conventions import POSE_ROT6D, POSE_TRANSLATION
+    from ugg.hand.rotations import rot6d_to_matrix
+
+    out = np.array(poses, dtype=np.float64, copy=True)
+    back = rot6d_to_matrix(out[:, POSE_ROT6D])[:, :, PALM_BACK_AXIS]
+    out[:, POSE_TRANSLATION] += distance_m * back
+    return out
+
+
 def read_convex_parts_obj(path: str | Path) -> list[tuple[np.ndarray, np.ndarray]]:
     """The convex pieces of an OBJ with one ``o`` group per piece (CoACD's ``decomposed.obj``)."""
     parts: list[tuple[list, list]] = []

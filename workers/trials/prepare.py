@@ -14,14 +14,14 @@ import numpy as np
 from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
 from ugg.objects.instance import ObjectInstance
 from workers.trials.backend import Prepared
-from workers.trials.protocol import GravityProtocol
+from workers.trials.protocol import GravityProtocolBase
 
 #: Candidates per torch batch: the signed distances of one batch take
 #: CHUNK × N_POINTS × 19 primitives × 3 float64 (about 60 MB at 64).
 CHUNK = 64
 
 
-def squeeze_params(protocol: GravityProtocol):
+def squeeze_params(protocol: GravityProtocolBase):
     """The protocol's squeeze as :class:`ugg.hand.squeeze.SqueezeParams` (None for ``"none"``)."""
     from ugg.hand.squeeze import SqueezeParams
 
@@ -38,7 +38,7 @@ def squeeze_params(protocol: GravityProtocol):
     )
 
 
-def prepare_candidates(obj: ObjectInstance, poses: np.ndarray, protocol: GravityProtocol) -> Prepared:
+def prepare_candidates(obj: ObjectInstance, poses: np.ndarray, protocol: GravityProtocolBase) -> Prepared:
     """Penetration of the given poses, squeezed joint angles and palm poses of candidates (m, 31).
 
     Penetration is measured at the candidate pose itself (the squeeze pushes
@@ -72,7 +72,7 @@ def prepare_candidates(obj: ObjectInstance, poses: np.ndarray, protocol: Gravity
     return Prepared(**out, error=tuple(errors), wall_s=time.perf_counter() - tic)
 
 
-def _prepare_rows(obj: ObjectInstance, poses: np.ndarray, protocol: GravityProtocol, rows: list[int], out: dict) -> None:
+def _prepare_rows(obj: ObjectInstance, poses: np.ndarray, protocol: GravityProtocolBase, rows: list[int], out: dict) -> None:
     import torch
 
     from ugg.hand.description import JOINT_LOWER, JOINT_UPPER

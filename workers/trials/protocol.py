@@ -1,14 +1,22 @@
-"""The gravity trial protocol ``gravity-6dir-v1`` (DESIGN §4) as one frozen, versioned dataclass.
+"""The gravity trial protocols (DESIGN §4) as frozen, versioned dataclasses.
 
-Every number that can change a label is a field here, and the whole object is
+Every number that can change a label is a field, and the whole object is
 written as JSON into the ``protocol_params`` column of every labelled row, so a
 label always says how it was made. Both backends read the same object; the
 engine-specific settings they add on top (PyBullet's ERP, say) are fixed by the
-versioned backend id (``pybullet-gravity-v1``) and listed in each backend's
+versioned backend id (``pybullet-gravity-v2``) and listed in each backend's
 docstring.
 
-Changing a default changes labels: bump ``PROTOCOL_ID`` (and the backend ids)
-rather than editing a value in place.
+Two versions, both selectable by id (:func:`protocol_by_id`, :data:`PROTOCOLS`):
+
+- ``gravity-6dir-v1`` (:class:`GravityProtocolV1`): the first protocol, kept so
+  that old rounds can be reproduced and compared bit for bit;
+- ``gravity-6dir-v2`` (:class:`GravityProtocolV2`, also :data:`GravityProtocol`),
+  the default: the hand carries the MJCF's joint armature and PhysX runs more
+  position iterations (see the class docstring for why).
+
+Changing a default changes labels: add a version (and backend ids) rather than
+editing a value in place.
 """
 
 from __future__ import annotations
@@ -17,17 +25,23 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass
-
-#: The protocol this module implements; the ``protocol`` column of every row.
-PROTOCOL_ID = "gravity-6dir-v1"
+from typing import ClassVar
 
 #: Squeeze methods of :func:`ugg.hand.squeeze` this protocol accepts; ``"none"`` skips the squeeze.
 SQUEEZE_METHODS: tuple[str, ...] = ("none", "gradient", "dls")
 
 
 @dataclass(frozen=True)
-class GravityProtocol:
-    """Parameters of the six-direction gravity trial, defaults from DESIGN §4.
+class MjcfJointDynamics:
+    """Which of the MJCF's joint dynamics (``ugg.hand.description.Joint``) the simulated hand carries."""
+
+    armature: bool = False
+    damping: bool = False
+
+
+@dataclass(frozen=True)
+class GravityProtocolBase:
+    """Parameters of the six-direction gravity trial, defaults from DESIGN §4 (``gravity-6dir-v1``).
 
     Time: each of the ``steps`` control steps of ``dt_s`` is ``substeps`` physics
     steps (Isaac Gym's convention), so the physics runs ``physics_steps`` steps
@@ -115,9 +129,16 @@ class GravityProtocol:
         if self.rest_offset_m >= self.contact_offset_m and self.contact_offset_m > 0:
             raise ValueError("rest_offset_m must be smaller than contact_offset_m")
 
+    #: The protocol id of the class: the ``protocol`` column of every row it labels.
+    PROTOCOL_ID: ClassVar[str]
+
     @property
     def id(self) -> str:
-        return PROTOCOL_ID
+        return self.PROTOCOL_ID
+
+    def joint_dynamics(self) -> MjcfJointDynamics:
+        """The MJCF joint dynamics the hand carries in this protocol (none before v2)."""
+        return MjcfJointDynamics()
 
     @property
     def physics_dt_s(self) -> float:
@@ -129,21 +150,101 @@ class GravityProtocol:
 
     def to_dict(self) -> dict:
         """The fields and the protocol id (key ``"id"``)."""
-        return {"id": PROTOCOL_ID, **dataclasses.asdict(self)}
+        return {"id": self.PROTOCOL_ID, **dataclasses.asdict(self)}
 
     def to_json(self) -> str:
         """Canonical JSON (sorted keys): equal protocols give equal strings, the ``protocol_params`` value."""
         return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
 
     @classmethod
-    def from_json(cls, text: str) -> GravityProtocol:
-        """Inverse of :meth:`to_json`; refuses another protocol id and unknown or missing fields."""
+    def from_json(cls, text: str) -> GravityProtocolBase:
+        """Inverse of :meth:`to_json` for this class's id; refuses another id and unknown or missing
+        fields (:func:`protocol_from_json` picks the class by the id)."""
         data = json.loads(text)
         protocol_id = data.pop("id", None)
-        if protocol_id != PROTOCOL_ID:
-            raise ValueError(f"protocol id {protocol_id!r}: this code implements {PROTOCOL_ID!r}")
+        if protocol_id != cls.PROTOCOL_ID:
+            raise ValueError(f"protocol id {protocol_id!r}: {cls.__name__} implements {cls.PROTOCOL_ID!r}")
         names = {f.name for f in dataclasses.fields(cls)}
         unknown, missing = sorted(set(data) - names), sorted(names - set(data))
         if unknown or missing:
-            raise ValueError(f"{PROTOCOL_ID} parameters: unknown {unknown}, missing {missing}")
+            raise ValueError(f"{cls.PROTOCOL_ID} parameters: unknown {unknown}, missing {missing}")
         return cls(**data)
+
+
+@dataclass(frozen=True)
+class GravityProtocolV1(GravityProtocolBase):
+    """``gravity-6dir-v1``: the fields and defaults of :class:`GravityProtocolBase` unchanged.
+
+    Its hand has no joint armature and PhysX runs 8 position iterations: on
+    DexGraspNet's grasps (validated in all six directions) 74.7 % hold in all
+    six here; v2 is the default since. Kept to reproduce old rounds.
+    """
+
+    PROTOCOL_ID: ClassVar[str] = "gravity-6dir-v1"
+
+
+@dataclass(frozen=True)
+class GravityProtocolV2(GravityProtocolBase):
+    """``gravity-6dir-v2``, the default: v1 plus the MJCF's joint armature and more TGS position iterations.
+
+    Why (do not drop the armature): v1's all-six failures were push-outs, also at zero gravity,
+    because 8-16 g finger links with no joint armature under stiff drives do not settle in 8 TGS iterations.
+
+    The diagnosis on the DexGraspNet sample (benchmarks/README.md): of v1's failed
+    directions most ended out of contact within 0.25 s, at gravity 1e-6 as under
+    real gravity, growing with scale and initial penetration; thresholds,
+    contact-only labelling and friction moved all-six by at most 4 points,
+    armature 0.001 kg m² (the MJCF's, ``mjcf_joint_armature``) plus more
+    iterations by over 10. The iteration count is the measured sweep's choice.
+    ``mjcf_joint_damping`` adds the MJCF's passive joint damping (N m s/rad) to
+    the drive damping; the MJCF's ``frictionloss`` has no counterpart in either
+    engine (PhysX's joint friction is a coefficient on the transmitted force,
+    PyBullet's needs the motor the position drive occupies) and is not a field.
+    """
+
+    PROTOCOL_ID: ClassVar[str] = "gravity-6dir-v2"
+
+    solver_position_iterations: int = 16
+    mjcf_joint_armature: bool = True
+    mjcf_joint_damping: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("mjcf_joint_armature", "mjcf_joint_damping"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+
+    def joint_dynamics(self) -> MjcfJointDynamics:
+        return MjcfJointDynamics(armature=self.mjcf_joint_armature, damping=self.mjcf_joint_damping)
+
+
+#: The current protocol (the default of every backend without a version of its own).
+GravityProtocol = GravityProtocolV2
+
+#: The protocol id every new round uses unless told otherwise.
+PROTOCOL_ID: str = GravityProtocol.PROTOCOL_ID
+
+#: Protocol id -> its class.
+PROTOCOLS: dict[str, type[GravityProtocolBase]] = {
+    cls.PROTOCOL_ID: cls for cls in (GravityProtocolV1, GravityProtocolV2)
+}
+
+
+def protocol_class(protocol_id: str) -> type[GravityProtocolBase]:
+    """The class of ``protocol_id``; ``KeyError`` listing the known ids."""
+    if protocol_id not in PROTOCOLS:
+        raise KeyError(f"unknown trial protocol {protocol_id!r}; known: {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[protocol_id]
+
+
+def protocol_by_id(protocol_id: str = PROTOCOL_ID, **changes) -> GravityProtocolBase:
+    """The protocol ``protocol_id`` with its defaults, or with ``changes`` to some fields."""
+    return protocol_class(protocol_id)(**changes)
+
+
+def protocol_from_json(text: str) -> GravityProtocolBase:
+    """The protocol of a ``protocol_params`` value, of the class its ``"id"`` names."""
+    protocol_id = json.loads(text).get("id")
+    if protocol_id not in PROTOCOLS:
+        raise ValueError(f"protocol id {protocol_id!r}: known ids are {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[protocol_id].from_json(text)

@@ -1,8 +1,13 @@
-"""PyBullet backend of the gravity trial: ``pybullet-gravity-v1``.
+"""PyBullet backends of the gravity trial: ``pybullet-gravity-v2`` (protocol ``gravity-6dir-v2``) and ``-v1``.
 
-The same :class:`GravityProtocol` as SAPIEN, mapped onto Bullet's multibody
-solver; the engine-specific choices, fixed by this backend id, are in
-:data:`ENGINE_SETTINGS` and explained where they are applied.
+The same protocol as SAPIEN, mapped onto Bullet's multibody solver; the
+engine-specific choices, fixed by the backend id, are in :data:`ENGINE_SETTINGS`
+(v1) and :data:`ENGINE_SETTINGS_V2` and explained where they are applied.
+
+What Bullet cannot express of v2: the MJCF's joint armature (a multibody joint
+has no rotor inertia; the finger links keep their bare MJCF inertias) and its
+friction loss. The MJCF's damping it can (``jointDamping``), where the protocol
+asks for it.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import numpy as np
 from ugg.conventions import DIRECTIONS
 from ugg.objects.instance import ObjectInstance
 from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend
-from workers.trials.protocol import GravityProtocol
+from workers.trials.protocol import GravityProtocolBase, GravityProtocolV1, GravityProtocolV2
 
 #: Engine settings of ``pybullet-gravity-v1`` (beyond the protocol's).
 ENGINE_SETTINGS: dict = {
@@ -56,6 +61,9 @@ ENGINE_SETTINGS: dict = {
     "deterministic_overlapping_pairs": True,
 }
 
+#: Engine settings of ``pybullet-gravity-v2``: v1's (Bullet has no armature to add).
+ENGINE_SETTINGS_V2: dict = dict(ENGINE_SETTINGS)
+
 
 #: PyBullet keeps a collision shape once a body has used it (removeCollisionShape refuses), so
 #: a client is replaced after this many objects to bound the memory of a long-lived worker.
@@ -63,7 +71,7 @@ OBJECTS_PER_CLIENT = 64
 
 
 class PybulletGravityBackend(TrialBackend):
-    """Six-direction gravity trials in PyBullet (DIRECT, Bullet multibody), DESIGN §4.
+    """Six-direction gravity trials in PyBullet (DIRECT, Bullet multibody), DESIGN §4: ``pybullet-gravity-v2``.
 
     Each trial: the exported hand URDF (fixed palm at the grasp pose, joints
     POSITION_CONTROL-driven from and towards the squeezed angles) and the
@@ -74,27 +82,42 @@ class PybulletGravityBackend(TrialBackend):
     each body's contact processing threshold, ``friction`` → sqrt(friction) on
     each body (Bullet multiplies them), ``drive_stiffness`` → the motors' force
     limit (see :data:`ENGINE_SETTINGS`); the solver's iteration count is this
-    backend's own (``solver_iterations``), not the protocol's TGS counts.
+    backend's own (``solver_iterations``), not the protocol's TGS counts; the
+    protocol's MJCF joint armature has no Bullet counterpart and is left out,
+    its MJCF joint damping becomes ``jointDamping``.
 
-    Success conditions: those of :class:`GravityProtocol` (the protocol is the
-    task; both backends label by the same rules).
+    Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`
+    (the protocol is the task; both backends label by the same rules).
+    """
+
+    name = "pybullet-gravity-v2"
+    engine_settings = ENGINE_SETTINGS_V2
+    protocol_class = GravityProtocolV2
+
+    def _make_engine(self) -> SlotEngine:
+        return PybulletEngine(self.protocol, self.slots, self.engine_settings)
+
+
+class PybulletGravityBackendV1(PybulletGravityBackend):
+    """``pybullet-gravity-v1``: Bullet running ``gravity-6dir-v1`` with :data:`ENGINE_SETTINGS`.
+
+    Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`.
     """
 
     name = "pybullet-gravity-v1"
     engine_settings = ENGINE_SETTINGS
-
-    def _make_engine(self) -> SlotEngine:
-        return PybulletEngine(self.protocol, self.slots)
+    protocol_class = GravityProtocolV1
 
 
 class PybulletEngine(SlotEngine):
     """One PyBullet DIRECT client per slot, each holding one hand and the current object."""
 
-    def __init__(self, protocol: GravityProtocol, n_slots: int):
+    def __init__(self, protocol: GravityProtocolBase, n_slots: int, settings: dict = ENGINE_SETTINGS):
         import pybullet
 
         self._p = pybullet
         self.protocol = protocol
+        self.settings = settings
         self.n_slots = n_slots
         self._tempdir = tempfile.TemporaryDirectory(prefix="ugg-pybullet-")
         self._folder = Path(self._tempdir.name)
@@ -128,20 +151,20 @@ class PybulletEngine(SlotEngine):
         p.setPhysicsEngineParameter(
             fixedTimeStep=self.protocol.physics_dt_s,
             numSubSteps=0,
-            numSolverIterations=ENGINE_SETTINGS["solver_iterations"],
-            contactBreakingThreshold=ENGINE_SETTINGS["contact_breaking_threshold_m"],
-            erp=ENGINE_SETTINGS["contact_erp"],
-            contactERP=ENGINE_SETTINGS["contact_erp"],
-            frictionERP=ENGINE_SETTINGS["friction_erp"],
-            solverResidualThreshold=ENGINE_SETTINGS["solver_residual_threshold"],
-            deterministicOverlappingPairs=int(ENGINE_SETTINGS["deterministic_overlapping_pairs"]),
-            enableConeFriction=int(ENGINE_SETTINGS["cone_friction"]),
+            numSolverIterations=self.settings["solver_iterations"],
+            contactBreakingThreshold=self.settings["contact_breaking_threshold_m"],
+            erp=self.settings["contact_erp"],
+            contactERP=self.settings["contact_erp"],
+            frictionERP=self.settings["friction_erp"],
+            solverResidualThreshold=self.settings["solver_residual_threshold"],
+            deterministicOverlappingPairs=int(self.settings["deterministic_overlapping_pairs"]),
+            enableConeFriction=int(self.settings["cone_friction"]),
             physicsClientId=client,
         )
         return client
 
     def _load_hand(self, client: int):
-        from ugg.hand.export import load_in_pybullet
+        from ugg.hand.export import load_in_pybullet, set_pybullet_joint_dynamics
 
         p = self._p
         body, joint_indices = load_in_pybullet(client)
@@ -150,9 +173,11 @@ class PybulletEngine(SlotEngine):
             p.changeDynamics(
                 body, link, lateralFriction=each, spinningFriction=0.0, rollingFriction=0.0, restitution=0.0,
                 linearDamping=0.0, angularDamping=0.0, jointDamping=0.0,
-                frictionAnchor=int(ENGINE_SETTINGS["friction_anchor"]),
+                frictionAnchor=int(self.settings["friction_anchor"]),
                 contactProcessingThreshold=self.protocol.contact_offset_m, physicsClientId=client,
             )
+        if self.protocol.joint_dynamics().damping:
+            set_pybullet_joint_dynamics(client, body, joint_indices, damping=True)
         # loadURDF without URDF_USE_SELF_COLLISION: no self-collision, as the overlapping capsules need.
         return body, list(map(int, joint_indices))
 
@@ -217,7 +242,7 @@ class PybulletEngine(SlotEngine):
         p.changeDynamics(
             body, -1, localInertiaDiagonal=self._principal.tolist(), lateralFriction=math.sqrt(self.protocol.friction),
             spinningFriction=0.0, rollingFriction=0.0, restitution=0.0, linearDamping=0.0, angularDamping=0.0,
-            frictionAnchor=int(ENGINE_SETTINGS["friction_anchor"]),
+            frictionAnchor=int(self.settings["friction_anchor"]),
             contactProcessingThreshold=self.protocol.contact_offset_m, physicsClientId=client,
         )
         return body
@@ -242,9 +267,9 @@ class PybulletEngine(SlotEngine):
             hand, joints, p.POSITION_CONTROL,
             targetPositions=[float(a) for a in start.joints],
             targetVelocities=[0.0] * len(joints),
-            forces=[stiffness * ENGINE_SETTINGS["max_force_per_stiffness_rad"]] * len(joints),
-            positionGains=[ENGINE_SETTINGS["position_gain"]] * len(joints),
-            velocityGains=[ENGINE_SETTINGS["velocity_gain"]] * len(joints),
+            forces=[stiffness * self.settings["max_force_per_stiffness_rad"]] * len(joints),
+            positionGains=[self.settings["position_gain"]] * len(joints),
+            velocityGains=[self.settings["velocity_gain"]] * len(joints),
             physicsClientId=client,
         )
         self._force[slot] = self._mass * self.protocol.gravity_m_s2 * np.array(DIRECTIONS[start.direction])

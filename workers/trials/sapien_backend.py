@@ -1,8 +1,9 @@
-"""SAPIEN 3 (CPU PhysX) backend of the gravity trial: ``sapien-gravity-v1``, the default.
+"""SAPIEN 3 (CPU PhysX) backends of the gravity trial: ``sapien-gravity-v2`` (the default) and ``-v1``.
 
-The engine settings this backend id fixes on top of :class:`GravityProtocol`
-are in :data:`ENGINE_SETTINGS`; everything else is PhysX's default (body
-damping linear 0, angular 0.05; no velocity or depenetration limits).
+The engine settings these backend ids fix on top of the protocol are in
+:data:`ENGINE_SETTINGS` (the same for both: the versions differ only in their
+protocol, ``gravity-6dir-v2`` or ``-v1``); everything else is PhysX's default
+(body damping linear 0, angular 0.05; no velocity or depenetration limits).
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ import numpy as np
 from ugg.conventions import DIRECTIONS
 from ugg.objects.instance import ObjectInstance
 from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend
-from workers.trials.protocol import GravityProtocol
+from workers.trials.protocol import GravityProtocolBase, GravityProtocolV1, GravityProtocolV2
 
-#: Engine settings of ``sapien-gravity-v1`` (beyond the protocol's).
+#: Engine settings of ``sapien-gravity-v1`` and ``-v2`` (beyond the protocol's).
 ENGINE_SETTINGS: dict = {
     "engine": "sapien-3 physx cpu",
     "solver": "TGS",
@@ -37,7 +38,7 @@ ENGINE_SETTINGS: dict = {
 
 
 class SapienGravityBackend(TrialBackend):
-    """Six-direction gravity trials in SAPIEN 3 on the CPU (PhysX TGS), DESIGN §4.
+    """Six-direction gravity trials in SAPIEN 3 on the CPU (PhysX TGS), DESIGN §4: ``sapien-gravity-v2``.
 
     Each direction of each candidate runs in a scene of its own (no renderer,
     ``sapien.Scene([PhysxCpuSystem()])``, gravity along the direction) holding the
@@ -47,17 +48,30 @@ class SapienGravityBackend(TrialBackend):
     link, joints position-driven (``drive_stiffness``, ``drive_damping``) from
     and towards the squeezed angles, no self-collision; and the object as one
     dynamic body of its convex parts at ``object_density_kg_m3``, friction
-    ``friction`` on hand and object.
+    ``friction`` on hand and object. The joints carry the MJCF's armature (and
+    its damping, added to the drive's) where the protocol says so
+    (``GravityProtocolV2.joint_dynamics``).
 
-    Success conditions: those of :class:`GravityProtocol` (the protocol is the
-    task; both backends label by the same rules).
+    Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`
+    (the protocol is the task; both backends label by the same rules).
     """
 
-    name = "sapien-gravity-v1"
+    name = "sapien-gravity-v2"
     engine_settings = ENGINE_SETTINGS
+    protocol_class = GravityProtocolV2
 
     def _make_engine(self) -> SlotEngine:
         return SapienEngine(self.protocol, self.slots)
+
+
+class SapienGravityBackendV1(SapienGravityBackend):
+    """``sapien-gravity-v1``: the same engine running ``gravity-6dir-v1`` (no joint armature, TGS 8/0).
+
+    Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`.
+    """
+
+    name = "sapien-gravity-v1"
+    protocol_class = GravityProtocolV1
 
 
 class SapienEngine(SlotEngine):
@@ -72,13 +86,14 @@ class SapienEngine(SlotEngine):
     exactly the same state and its labels depend on nothing but its inputs.
     """
 
-    def __init__(self, protocol: GravityProtocol, n_slots: int):
+    def __init__(self, protocol: GravityProtocolBase, n_slots: int):
         import sapien
 
-        from ugg.hand.export import joint_permutation, physics_urdf
+        from ugg.hand.export import joint_permutation, physics_urdf, set_sapien_joint_dynamics
 
         physx = sapien.physx
         self._sapien = sapien
+        self._set_joint_dynamics = set_sapien_joint_dynamics
         self.protocol = protocol
         self.n_slots = n_slots
         self.material = physx.PhysxMaterial(protocol.friction, protocol.friction, ENGINE_SETTINGS["restitution"])
@@ -135,6 +150,9 @@ class SapienEngine(SlotEngine):
             link.disable_gravity = True
         for joint in hand.active_joints:
             joint.set_drive_properties(self.protocol.drive_stiffness, self.protocol.drive_damping)
+        dynamics = self.protocol.joint_dynamics()
+        if dynamics.armature or dynamics.damping:
+            self._set_joint_dynamics(hand, armature=dynamics.armature, damping=dynamics.damping)
         return hand
 
     def _build_object(self, scene):
