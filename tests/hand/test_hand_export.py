@@ -11,7 +11,17 @@ import torch
 from scipy.spatial.transform import Rotation
 
 import ugg.hand
-from ugg.hand.description import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, LINK_NAMES, MJCF_DIGEST
+from ugg.hand.description import (
+    JOINT_ARMATURE,
+    JOINT_DAMPING,
+    JOINT_FRICTIONLOSS,
+    JOINT_LOWER,
+    JOINT_NAMES,
+    JOINT_UPPER,
+    LINK_NAMES,
+    MJCF_DIGEST,
+    scene_path,
+)
 from ugg.hand.distance import primitive_signed_distances
 from ugg.hand.export import (
     default_cache_dir,
@@ -19,7 +29,9 @@ from ugg.hand.export import (
     load_in_pybullet,
     load_in_sapien,
     physics_urdf,
+    set_pybullet_joint_dynamics,
     set_pybullet_root_pose,
+    set_sapien_joint_dynamics,
     urdf_text,
 )
 from ugg.hand.geometry import points_in_world, primitive_frames, primitives, surface_points
@@ -90,6 +102,18 @@ def test_joint_permutation_maps_by_name():
         joint_permutation(simulator_names[:-1])
 
 
+def test_joint_dynamics_read_from_the_mjcf_equal_mujocos_compiled_model():
+    mujoco = pytest.importorskip("mujoco")
+    model = mujoco.MjModel.from_xml_path(str(scene_path()))
+    dof = [model.jnt_dofadr[model.joint(name).id] for name in JOINT_NAMES]
+    # The values come from the hand's default class (robot0:asset_class, a childclass above the
+    # palm): a parser that skipped the defaults would read MuJoCo's built-in zeros.
+    np.testing.assert_array_equal(JOINT_ARMATURE, model.dof_armature[dof])
+    np.testing.assert_array_equal(JOINT_DAMPING, model.dof_damping[dof])
+    np.testing.assert_array_equal(JOINT_FRICTIONLOSS, model.dof_frictionloss[dof])
+    assert (JOINT_ARMATURE > 0).all() and (JOINT_DAMPING > 0).all()
+
+
 @pytest.fixture(scope="module")
 def sapien_hand(tmp_path_factory):
     sapien = pytest.importorskip("sapien")
@@ -114,6 +138,77 @@ def test_sapien_links_follow_torch_fk(sapien_hand):
             worst_position = max(worst_position, np.abs(pose.p - frames.translation[index, link_index].numpy()).max())
             worst_angle = max(worst_angle, rotation_error(pose.to_transformation_matrix()[:3, :3], frames.rotation[index, link_index].numpy()))
     assert worst_position < 1e-4 and worst_angle < 1e-4
+
+
+def test_sapien_hand_carries_the_mjcf_joint_armature_and_damping(sapien_hand):
+    _, _, articulation, order = sapien_hand
+    joints = articulation.get_active_joints()
+    armature = np.array([joint.armature.item() for joint in joints])
+    damping = np.array([joint.damping for joint in joints])
+    np.testing.assert_allclose(armature, JOINT_ARMATURE[order], rtol=1e-6)
+    np.testing.assert_allclose(damping, JOINT_DAMPING[order], rtol=1e-6)
+    assert all(joint.stiffness == 0 for joint in joints)
+
+
+def _inertia_about_joint(name: str) -> float:
+    """The moment of inertia (kg m²) of the link a joint moves, about the joint's axis."""
+    from ugg.hand.description import hand_description
+    from ugg.hand.rotations import quaternion_to_matrix
+
+    link = next(link for link in hand_description().links if link.joint is not None and link.joint.name == name)
+    axis, inertial = link.joint.axis, link.inertial
+    rotation = quaternion_to_matrix(inertial.quat)
+    about_centre = axis @ rotation @ np.diag(inertial.diaginertia) @ rotation.T @ axis
+    offset = inertial.pos - (inertial.pos @ axis) * axis
+    return float(about_centre + inertial.mass * offset @ offset)
+
+
+STEP_S = 1 / 120
+
+
+def test_sapien_armature_is_in_the_simulated_joint_dynamics():
+    """The armature is simulated, not only stored: the fingertip joint, the other joints held by
+    stiff drives, accelerates under a small drive torque as torque / (link inertia + armature)."""
+    sapien = pytest.importorskip("sapien")
+    name, torque = "robot0:FFJ0", 1e-4
+    inertia = _inertia_about_joint(name)
+    accelerations = {}
+    for armature in (False, True):
+        scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
+        # The trials' physics step (below 1 ms this PhysX build applies the armature erratically).
+        scene.set_timestep(STEP_S)
+        articulation, order = load_in_sapien(scene, armature=armature, damping=False)
+        for link in articulation.links:
+            link.disable_gravity = True
+        joints = articulation.get_active_joints()
+        # Mid-range, away from the limits (whose constraints would push too).
+        middle = ((JOINT_LOWER + JOINT_UPPER) / 2)[order]
+        articulation.set_qpos(middle.astype(np.float32))
+        for joint, angle in zip(joints, middle):
+            joint.set_drive_properties(1e6, 0.0)
+            joint.set_drive_target(float(angle))
+        index = [joint.name for joint in joints].index(name)
+        # A weak spring 1 rad from its target: the given torque at the start.
+        joints[index].set_drive_properties(torque, 0.0)
+        joints[index].set_drive_target(float(middle[index]) + 1.0)
+        scene.step()
+        accelerations[armature] = articulation.qvel[index] / STEP_S
+    assert 50 * inertia < JOINT_ARMATURE[JOINT_NAMES.index(name)]
+    np.testing.assert_allclose(accelerations[False], torque / inertia, rtol=0.05)
+    np.testing.assert_allclose(accelerations[True], torque / (inertia + JOINT_ARMATURE[JOINT_NAMES.index(name)]),
+                               rtol=0.05)
+
+
+def test_sapien_joint_dynamics_refuse_a_foreign_joint(sapien_hand):
+    class Joint:
+        name = "robot0:WRJ0"
+
+    class Articulation:
+        def get_active_joints(self):
+            return [Joint()]
+
+    with pytest.raises(ValueError, match="WRJ0"):
+        set_sapien_joint_dynamics(Articulation())
 
 
 def test_sapien_collision_shapes_are_the_primitives(sapien_hand):
@@ -154,6 +249,24 @@ def place_in_pybullet(pybullet, client, body, joint_indices, pose: torch.Tensor,
     set_pybullet_root_pose(client, body, pose[:3].tolist(), quaternion)
     for joint, angle in zip(joint_indices, pose[9:].tolist()):
         pybullet.resetJointState(body, int(joint), angle, physicsClientId=client)
+
+
+def test_pybullet_hand_takes_the_mjcf_damping(pybullet_hand):
+    """jointDamping slows a freely spinning joint (PyBullet applies -damping x velocity as a torque)."""
+    pybullet, client, body, joint_indices = pybullet_hand
+    joint = int(joint_indices[JOINT_NAMES.index("robot0:FFJ3")])
+    speeds = {}
+    for damping in (False, True):
+        set_pybullet_joint_dynamics(client, body, joint_indices, damping=damping)
+        pybullet.setJointMotorControlArray(body, [int(i) for i in joint_indices], pybullet.VELOCITY_CONTROL,
+                                           forces=[0.0] * 22, physicsClientId=client)
+        pybullet.resetJointState(body, joint, 0.0, 1.0, physicsClientId=client)
+        pybullet.setTimeStep(1e-5, physicsClientId=client)
+        pybullet.stepSimulation(physicsClientId=client)
+        speeds[damping] = pybullet.getJointState(body, joint, physicsClientId=client)[1]
+    set_pybullet_joint_dynamics(client, body, joint_indices, damping=False)
+    pybullet.setTimeStep(1 / 240, physicsClientId=client)
+    assert speeds[True] < speeds[False] - 1e-3
 
 
 def test_pybullet_links_follow_torch_fk(pybullet_hand):

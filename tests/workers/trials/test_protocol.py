@@ -9,27 +9,64 @@ import pytest
 
 from schemas import GRASPS
 from workers.trials import (
+    ALIASES,
+    BACKEND_PROTOCOLS,
     BACKENDS,
+    DEFAULT_BACKEND,
     LABEL_COLUMNS,
     PROTOCOL_ID,
+    PROTOCOLS,
     GravityProtocol,
+    GravityProtocolV1,
+    GravityProtocolV2,
     TrialLabels,
+    backend_protocol,
     default_protocol_json,
     make_backend,
+    protocol_by_id,
     protocol_from_json,
     resolve_backend,
 )
 
 
 def test_protocol_defaults_are_design_section_4():
-    protocol = GravityProtocol()
-    assert protocol.id == PROTOCOL_ID == "gravity-6dir-v1"
+    protocol = GravityProtocolV1()
+    assert protocol.id == "gravity-6dir-v1"
     assert (protocol.friction, protocol.object_density_kg_m3, protocol.gravity_m_s2) == (3.0, 500.0, 9.8)
     assert protocol.physics_steps == 200 and protocol.physics_dt_s == pytest.approx(1 / 120)
     assert (protocol.solver_position_iterations, protocol.solver_velocity_iterations) == (8, 0)
     assert (protocol.held_displacement_m, protocol.penetration_threshold_m) == (0.02, 0.005)
     assert (protocol.drive_stiffness, protocol.drive_damping) == (1000.0, 0.0)
     assert (protocol.squeeze_method, protocol.squeeze_depth_m) == ("dls", 0.005)
+    assert not protocol.joint_dynamics().armature and not protocol.joint_dynamics().damping
+
+
+def test_the_default_protocol_is_v2_v1_plus_armature_and_iterations():
+    v1, v2 = GravityProtocolV1(), GravityProtocol()
+    assert type(v2) is GravityProtocolV2 and v2.id == PROTOCOL_ID == "gravity-6dir-v2"
+    assert set(PROTOCOLS) == {"gravity-6dir-v1", "gravity-6dir-v2"}
+    assert v2.joint_dynamics().armature and v2.solver_position_iterations > v1.solver_position_iterations
+    # Everything else is v1's.
+    shared = {f.name for f in dataclasses.fields(GravityProtocolV1)} - {"solver_position_iterations"}
+    assert {name: getattr(v2, name) for name in shared} == {name: getattr(v1, name) for name in shared}
+    # The diagnosis stays with the class, so nobody drops the armature unknowingly.
+    assert "armature" in GravityProtocolV2.__doc__ and "push-out" in GravityProtocolV2.__doc__
+    assert protocol_by_id("gravity-6dir-v1") == v1 and protocol_by_id() == v2
+    assert protocol_by_id("gravity-6dir-v2", steps=50).steps == 50
+    with pytest.raises(KeyError, match="known: gravity-6dir-v1, gravity-6dir-v2"):
+        protocol_by_id("gravity-6dir-v9")
+
+
+def test_v1_json_has_exactly_the_fields_of_before_v2():
+    # Rows labelled before v2 existed must still parse, and v1 must still write the same text.
+    data = json.loads(GravityProtocolV1().to_json())
+    assert "mjcf_joint_armature" not in data and data["id"] == "gravity-6dir-v1"
+    assert protocol_from_json(GravityProtocolV1().to_json()) == GravityProtocolV1()
+    assert type(protocol_from_json(GravityProtocol().to_json())) is GravityProtocolV2
+    with pytest.raises(ValueError, match="gravity-6dir-v2"):
+        GravityProtocolV2.from_json(GravityProtocolV1().to_json())
+    with pytest.raises(ValueError, match="known ids"):
+        protocol_from_json(json.dumps({**data, "id": "gravity-6dir-v0"}))
 
 
 def test_protocol_json_round_trips_and_is_canonical():
@@ -45,7 +82,7 @@ def test_protocol_json_round_trips_and_is_canonical():
 
 def test_protocol_json_refuses_other_ids_and_unknown_or_missing_fields():
     data = json.loads(GravityProtocol().to_json())
-    with pytest.raises(ValueError, match="gravity-6dir-v1"):
+    with pytest.raises(ValueError, match="gravity-6dir-v2"):
         GravityProtocol.from_json(json.dumps({**data, "id": "gravity-6dir-v0"}))
     with pytest.raises(ValueError, match="unknown \\['typo_m'\\]"):
         GravityProtocol.from_json(json.dumps({**data, "typo_m": 1.0}))
@@ -57,7 +94,8 @@ def test_protocol_json_refuses_other_ids_and_unknown_or_missing_fields():
 @pytest.mark.parametrize(
     "change",
     [{"friction": 0.0}, {"dt_s": float("nan")}, {"steps": 0}, {"substeps": 1.5}, {"squeeze_method": "hard"},
-     {"contact_offset_m": 0.001, "rest_offset_m": 0.002}, {"squeeze_depth_m": -0.001}],
+     {"contact_offset_m": 0.001, "rest_offset_m": 0.002}, {"squeeze_depth_m": -0.001},
+     {"mjcf_joint_armature": 1}],
 )
 def test_protocol_refuses_meaningless_values(change):
     with pytest.raises(ValueError):
@@ -70,17 +108,37 @@ def test_protocol_is_frozen():
 
 
 def test_registry_has_versioned_ids_and_resolves_short_names():
-    assert set(BACKENDS) == {"sapien-gravity-v1", "pybullet-gravity-v1"}
-    assert resolve_backend("sapien") == "sapien-gravity-v1"
+    assert set(BACKENDS) == {f"{engine}-gravity-v{version}" for engine in ("sapien", "pybullet") for version in (1, 2)}
+    assert ALIASES == {"sapien": "sapien-gravity-v2", "pybullet": "pybullet-gravity-v2"}
+    assert DEFAULT_BACKEND == "sapien-gravity-v2"
     assert resolve_backend("pybullet-gravity-v1") == "pybullet-gravity-v1"
     with pytest.raises(KeyError, match="known: sapien-gravity-v1"):
         resolve_backend("mujoco")
-    protocol = GravityProtocol(steps=10)
     for name in BACKENDS:
+        protocol = protocol_by_id(BACKEND_PROTOCOLS[name], steps=10)
         backend = make_backend(name, protocol)
         assert backend.name == name and backend.protocol is protocol
+        assert make_backend(name).protocol == protocol_by_id(backend_protocol(name))
         assert "Success conditions" in type(backend).__doc__
-        assert json.loads(default_protocol_json(name)) == json.loads(GravityProtocol().to_json())
+        assert json.loads(default_protocol_json(name)) == json.loads(protocol_by_id(BACKEND_PROTOCOLS[name]).to_json())
+
+
+def test_short_names_follow_the_protocol_and_ids_refuse_another_version():
+    v1 = GravityProtocolV1(steps=10)
+    assert resolve_backend("sapien", "gravity-6dir-v1") == "sapien-gravity-v1"
+    assert resolve_backend("pybullet", "gravity-6dir-v2") == "pybullet-gravity-v2"
+    # Replaying a v1 row with a short engine name runs that engine's v1 backend.
+    assert make_backend("pybullet", v1).name == "pybullet-gravity-v1"
+    with pytest.raises(ValueError, match="runs 'gravity-6dir-v2', not 'gravity-6dir-v1'"):
+        make_backend("sapien-gravity-v2", v1)
+    with pytest.raises(ValueError, match="runs 'gravity-6dir-v1'"):
+        resolve_backend("sapien-gravity-v1", "gravity-6dir-v2")
+    with pytest.raises(KeyError, match="unknown trial protocol"):
+        resolve_backend("sapien", "gravity-6dir-v7")
+    from workers.trials.sapien_backend import SapienGravityBackend
+
+    with pytest.raises(ValueError, match="runs gravity-6dir-v2"):
+        SapienGravityBackend(v1)
 
 
 def test_importing_the_package_loads_no_engine_torch_or_mcap():
@@ -97,7 +155,7 @@ def _labels(n: int) -> TrialLabels:
     rng = np.random.default_rng(0)
     held = rng.random((n, 6)) < 0.5
     return TrialLabels(
-        backend="sapien-gravity-v1",
+        backend="sapien-gravity-v2",
         protocol=PROTOCOL_ID,
         protocol_params=GravityProtocol().to_json(),
         squeezed_qpos=rng.normal(size=(n, 22)).astype(np.float32),
