@@ -137,38 +137,48 @@ def sweep(args, sets) -> dict:
     grasps = [dataclasses.replace(s, poses=s.poses[::args.every]) for s in sets]
     pushed = [dataclasses.replace(s, poses=pushed_off(s.poses, seed)) for seed, s in enumerate(grasps)]
     back = [dataclasses.replace(s, poses=moved_back(s.poses, 0.10)) for s in grasps]
+    variants = [parse_variant(spec) for spec in args.variant]
+    rates: dict[str, list[float]] = {name: [] for name, _ in variants}
     results, first = {}, None
-    print("| variant | success | success_all6 | trials/s/core | physics steps/candidate | pushed off 1-3 cm: success "
-          "| moved back 10 cm: success | labels = first row's (success, all6, dir_held) |")
+    # Repeats interleave the variants, so a change of machine load spreads over all of them.
+    for repeat in range(args.repeats):
+        for name, protocol in variants:
+            backend = make_backend("sapien", protocol)
+            assert backend.slots == 1, "the step count assumes one trial in flight"
+            labels, n, total, clock = _label_all(backend, grasps, 1)
+            rates[name].append(n / total)
+            if repeat:
+                backend.close()
+                continue
+            pushed_labels = [backend.run(s.obj, s.poses) for s in pushed]
+            back_labels = [backend.run(s.obj, s.poses) for s in back]
+            backend.close()
+            first = first or labels
+            results[name] = {
+                "protocol": json.loads(protocol.to_json()),
+                "backend": backend.name,
+                "candidates": n,
+                "steps_per_trial": clock["steps"] / n,
+                "rates": _rates(labels),
+                "pushed_off": _rates(pushed_labels),
+                "moved_back_10cm": _rates(back_labels),
+                "agreement_with_first": _agreement(labels, first),
+                "labels": {key: _cat(labels, key).tolist() for key in ("success", "success_all6")},
+                "max_penetration_m": _cat(labels, "max_penetration_m").tolist(),
+                "dir_held": _cat(labels, "dir_held").tolist(),
+                "dir_contact": _cat(labels, "dir_contact").tolist(),
+                "dir_displacement_m": _cat(labels, "dir_displacement_m").tolist(),
+                "scale": np.concatenate([np.full(len(s.poses), s.obj.scale) for s in grasps]).tolist(),
+            }
+            print(f"{name}: {json.dumps({k: results[name][k] for k in ('rates', 'pushed_off', 'moved_back_10cm')})}",
+                  file=sys.stderr, flush=True)
+    print(f"| variant | success | success_all6 | trials/s/core (median of {args.repeats}) | physics steps/candidate "
+          "| pushed off 1-3 cm: success | moved back 10 cm: success | labels = first row's (success, all6, dir_held) |")
     print("|---|---|---|---|---|---|---|---|")
-    for spec in args.variant:
-        name, protocol = parse_variant(spec)
-        backend = make_backend("sapien", protocol)
-        assert backend.slots == 1, "the step count assumes one trial in flight"
-        labels, n, total, clock = _label_all(backend, grasps, 1)
-        pushed_labels = [backend.run(s.obj, s.poses) for s in pushed]
-        back_labels = [backend.run(s.obj, s.poses) for s in back]
-        backend.close()
-        row = {
-            "protocol": json.loads(protocol.to_json()),
-            "backend": backend.name,
-            "candidates": n,
-            "trials_per_s_core": n / total,
-            "steps_per_trial": clock["steps"] / n,
-            "rates": _rates(labels),
-            "pushed_off": _rates(pushed_labels),
-            "moved_back_10cm": _rates(back_labels),
-            "labels": {key: _cat(labels, key).tolist() for key in ("success", "success_all6")},
-            "max_penetration_m": _cat(labels, "max_penetration_m").tolist(),
-            "dir_held": _cat(labels, "dir_held").tolist(),
-            "dir_contact": _cat(labels, "dir_contact").tolist(),
-            "dir_displacement_m": _cat(labels, "dir_displacement_m").tolist(),
-            "scale": np.concatenate([np.full(len(s.poses), s.obj.scale) for s in grasps]).tolist(),
-        }
-        first = first or labels
-        same = _agreement(labels, first)
-        row["agreement_with_first"] = same
-        results[name] = row
+    for name, row in results.items():
+        row["trials_per_s_core"] = statistics.median(rates[name])
+        row["trials_per_s_core_runs"] = rates[name]
+        same = row["agreement_with_first"]
         print(f"| {name} | {row['rates']['success']:.1%} | {row['rates']['success_all6']:.1%} | "
               f"{row['trials_per_s_core']:.2f} | {row['steps_per_trial']:.0f} | {row['pushed_off']['success']:.1%} | "
               f"{row['moved_back_10cm']['success']:.1%} | {same['success']:.3f}, {same['success_all6']:.3f}, "

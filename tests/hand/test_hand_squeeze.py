@@ -119,3 +119,15 @@ def test_params_are_frozen_and_checked():
         SqueezeParams().depth = 0.001
     with pytest.raises(ValueError, match="method"):
         SqueezeParams(method="newton")
+
+
+def test_nearest_object_points_are_the_brute_force_nearest():
+    from ugg.hand.squeeze import _nearest
+
+    rng = np.random.default_rng(7)
+    points = torch.from_numpy(rng.normal(size=(2048, 3)) * 0.05)
+    queries = torch.from_numpy(rng.normal(size=(3, 500, 3)) * 0.06)
+    brute = ((queries[:, :, None, :] - points[None, None]) ** 2).sum(-1).argmin(-1)
+    found = _nearest(queries, points)
+    assert found.shape == (3, 500) and found.dtype == torch.int64
+    assert torch.equal(found, brute)
