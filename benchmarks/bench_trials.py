@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import statistics
 import sys
 import time
@@ -94,6 +95,8 @@ def _time_steps(engine, clock) -> None:
 
 
 def _rates(labels) -> dict:
+    if not labels:
+        return {"success": math.nan, "success_all6": math.nan, "dir_held": math.nan, "errors": 0}
     cat = lambda name: np.concatenate([np.asarray(getattr(label, name)) for label in labels])  # noqa: E731
     return {
         "success": float(cat("success").mean()),
@@ -150,8 +153,8 @@ def sweep(args, sets) -> dict:
             if repeat:
                 backend.close()
                 continue
-            pushed_labels = [backend.run(s.obj, s.poses) for s in pushed]
-            back_labels = [backend.run(s.obj, s.poses) for s in back]
+            pushed_labels = [backend.run(s.obj, s.poses) for s in pushed] if args.controls else []
+            back_labels = [backend.run(s.obj, s.poses) for s in back] if args.controls else []
             backend.close()
             first = first or labels
             results[name] = {
@@ -202,6 +205,8 @@ def main(argv=None) -> int:
     parser.add_argument("--sweep", action="store_true", help="run the --variant protocols in SAPIEN instead")
     parser.add_argument("--variant", action="append", default=[],
                         help="NAME=PROTOCOL_ID[:FIELD=VALUE,...] (with --sweep; repeatable)")
+    parser.add_argument("--no-controls", dest="controls", action="store_false",
+                        help="with --sweep: label the grasps only, not the pushed-off and 10 cm controls")
     parser.add_argument("--json", type=Path, help="write every measurement here")
     args = parser.parse_args(argv)
 

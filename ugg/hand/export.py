@@ -22,7 +22,8 @@ friction loss has no PhysX counterpart: PhysX's joint friction is a unitless
 coefficient on the force the joint transmits), in PyBullet by
 :func:`set_pybullet_joint_dynamics` (damping only: Bullet's multibody has no
 armature, and its joint friction needs the joint's one motor, which the
-position drive occupies).
+position drive occupies; Bullet's damping is explicit, unstable on the bare
+finger links above a step of about 2e-4 s, so the trials do not use it).
 
 The file is generated into a cache folder, never into the installed package,
 named by the digest of the MJCF it was made from and of its own text, so a

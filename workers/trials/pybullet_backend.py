@@ -6,8 +6,12 @@ engine-specific choices, fixed by the backend id, are in :data:`ENGINE_SETTINGS`
 
 What Bullet cannot express of v2: the MJCF's joint armature (a multibody joint
 has no rotor inertia; the finger links keep their bare MJCF inertias) and its
-friction loss. The MJCF's damping it can (``jointDamping``), where the protocol
-asks for it.
+friction loss (Bullet's joint friction is a motor, and each joint's one motor
+is the position drive). The MJCF's damping it could take (``jointDamping``),
+but Bullet applies it explicitly, stable only for steps below 2 I / b (2e-4 s
+for 0.1 N m s/rad on a 1e-5 kg m² finger link): at 1/120 s, 40 times that,
+a freely turning joint spun up to Bullet's velocity cap within 20 steps
+(measured), so a protocol with ``mjcf_joint_damping`` is refused here.
 """
 
 from __future__ import annotations
@@ -84,7 +88,7 @@ class PybulletGravityBackend(TrialBackend):
     limit (see :data:`ENGINE_SETTINGS`); the solver's iteration count is this
     backend's own (``solver_iterations``), not the protocol's TGS counts; the
     protocol's MJCF joint armature has no Bullet counterpart and is left out,
-    its MJCF joint damping becomes ``jointDamping``.
+    and its MJCF joint damping is refused (unstable, see the module docstring).
 
     Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`
     (the protocol is the task; both backends label by the same rules).
@@ -93,6 +97,12 @@ class PybulletGravityBackend(TrialBackend):
     name = "pybullet-gravity-v2"
     engine_settings = ENGINE_SETTINGS_V2
     protocol_class = GravityProtocolV2
+
+    def __init__(self, protocol: GravityProtocolBase | None = None, **options):
+        super().__init__(protocol, **options)
+        if self.protocol.joint_dynamics().damping:
+            raise ValueError(f"{self.name}: Bullet applies joint damping explicitly, unstable on the bare finger "
+                             "links at the protocol's step; use mjcf_joint_damping=False")
 
     def _make_engine(self) -> SlotEngine:
         return PybulletEngine(self.protocol, self.slots, self.engine_settings)
@@ -164,7 +174,7 @@ class PybulletEngine(SlotEngine):
         return client
 
     def _load_hand(self, client: int):
-        from ugg.hand.export import load_in_pybullet, set_pybullet_joint_dynamics
+        from ugg.hand.export import load_in_pybullet
 
         p = self._p
         body, joint_indices = load_in_pybullet(client)
@@ -176,8 +186,6 @@ class PybulletEngine(SlotEngine):
                 frictionAnchor=int(self.settings["friction_anchor"]),
                 contactProcessingThreshold=self.protocol.contact_offset_m, physicsClientId=client,
             )
-        if self.protocol.joint_dynamics().damping:
-            set_pybullet_joint_dynamics(client, body, joint_indices, damping=True)
         # loadURDF without URDF_USE_SELF_COLLISION: no self-collision, as the overlapping capsules need.
         return body, list(map(int, joint_indices))
 

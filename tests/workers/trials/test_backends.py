@@ -7,7 +7,7 @@ from tests.workers.trials.conftest import moved_back
 from workers.trials import GravityProtocol, make_backend
 from workers.trials.calibration import instance_from_parts
 
-BACKENDS = ("sapien-gravity-v1", "pybullet-gravity-v1")
+BACKENDS = ("sapien-gravity-v2", "pybullet-gravity-v2")
 THRESHOLD_M = GravityProtocol().penetration_threshold_m
 
 
@@ -82,8 +82,8 @@ def test_labels_do_not_depend_on_the_objects_labelled_before(backend, sphere, po
 
 def test_sapien_labels_ignore_other_protocols_in_the_same_process(sphere, power_grasp):
     # SAPIEN's body and shape configs are process-wide: each engine must set its own per trial.
-    mine = make_backend("sapien-gravity-v1")
-    other = make_backend("sapien-gravity-v1", GravityProtocol(contact_offset_m=0.01, solver_position_iterations=4))
+    mine = make_backend("sapien-gravity-v2")
+    other = make_backend("sapien-gravity-v2", GravityProtocol(contact_offset_m=0.01, solver_position_iterations=4))
     alone = mine.run(sphere, power_grasp[None])
     theirs = other.run(sphere, power_grasp[None])
     again = mine.run(sphere, power_grasp[None])

@@ -2,15 +2,17 @@
 determinism, early stop. SAPIEN labels the whole sample; PyBullet, slower, every EVERY-th grasp.
 Full-sample numbers of both: benchmarks/README.md."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from tests.workers.trials.conftest import dexgraspnet_subsample
-from workers.trials import GravityProtocol, make_backend
-from workers.trials.calibration import pushed_off
+from workers.trials import make_backend
+from workers.trials.calibration import moved_back, pushed_off
 
 EVERY = 8  # 66 of the 494 grasps
-SAPIEN, PYBULLET = "sapien-gravity-v1", "pybullet-gravity-v1"
+SAPIEN, PYBULLET = "sapien-gravity-v2", "pybullet-gravity-v2"
 LABELS = ("dir_contact", "dir_held", "dir_displacement_m", "dir_rotation_deg", "max_penetration_m", "pen_sum_m",
           "squeezed_qpos", "success", "success_all6", "status")
 
@@ -45,10 +47,19 @@ def labelled(inputs):
 
 
 def test_sapien_labels_the_validated_grasps_as_successes(labelled):
+    # gravity-6dir-v2's targets (issue 17): grasps Isaac Gym held in all six directions hold here.
     grasps = labelled[SAPIEN]["grasps"]
     assert len(grasps["success"]) == 494 and (grasps["status"] == "ok").all()
-    assert grasps["success"].mean() >= 0.90
-    assert grasps["success_all6"].mean() >= 0.75
+    assert grasps["success"].mean() >= 0.95
+    assert grasps["success_all6"].mean() >= 0.85
+
+
+def test_sapien_holds_nothing_with_the_palm_10_cm_back(inputs):
+    _grasps, subsample, _pushed = inputs
+    backend = make_backend(SAPIEN)
+    labels = _run(backend, [(s, moved_back(poses, 0.10)) for s, poses in subsample])
+    backend.close()
+    assert (labels["status"] == "ok").all() and labels["success"].mean() <= 0.01
 
 
 def test_pybullet_labels_most_validated_grasps_as_successes(labelled):
@@ -81,7 +92,7 @@ def test_same_candidates_give_identical_labels_in_another_run_batch_and_order(na
 
 def test_sapien_early_stop_keeps_every_label(inputs, labelled):
     grasps, _subsample, pushed = inputs
-    full = make_backend(SAPIEN, GravityProtocol(early_stop=False))
+    full = make_backend(SAPIEN, dataclasses.replace(make_backend(SAPIEN).protocol, early_stop=False))
     first, poses = grasps[SAPIEN][0]
     cases = [(first, poses[:16], labelled[SAPIEN]["grasps"], slice(0, 16)),
              (pushed[0][0], pushed[0][1], labelled[SAPIEN]["pushed"], slice(0, len(pushed[0][1])))]

@@ -11,7 +11,7 @@ EVERY = 10
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory, sphere, power_grasp):
-    backend = make_backend("sapien-gravity-v1")
+    backend = make_backend("sapien-gravity-v2")
     path = tmp_path_factory.mktemp("mcap") / "trial.mcap"
     recording = record_trial(backend, sphere, power_grasp, path, direction="+y", every_steps=EVERY)
     labels = backend.run(sphere, power_grasp[None])

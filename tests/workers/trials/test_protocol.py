@@ -190,3 +190,9 @@ def test_labels_refuse_a_wrong_shape_or_dtype():
         dataclasses.replace(good, dir_held=good.dir_held[:, :5])
     with pytest.raises(ValueError, match="squeezed_qpos"):
         dataclasses.replace(good, squeezed_qpos=good.squeezed_qpos.astype(np.float64))
+
+
+def test_pybullet_refuses_the_mjcf_damping_it_cannot_apply_stably():
+    with pytest.raises(ValueError, match="explicitly"):
+        make_backend("pybullet-gravity-v2", GravityProtocolV2(mjcf_joint_damping=True))
+    assert make_backend("sapien-gravity-v2", GravityProtocolV2(mjcf_joint_damping=True)).protocol.joint_dynamics().damping
