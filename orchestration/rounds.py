@@ -156,8 +156,8 @@ def run_round(
     from workers.trials import protocol_json_for, resolve_backend
 
     root = Root.open(request.root)
-    backend = resolve_backend(request.backend)
-    protocol_json = protocol_json_for(backend, request.protocol)
+    protocol_json = protocol_json_for(request.backend, request.protocol)
+    backend = resolve_backend(request.backend, request.protocol)
     identity = describe_generator(request.generator)
     if request.keep is not None and request.disc is None:
         raise ValueError("--keep needs --disc: candidates are ranked by a discriminator")

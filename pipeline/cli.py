@@ -298,12 +298,12 @@ def label(
     from orchestration.rounds import RoundRequest, run_round
     from ugg.generators import describe_generator
     from ugg.objects.sources import resolve_objects
-    from workers.trials import protocol_json_for, resolve_backend
+    from workers.trials import protocol_json_for
 
     # Bad input fails here, in one line, before Ray starts.
     resolve_objects(objects_spec)
     describe_generator(generator)
-    protocol_json_for(resolve_backend(backend), protocol)
+    protocol_json_for(backend, protocol)
     if keep is not None and disc is None:
         raise click.BadParameter("needs --disc: candidates are ranked by a discriminator", param_hint="--keep")
     if disc is not None:
