@@ -134,6 +134,10 @@ def _dump(results: dict, path: Path | None) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--before", help="git revision to compare with (run from a temporary worktree)")
+    parser.add_argument("--after", default="HEAD", help="git revision measured as the current code (a temporary worktree, "
+                        "so edits made while the benchmark runs do not leak in)")
+    parser.add_argument("--after-args", default="", help="extra label arguments for the current code only, e.g. "
+                        "'--protocol gravity-6dir-v1' to compare with a revision that knows only v1")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--shards", type=int, default=8)
     parser.add_argument("--memory-shards", type=int, default=64)
@@ -152,18 +156,22 @@ def main() -> None:
         base = work / "catalogued"
         subprocess.run([sys.executable, "-m", "pipeline.cli", "--quiet", "objects", "add", objects, "--root", str(base),
                         "--executor", "inline"], check=True, env={**os.environ, "PYTHONPATH": here})
-        variants = {"current": here}
+        trees = {"current": (options.after, work / "after")}
         if options.before:
-            old = work / "before"
-            subprocess.run(["git", "-C", here, "worktree", "add", "--detach", str(old), options.before], check=True,
+            trees[f"before ({options.before})"] = (options.before, work / "before")
+        variants = {}
+        for name, (revision, folder) in trees.items():
+            subprocess.run(["git", "-C", here, "worktree", "add", "--detach", str(folder), revision], check=True,
                            capture_output=True)
-            variants[f"before ({options.before})"] = str(old)
+            variants[name] = str(folder)
+        after_args = options.after_args.split()
         runs: dict[str, list[dict]] = {name: [] for name in variants}
         for repeat in range(options.repeats):
             for name, path in variants.items():
                 root = work / f"{name.split()[0]}-{repeat}"
                 shutil.copytree(base, root)
-                runs[name].append(run_label(root, [*args, "--shards", str(options.shards)], path))
+                extra = tuple(after_args) if name == "current" else ()
+                runs[name].append(run_label(root, [*args, "--shards", str(options.shards)], path, extra))
                 shutil.rmtree(root)
         results["label"] = {
             name: {key: statistics.median(r[key] for r in rs) for key in ("wall_s", "phase_rate", "command_rate", "peak_tree_rss_mb")}
@@ -176,7 +184,8 @@ def main() -> None:
         for label_, extra in (("bounded (default)", ()), ("unbounded", ("--max-in-flight", str(options.memory_shards)))):
             root = work / f"memory-{len(memory)}"
             shutil.copytree(base, root)
-            memory[label_] = run_label(root, [*args, "--shards", str(options.memory_shards)], here, extra)
+            memory[label_] = run_label(root, [*args, "--shards", str(options.memory_shards)], variants["current"],
+                                       (*after_args, *extra))
             shutil.rmtree(root)
         if options.before:
             root = work / "memory-before"
@@ -188,14 +197,17 @@ def main() -> None:
 
         engines = {}
         request = {"objects": objects, "generator": generator, "shards": options.shards}
+        if "--protocol" in after_args:
+            request["protocol"] = after_args[after_args.index("--protocol") + 1]
         for kind in ("ray-runner", "ray-data"):
             root = work / kind
             shutil.copytree(base, root)
             engines[kind] = run_in_process(root, request, kind, options.workers)
         results["runners"] = engines
     finally:
-        if options.before:
-            subprocess.run(["git", "-C", here, "worktree", "remove", "--force", str(work / "before")], capture_output=True)
+        for folder in ("after", "before"):
+            if (work / folder).exists():
+                subprocess.run(["git", "-C", here, "worktree", "remove", "--force", str(work / folder)], capture_output=True)
         shutil.rmtree(work, ignore_errors=True)
 
     for name, r in results["label"].items():
