@@ -1,7 +1,7 @@
 """Seed generator benchmark: grasp quality in the gravity trials, and grasps per second.
 
 For every object of ``--objects`` at every scale of ``--scales``, samples
-``--candidates`` grasps with ``seed-v1`` (default params unless
+``--candidates`` grasps with the seed generator (default params unless
 ``--generator seed:KEY=VALUE,...`` overrides them), labels them with the trial backend (``--backend``; ``none``
 skips the trials) and prints, over all grasps:
 

@@ -61,7 +61,7 @@ def test_round_writes_valid_shards_a_complete_manifest_and_a_report(reference_ro
         table = validate(pq.read_table(path))
         total += table.num_rows
         assert set(table.column("backend").to_pylist()) == {"sapien-gravity-v1"}
-        assert set(table.column("generator").to_pylist()) == {"seed-v1"}
+        assert set(table.column("generator").to_pylist()) == {"seed-v2"}
     assert total == 2 * 6
     record = manifest(reference_round)
     assert record.status == "complete" and len(record.shards) == 4

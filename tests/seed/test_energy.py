@@ -1,22 +1,18 @@
 import math
 
+import numpy as np
 import pytest
 import torch
+import trimesh
 
-from tests.seed.objects import box_object
+from tests.seed.objects import box_object, object_from_mesh
 from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_TRANSLATION
-from ugg.hand.description import JOINT_NAMES, JOINT_UPPER, LINK_NAMES
-from ugg.hand.distance import max_penetration, pen_sum, self_penetration
-from ugg.hand.geometry import contact_candidates
+from ugg.hand.description import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, LINK_NAMES
+from ugg.hand.distance import hand_signed_distance, joint_limit_violation, max_penetration, pen_sum, self_penetration
+from ugg.hand.geometry import contact_candidates, points_in_world
 from ugg.hand.kinematics import forward_kinematics
-from ugg.seed.energy import (
-    EnergyWeights,
-    SeedEnergy,
-    force_closure_residual,
-    penetration_depth_sum,
-    self_penetration_sparse,
-)
-from ugg.seed.initialization import open_hand_joints
+from ugg.seed.energy import EnergyTerms, EnergyWeights, SeedEnergy, force_closure_residual
+from ugg.seed.initialization import initial_poses, open_hand_joints
 from ugg.seed.object_surface import ObjectSurface
 
 
@@ -61,12 +57,13 @@ def test_penetration_sum_matches_the_hand_modules_value_and_gradient():
     pose[1, 0] += 0.02  # a shallower overlap
     pose[2, 0] += 0.3  # no overlap at all
     dense = pose.clone().requires_grad_(True)
-    sparse = pose.clone().requires_grad_(True)
-    expected, actual = pen_sum(dense, points), penetration_depth_sum(sparse, points)
+    culled = pose.clone().requires_grad_(True)
+    index = torch.zeros(3, 4, dtype=torch.long)
+    expected, actual = pen_sum(dense, points), _energy(box).terms(culled, index).pen
     expected.sum().backward()
     actual.sum().backward()
     assert torch.allclose(actual, expected, rtol=1e-5, atol=1e-7) and actual[2] == 0 and actual[0] > actual[1] > 0
-    assert torch.allclose(sparse.grad, dense.grad, rtol=1e-4, atol=1e-6)
+    assert torch.allclose(culled.grad, dense.grad, rtol=1e-4, atol=1e-6)
 
 
 def test_self_penetration_term_is_zero_open_and_positive_with_crossed_fingers():
@@ -74,11 +71,78 @@ def test_self_penetration_term_is_zero_open_and_positive_with_crossed_fingers():
     crossed = _pose(FFJ3=0.349, MFJ3=-0.349)
     pose = torch.cat([_pose(), crossed]).requires_grad_(True)
     reference = pose.detach().clone().requires_grad_(True)
-    value, expected = self_penetration_sparse(pose), self_penetration(reference)
+    value = _energy(box_object()).terms(pose, torch.zeros(2, 4, dtype=torch.long)).spen
+    expected = self_penetration(reference)
     value.sum().backward()
     expected.sum().backward()
     assert value[0] == 0 and value[1] > 0.01
-    assert torch.equal(value, expected.detach()) and torch.allclose(pose.grad, reference.grad)
+    assert torch.allclose(value, expected.detach(), rtol=1e-6) and torch.allclose(pose.grad, reference.grad, atol=1e-6)
+
+
+def _exact_terms(energy: SeedEnergy, pose: torch.Tensor, contact_index: torch.Tensor) -> EnergyTerms:
+    """The energy as first written, every term from the exact, uncut functions: the forward
+    kinematics of every candidate, the nearest of all object samples by brute force, and
+    ``pen_sum`` and ``self_penetration`` over every point and primitive."""
+    every, _ = points_in_world(forward_kinematics(pose), energy.candidates)
+    contacts = torch.gather(every, 1, contact_index.unsqueeze(-1).expand(-1, -1, 3))
+    surface = energy.surface
+    with torch.no_grad():
+        nearest = (contacts.unsqueeze(-2) - surface.points).square().sum(-1).argmin(dim=-1)
+    normal = surface.normals[nearest]
+    return EnergyTerms(
+        fc=force_closure_residual(contacts, normal),
+        dis=((contacts - surface.points[nearest]) * normal).sum(-1).abs().sum(-1),
+        pen=pen_sum(pose, energy.penetration_points),
+        spen=self_penetration(pose),
+        joints=joint_limit_violation(pose[:, POSE_JOINTS]),
+    )
+
+
+def _random_poses(obj, count: int, seed: int) -> torch.Tensor:
+    """Hands around and into ``obj``: the optimiser's starts pulled part of the way to the
+    object's centre, joints anywhere in and a little beyond their limits."""
+    rng = np.random.default_rng(seed)
+    pose = initial_poses(
+        obj, count, rng, hull_inflation_m=0.1, distance_range_m=(0.0, 0.05), tilt_range_rad=(-0.5, 0.5), joint_jitter=0.1
+    )
+    pose[:, POSE_TRANSLATION] *= rng.uniform(0.2, 1.0, (count, 1))
+    pose[:, POSE_JOINTS] = rng.uniform(JOINT_LOWER - 0.1, JOINT_UPPER + 0.1, (count, len(JOINT_LOWER)))
+    return torch.as_tensor(pose, dtype=torch.float32)
+
+
+@pytest.mark.parametrize(
+    "obj",
+    [box_object(0.06), object_from_mesh(trimesh.creation.icosphere(subdivisions=3), 0.1, "sphere"),
+     object_from_mesh(trimesh.creation.annulus(0.5, 1.0, 0.6), 0.15, "ring")],
+    ids=lambda obj: f"{obj.name}-{obj.scale}",
+)
+def test_energy_equals_the_exact_energy_on_random_poses(obj):
+    energy = _energy(obj)
+    pose = _random_poses(obj, 64, seed=int(obj.scale * 100))
+    contact_index = torch.randint(energy.n_candidates, (64, 6), generator=torch.Generator().manual_seed(0))
+    fast, exact = pose.clone().requires_grad_(True), pose.clone().requires_grad_(True)
+    fast_terms, exact_terms = energy.terms(fast, contact_index), _exact_terms(energy, exact, contact_index)
+    # The poses exercise every term: most hands penetrate the object, many themselves.
+    assert (exact_terms.pen > 0).float().mean() > 0.5 and (exact_terms.spen > 0).float().mean() > 0.2
+    for name, value, expected in zip(EnergyTerms._fields, fast_terms, exact_terms):
+        assert torch.allclose(value, expected, rtol=1e-5, atol=1e-5), name
+    weights = EnergyWeights()
+    fast_terms.total(weights).sum().backward()
+    exact_terms.total(weights).sum().backward()
+    assert torch.allclose(fast.grad, exact.grad, rtol=1e-4, atol=1e-3)
+
+
+def test_every_point_inside_a_hand_is_found():
+    obj = box_object(0.1)
+    energy = _energy(obj)
+    pose = _random_poses(obj, 32, seed=5)
+    placement = energy.placement(pose)
+    index, found = energy.object_penetration.inside(placement.translation, placement.rotation, placement.frames, energy.prims)
+    with torch.no_grad():
+        inside = hand_signed_distance(pose, energy.penetration_points) > 0
+    for hand in range(32):
+        assert set(index[hand][found[hand]].tolist()) == set(torch.nonzero(inside[hand]).squeeze(1).tolist())
+    assert inside.sum() > 100
 
 
 def test_joint_limit_term_counts_radians_beyond_the_limits():
@@ -125,7 +189,9 @@ def test_a_small_step_against_each_terms_gradient_lowers_it(term):
     pose.requires_grad_(True)
     value = getattr(energy.terms(pose, index), term)
     (gradient,) = torch.autograd.grad(value.sum(), pose)
-    moved = getattr(energy.terms(pose.detach() - 1e-4 * gradient / gradient.norm(dim=1, keepdim=True), index), term)
+    # Hands where the term is 0 have no gradient: they stay put (and are not checked).
+    step = gradient / gradient.norm(dim=1, keepdim=True).clamp_min(1e-12)
+    moved = getattr(energy.terms(pose.detach() - 1e-4 * step, index), term)
     active = value.detach() > 0
     assert active.any()
     assert (moved[active] < value.detach()[active]).float().mean() >= 0.75

@@ -19,9 +19,9 @@ def box():
     return box_object()
 
 
-def test_spec_seed_is_seed_v1_with_default_params():
+def test_spec_seed_is_seed_v2_with_default_params():
     generator = make_generator("seed")
-    assert isinstance(generator, SeedGenerator) and generator.id == "seed-v1"
+    assert isinstance(generator, SeedGenerator) and generator.id == "seed-v2"
     assert generator.params == SeedParams()
 
 

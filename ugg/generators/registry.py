@@ -76,7 +76,7 @@ KNOWN_SPECS: tuple[str, ...] = tuple(form for form, _ in _FACTORIES.values())
 
 
 def make_generator(spec: str) -> Generator:
-    """The generator a spec names: ``seed`` (seed-v1, default params) or ``dexgraspnet:DIR`` (replay).
+    """The generator a spec names: ``seed`` (seed-v2, default params) or ``dexgraspnet:DIR`` (replay).
 
     Raises ``ValueError`` naming the known spec forms for anything else.
     """

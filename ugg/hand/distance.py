@@ -19,7 +19,7 @@ from ugg.hand.geometry import HandPoints, Primitives, points_in_world, primitive
 from ugg.hand.kinematics import LinkFrames, link_frames_in_palm, split_pose, to_palm_frame
 
 
-def _capsule_distance(local: torch.Tensor, radius: torch.Tensor, half_length: torch.Tensor) -> torch.Tensor:
+def capsule_signed_distance(local: torch.Tensor, radius: torch.Tensor, half_length: torch.Tensor) -> torch.Tensor:
     """Inside-positive distance of capsule-frame points (..., 3): radius minus the distance to
     the segment z in [-half_length, half_length]."""
     along_axis = torch.clamp(local[..., 2], -half_length, half_length)
@@ -27,14 +27,19 @@ def _capsule_distance(local: torch.Tensor, radius: torch.Tensor, half_length: to
     return radius - torch.linalg.vector_norm(from_segment, dim=-1)
 
 
-def _box_distance(local: torch.Tensor, half_extent: torch.Tensor) -> torch.Tensor:
+def box_signed_distance(local: torch.Tensor, half_extent: torch.Tensor) -> torch.Tensor:
     """Inside-positive distance of box-frame points (..., 3) to the box |x_i| <= half_extent_i."""
     excess = local.abs() - half_extent
     return -(torch.linalg.vector_norm(torch.relu(excess), dim=-1) + torch.clamp(excess.amax(dim=-1), max=0))
 
 
-def _all_distances(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
-    """Inside-positive distances (B, N, G) from points (B, N, 3) to primitives placed at frames (B, G, ...)."""
+def placed_primitive_distances(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
+    """Inside-positive distances (B, N, G) from points (B, N, 3) to primitives placed at frames (B, G, ...).
+
+    Points and frames are in one frame (``primitive_frames`` of palm-frame link
+    frames and palm-frame points, say): callers that place the primitives once
+    reuse them across queries.
+    """
     batch, count = frames.rotation.shape[:2]
     # One matmul takes the points into every primitive frame: x_local = R^T (x - t).
     stacked_rotation = frames.rotation.transpose(-3, -2).reshape(batch, 3, 3 * count)
@@ -43,23 +48,34 @@ def _all_distances(points: torch.Tensor, frames: LinkFrames, prims: Primitives) 
     capsules = prims.n_capsules
     return torch.cat(
         [
-            _capsule_distance(local[..., :capsules, :], prims.radius[:capsules], prims.half_length[:capsules]),
-            _box_distance(local[..., capsules:, :], prims.half_extent[capsules:]),
+            capsule_signed_distance(local[..., :capsules, :], prims.radius[:capsules], prims.half_length[:capsules]),
+            box_signed_distance(local[..., capsules:, :], prims.half_extent[capsules:]),
         ],
         dim=-1,
     )
 
 
 @torch.no_grad()
-def _deepest_primitive(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
-    """Index (B, N) of the primitive with the largest inside-positive distance at each point.
+def approximate_primitive_distances(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
+    """``placed_primitive_distances`` (B, N, G) without autograd, written for speed, to
+    within rounding of an expanded square (see ``_approximate_capsule_and_box_distances``)."""
+    return torch.cat(_approximate_capsule_and_box_distances(points, frames, prims), dim=-1)
 
-    Only an index is needed, so this pass is written for speed: one matmul of
-    the points in homogeneous form gives every capsule's axial coordinate and
-    squared centre distance, and every box-frame coordinate; the capsule
-    distances follow from those in place, with no (B, N, G, 3) intermediate.
-    Rounding there can only swap primitives whose distances agree to well under
-    a micrometre; the caller recomputes the chosen one exactly.
+
+def _approximate_capsule_and_box_distances(
+    points: torch.Tensor, frames: LinkFrames, prims: Primitives
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Inside-positive distances (B, N, C) to the capsules and (B, N, K) to the boxes, fast.
+
+    One matmul of the points in homogeneous form gives every capsule's axial
+    coordinate and squared centre distance, and every box-frame coordinate; the
+    capsule distances follow from those in place, with no (B, N, G, 3)
+    intermediate. The expanded square |x|^2 - 2 c.x + |c|^2 loses a few
+    ulp(|x|^2 + |c|^2) to cancellation, δ ≈ 1e-7 m² in float32 for points and
+    capsules within half a metre of the frame's origin: a capsule distance is
+    off by at most δ / (2 × the distance to its axis), so by micrometres for
+    points a centimetre from the axis and at most sqrt(δ) (a third of a
+    millimetre) for points on it, which are deep inside.
     """
     capsules = prims.n_capsules
     axis = frames.rotation[:, :capsules, :, 2]  # (B, C, 3)
@@ -83,14 +99,26 @@ def _deepest_primitive(points: torch.Tensor, frames: LinkFrames, prims: Primitiv
     capsule_distance = prims.radius[:capsules] - squared.clamp_(min=0).sqrt_()
 
     local = projected[..., 2 * capsules :].unflatten(-1, (-1, 3))
-    box_distance = _box_distance(local, prims.half_extent[capsules:])
+    return capsule_distance, box_signed_distance(local, prims.half_extent[capsules:])
+
+
+@torch.no_grad()
+def _deepest_primitive(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
+    """Index (B, N) of the primitive with the largest inside-positive distance at each point.
+
+    Only an index is needed, so the distances are ``approximate_primitive_distances``:
+    their rounding can only swap primitives whose distances agree to well under
+    a micrometre; the caller recomputes the chosen one exactly.
+    """
+    capsule_distance, box_distance = _approximate_capsule_and_box_distances(points, frames, prims)
     capsule_best, capsule_index = capsule_distance.max(dim=-1)
     box_best, box_index = box_distance.max(dim=-1)
-    return torch.where(box_best > capsule_best, box_index + capsules, capsule_index)
+    return torch.where(box_best > capsule_best, box_index + prims.n_capsules, capsule_index)
 
 
-def _union_distance(points: torch.Tensor, frames: LinkFrames, prims: Primitives, budget: int = 1 << 20) -> torch.Tensor:
-    """Inside-positive distance (B, N) from points (B, N, 3) to the union of primitives at frames.
+def placed_union_distance(points: torch.Tensor, frames: LinkFrames, prims: Primitives, budget: int = 1 << 20) -> torch.Tensor:
+    """Inside-positive distance (B, N) from points (B, N, 3) to the union of primitives at frames
+    (both in one frame, as for ``placed_primitive_distances``).
 
     The union's value and gradient at a point are those of the primitive with the
     largest distance there. That primitive is found without autograd, in chunks
@@ -112,8 +140,8 @@ def _union_distance(points: torch.Tensor, frames: LinkFrames, prims: Primitives,
     local = ((points - frames.translation[hand, deepest])[..., None, :] @ rotation).squeeze(-2)
     return torch.where(
         prims.is_capsule[deepest],
-        _capsule_distance(local, prims.radius[deepest], prims.half_length[deepest]),
-        _box_distance(local, prims.half_extent[deepest]),
+        capsule_signed_distance(local, prims.radius[deepest], prims.half_length[deepest]),
+        box_signed_distance(local, prims.half_extent[deepest]),
     )
 
 
@@ -126,13 +154,13 @@ def _palm_frame_inputs(pose: torch.Tensor, points: torch.Tensor):
 def primitive_signed_distances(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Inside-positive distances (B, N, G) from world points (B, N, 3) or (N, 3) to each
     collision primitive of hands (B, 31); G follows ``geometry.primitives(...).names``."""
-    return _all_distances(*_palm_frame_inputs(pose, points))
+    return placed_primitive_distances(*_palm_frame_inputs(pose, points))
 
 
 def hand_signed_distance(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Inside-positive signed distance (B, N) from world points (B, N, 3) or (N, 3) to hands
     (B, 31): the maximum over primitives of ``primitive_signed_distances``."""
-    return _union_distance(*_palm_frame_inputs(pose, points))
+    return placed_union_distance(*_palm_frame_inputs(pose, points))
 
 
 def max_penetration(pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
@@ -172,7 +200,7 @@ def _geometric_parents() -> np.ndarray:
     return parents
 
 
-def _self_collision_pairs(point_links: np.ndarray, device: torch.device) -> torch.Tensor:
+def self_collision_pairs(point_links: np.ndarray, device: torch.device) -> torch.Tensor:
     """(P, G) mask of the (hand point, primitive) pairs that count as self-penetration.
 
     Excluded: a point against its own link, and against the nearest link with
@@ -194,7 +222,7 @@ def _self_collision_pairs(point_links: np.ndarray, device: torch.device) -> torc
 def self_penetration(pose: torch.Tensor, hand_points: HandPoints | None = None) -> torch.Tensor:
     """Self-penetration energy (B,), metres: the summed depth of hand surface points inside
     primitives of other links (same link and adjacent links excluded, see
-    ``_self_collision_pairs``). Zero for any pose without interpenetration.
+    ``self_collision_pairs``). Zero for any pose without interpenetration.
 
     DexGraspNet penalises pairs of keypoints closer than 2 cm; measuring the depth
     of surface points against the analytic primitives instead is exact (zero on
@@ -206,6 +234,6 @@ def self_penetration(pose: torch.Tensor, hand_points: HandPoints | None = None) 
     frames = link_frames_in_palm(joints)
     prims = primitives(pose.device, pose.dtype)
     points, _ = points_in_world(frames, hand_points)  # in the palm frame, as the frames are
-    depth = torch.relu(_all_distances(points, primitive_frames(frames, prims), prims))
-    counted = _self_collision_pairs(hand_points.link, pose.device)
+    depth = torch.relu(placed_primitive_distances(points, primitive_frames(frames, prims), prims))
+    counted = self_collision_pairs(hand_points.link, pose.device)
     return (depth * counted).sum(dim=(-2, -1))

@@ -22,17 +22,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
-from ugg.conventions import POSE_JOINTS
-from ugg.hand.distance import (
-    hand_signed_distance,
-    joint_limit_violation,
-    self_penetration,
-)
-from ugg.hand.geometry import HandPoints, points_in_world
-from ugg.hand.kinematics import forward_kinematics
+from ugg.hand.distance import joint_limit_violation
+from ugg.hand.geometry import HandPoints, primitive_frames, primitives, surface_points
+from ugg.hand.kinematics import LinkFrames, link_frames_in_palm, split_pose
 from ugg.seed.object_surface import ObjectSurface
+from ugg.seed.proximity import HandSelfPenetration, ObjectPenetration
 
 
 @dataclass(frozen=True)
@@ -66,35 +63,6 @@ class EnergyTerms(NamedTuple):
         )
 
 
-def penetration_depth_sum(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """``ugg.hand.distance.pen_sum`` (B,) for object points (N, 3), with its gradient, cheaper.
-
-    Only points inside a hand contribute to the sum or to its gradient, and
-    they are few: the depths are found once without autograd, and only each
-    hand's inside points (padded to the batch's largest count with points that
-    are outside and so add 0) are evaluated again with it. For 32 hands and
-    2048 points that is 36 ms of CPU per forward and backward against 47.
-    """
-    with torch.no_grad():
-        inside = hand_signed_distance(pose, points) > 0
-    count = max(int(inside.sum(dim=1).max()), 1)
-    # Stable sort puts each hand's inside points first, in their original order.
-    first = torch.argsort((~inside).to(torch.uint8), dim=1, stable=True)[:, :count]
-    return torch.relu(hand_signed_distance(pose, points[first])).sum(dim=-1)
-
-
-def self_penetration_sparse(pose: torch.Tensor) -> torch.Tensor:
-    """``ugg.hand.distance.self_penetration`` (B,), with autograd only through the hands
-    that penetrate themselves (the others have value and gradient 0): half the
-    cost when, as usual, few do."""
-    with torch.no_grad():
-        active = (self_penetration(pose) > 0).nonzero().squeeze(1)
-    energy = torch.zeros(pose.shape[0], dtype=pose.dtype, device=pose.device)
-    if len(active) == 0:
-        return energy
-    return energy.index_put((active,), self_penetration(pose[active]))
-
-
 def force_closure_residual(points: torch.Tensor, normals: torch.Tensor) -> torch.Tensor:
     """``|Σ n|² + |Σ x × n|²`` (B,) for contact points and unit normals (B, K, 3)."""
     force = normals.sum(dim=1)
@@ -102,35 +70,79 @@ def force_closure_residual(points: torch.Tensor, normals: torch.Tensor) -> torch
     return force.square().sum(-1) + torque.square().sum(-1)
 
 
+class HandPlacement(NamedTuple):
+    """What every term needs of hands (B, 31), computed once: the palm's ``translation``
+    (B, 3) and ``rotation`` (B, 3, 3) in the object frame, the ``joints`` (B, 22), and
+    the ``links`` (B, L, ...) and collision primitives' ``frames`` (B, G, ...) in the palm frame."""
+
+    translation: torch.Tensor
+    rotation: torch.Tensor
+    joints: torch.Tensor
+    links: LinkFrames
+    frames: LinkFrames
+
+
 class SeedEnergy:
     """The energy of hands (B, 31) with chosen contact candidates (B, K) on one object.
 
     ``penetration_points`` (N, 3) are the object points whose depth in the hand
     is penalised (the catalogue's surface samples); ``candidates`` are the
-    hand's contact candidates in link frames.
+    hand's contact candidates in link frames; ``self_points`` the hand surface
+    points of the self-penetration (``surface_points(512)``, as
+    ``self_penetration``'s default).
+
+    One evaluation runs the forward kinematics once and shares the palm-frame
+    link and primitive frames between the terms; the penetration terms measure
+    only the points that can be inside a primitive (``ugg.seed.proximity``).
     """
 
-    def __init__(self, surface: ObjectSurface, penetration_points: torch.Tensor, candidates: HandPoints):
+    def __init__(
+        self,
+        surface: ObjectSurface,
+        penetration_points: torch.Tensor,
+        candidates: HandPoints,
+        self_points: HandPoints | None = None,
+    ):
         self.surface = surface
         self.penetration_points = penetration_points
         self.candidates = candidates
+        like = penetration_points
+        self.prims = primitives(like.device, like.dtype)
+        self.object_penetration = ObjectPenetration(penetration_points)
+        self.hand_self_penetration = HandSelfPenetration(
+            surface_points(512) if self_points is None else self_points, self.prims
+        )
+        self._candidate_link = torch.tensor(np.asarray(candidates.link), device=like.device)
+        self._candidate_points = torch.tensor(np.asarray(candidates.points), dtype=like.dtype, device=like.device)
 
     @property
     def n_candidates(self) -> int:
         return len(self.candidates.link)
 
-    def contact_points(self, pose: torch.Tensor, contact_index: torch.Tensor) -> torch.Tensor:
-        """World positions (B, K, 3) of the chosen candidates (B, K)."""
-        every, _ = points_in_world(forward_kinematics(pose), self.candidates)
-        return torch.gather(every, 1, contact_index.unsqueeze(-1).expand(-1, -1, 3))
+    def placement(self, pose: torch.Tensor) -> HandPlacement:
+        """The palm, link and primitive frames of hands (B, 31), differentiable in the pose."""
+        translation, rotation, joints = split_pose(pose)
+        links = link_frames_in_palm(joints)
+        return HandPlacement(translation, rotation, joints, links, primitive_frames(links, self.prims))
+
+    def contact_points(self, placement: HandPlacement, contact_index: torch.Tensor) -> torch.Tensor:
+        """Object-frame positions (B, K, 3) of the chosen candidates (B, K)."""
+        hand = torch.arange(contact_index.shape[0], device=contact_index.device)[:, None]
+        link = self._candidate_link[contact_index]
+        rotation, translation = placement.links.rotation[hand, link], placement.links.translation[hand, link]
+        in_palm = (rotation @ self._candidate_points[contact_index][..., None]).squeeze(-1) + translation
+        return in_palm @ placement.rotation.transpose(-1, -2) + placement.translation[:, None, :]
 
     def terms(self, pose: torch.Tensor, contact_index: torch.Tensor) -> EnergyTerms:
-        contacts = self.contact_points(pose, contact_index)
+        placement = self.placement(pose)
+        contacts = self.contact_points(placement, contact_index)
         query = self.surface.query(contacts)
         return EnergyTerms(
             fc=force_closure_residual(contacts, query.normal),
             dis=query.distance.abs().sum(-1),
-            pen=penetration_depth_sum(pose, self.penetration_points),
-            spen=self_penetration_sparse(pose),
-            joints=joint_limit_violation(pose[:, POSE_JOINTS]),
+            pen=self.object_penetration.depth_sum(
+                placement.translation, placement.rotation, placement.frames, self.prims
+            ),
+            spen=self.hand_self_penetration.depth_sum(placement.links, placement.frames, self.prims),
+            joints=joint_limit_violation(placement.joints),
         )

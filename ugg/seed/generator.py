@@ -1,4 +1,4 @@
-"""``seed-v1``: DexGraspNet-style grasp synthesis, the round-0 generator.
+"""``seed-v2``: DexGraspNet-style grasp synthesis, the round-0 generator.
 
 For each batch of ``batch_size`` candidates: palms placed around the inflated
 convex hull (``initialization``), DexGraspNet's energy (``energy``) minimised
@@ -12,6 +12,14 @@ so the same object, ``n``, ``seed`` and params give bitwise identical poses.
 The first batches of a larger ``n`` equal the batches of a smaller one. The
 torch thread count is a resource, not a param: the tests check that one and two
 threads give the same bytes.
+
+Versions: ``seed-v2`` minimises the same energy as ``seed-v1`` (equal to 1e-5
+on random poses, ``tests/seed/test_energy.py``) about four times faster: the
+penetration terms measure only the points that can be inside a primitive and
+the contact distance finds the nearest object sample with a k-d tree. The
+floating-point sums run in another order, and the optimisation amplifies that
+rounding, so the poses are not seed-v1's bytes: hence the new id. seed-v1 is
+commit 2eb80fb's ``ugg/seed``.
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ from ugg.seed.optimizer import AdamRestarts, adam_with_restarts
 
 @dataclass(frozen=True)
 class SeedParams:
-    """Everything that determines ``seed-v1``'s output (recorded as ``generator_params``).
+    """Everything that determines ``seed-v2``'s output (recorded as ``generator_params``).
 
     Lengths in metres, angles in radians. ``iterations`` gradient steps per
     hand, split over ``optimizer.restarts``; ``n_contacts`` contact candidates
@@ -89,7 +97,7 @@ class SeedGenerator(Generator):
     restored after): one by default, as a trial worker is given one CPU.
     """
 
-    id = "seed-v1"
+    id = "seed-v2"
 
     def __init__(self, params: SeedParams | None = None, *, num_threads: int = 1):
         if num_threads < 1:

@@ -4,15 +4,18 @@ Distances to the object are point-to-plane distances to the tangent plane of
 the nearest surface sample. On the catalogue's 2048 samples that is exact on
 flat patches and within a fraction of the sample spacing elsewhere, which is
 enough to pull contact points onto the surface, and it needs no mesh query
-inside the optimisation loop (every operation is a batched tensor op, so it
-runs the same on CPU and GPU and is deterministic on CPU).
+inside the optimisation loop. The nearest sample comes from a k-d tree of the
+samples (scipy's, built once per object, exact in float64 and deterministic);
+the distance and its gradient are then tensor ops on that sample.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from ugg.objects.instance import ObjectInstance
 
@@ -31,6 +34,7 @@ class ObjectSurface:
     def __init__(self, points: torch.Tensor, normals: torch.Tensor):
         self.points = points
         self.normals = torch.nn.functional.normalize(normals, dim=-1)
+        self._tree = cKDTree(points.detach().cpu().double().numpy())
 
     @classmethod
     def of(cls, obj: ObjectInstance, dtype: torch.dtype = torch.float32, device: str | torch.device = "cpu") -> ObjectSurface:
@@ -44,8 +48,8 @@ class ObjectSurface:
         """Distance and normal at points ``x`` (B, K, 3); differentiable in ``x``."""
         # The nearest sample is a discrete choice: found without gradient, then
         # the distance is recomputed from it so the gradient is the plane's normal.
-        with torch.no_grad():
-            squared = (x.unsqueeze(-2) - self.points).square().sum(-1)
-            nearest = squared.argmin(dim=-1)
+        query = x.detach().reshape(-1, 3).cpu().double().numpy()
+        _, nearest = self._tree.query(query)
+        nearest = torch.as_tensor(np.asarray(nearest, dtype=np.int64).reshape(x.shape[:-1]), device=x.device)
         anchor, normal = self.points[nearest], self.normals[nearest]
         return SurfaceQuery(((x - anchor) * normal).sum(-1), normal)
