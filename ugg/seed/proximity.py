@@ -87,6 +87,48 @@ class PointClusters:
         self.radius = torch.as_tensor(radius, dtype=dtype, device=device)
 
 
+class ClusterHierarchy:
+    """Coarse groups of points, each split into fine groups of at most ``fine_size``.
+
+    ``coarse`` and ``fine`` are their ``PointClusters``; ``children`` (Cc, F)
+    lists the fine groups of each coarse group (padded with 0 where
+    ``child_valid`` is False). A fine group lies inside its coarse group, so a
+    coarse sphere that cannot reach a primitive rules out all its children.
+    """
+
+    def __init__(self, points: np.ndarray, coarse_groups: list[np.ndarray], fine_size: int, dtype: torch.dtype, device):
+        fine_groups, children = [], []
+        for group in coarse_groups:
+            split = [group[part] for part in spatial_clusters(points[group], fine_size)]
+            children.append(np.arange(len(fine_groups), len(fine_groups) + len(split)))
+            fine_groups += split
+        self.coarse = PointClusters(points, coarse_groups, dtype, device)
+        self.fine = PointClusters(points, fine_groups, dtype, device)
+        width = max(len(child) for child in children)
+        padded = np.zeros((len(children), width), dtype=np.int64)
+        valid = np.zeros((len(children), width), dtype=bool)
+        for index, child in enumerate(children):
+            padded[index, : len(child)], valid[index, : len(child)] = child, True
+        self.children = torch.as_tensor(padded, device=device)
+        self.child_valid = torch.as_tensor(valid, device=device)
+
+    def reaching_children(
+        self,
+        triples: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        placed_centres: torch.Tensor,
+        frames: LinkFrames,
+        prims: Primitives,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The (hand, fine group, primitive) triples (three (T',) tensors) whose sphere reaches
+        the primitive, among the children of coarse triples (hand, coarse group, primitive);
+        ``placed_centres`` (T, F, 3) are those children's centres in each hand's palm frame."""
+        hand, coarse, prim = triples
+        child = self.children[coarse]
+        distance = _distance_to(_into_primitive_frames(placed_centres, frames, hand, prim), prims, prim)
+        row, column = ((distance > -self.fine.radius[child]) & self.child_valid[coarse]).nonzero(as_tuple=True)
+        return hand[row], child[row, column], prim[row]
+
+
 def _first_true(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per row of ``mask`` (B, C): the column indices (B, H) of its True entries first, in
     order, H the largest count in the batch (at least 1), and whether each is True (B, H)."""
@@ -115,14 +157,18 @@ def _into_primitive_frames(
 class ObjectPenetration:
     """E_pen of hands on one object: the summed depth of object points (N, 3) inside each hand.
 
-    ``cluster_size`` object points share a covering sphere; only the members of
-    a sphere that reaches into a primitive are measured, against that primitive.
+    The points are grouped in ``coarse_size`` spatial neighbours, each group
+    split into groups of ``fine_size``; only the members of a fine group whose
+    sphere (and whose coarse group's sphere) reaches into a primitive are
+    measured, against that primitive.
     """
 
-    def __init__(self, points: torch.Tensor, cluster_size: int = 8):
+    def __init__(self, points: torch.Tensor, coarse_size: int = 64, fine_size: int = 8):
         self.points = points
         cloud = points.detach().cpu().double().numpy()
-        self.clusters = PointClusters(cloud, spatial_clusters(cloud, cluster_size), points.dtype, points.device)
+        self.clusters = ClusterHierarchy(
+            cloud, spatial_clusters(cloud, coarse_size), fine_size, points.dtype, points.device
+        )
 
     @torch.no_grad()
     def inside(
@@ -131,15 +177,17 @@ class ObjectPenetration:
         """Indices (B, M) of the object points inside each hand, in their order and padded to
         the batch's largest count, and a mask (B, M) of the real ones among the padding."""
         clusters = self.clusters
-        centres = (clusters.centre - translation[:, None, :]) @ rotation
-        reach = approximate_primitive_distances(centres, frames, prims)  # (B, C, G)
-        hand, group, prim = (reach > -clusters.radius[:, None]).nonzero(as_tuple=True)
-        members = clusters.members[group]  # (T, S)
+        coarse_centres = (clusters.coarse.centre - translation[:, None, :]) @ rotation
+        reach = approximate_primitive_distances(coarse_centres, frames, prims)  # (B, Cc, G)
+        triples = (reach > -clusters.coarse.radius[:, None]).nonzero(as_tuple=True)
+        hand = triples[0]
+        fine_centres = clusters.fine.centre[clusters.children[triples[1]]]
+        placed_centres = (fine_centres - translation[hand][:, None, :]) @ rotation[hand]
+        hand, group, prim = clusters.reaching_children(triples, placed_centres, frames, prims)
+        members = clusters.fine.members[group]  # (T, S)
         placed = (self.points[members] - translation[hand][:, None, :]) @ rotation[hand]
-        within = (_distance_to(_into_primitive_frames(placed, frames, hand, prim), prims, prim) > 0) & clusters.valid[
-            group
-        ]
-        pair, member = within.nonzero(as_tuple=True)
+        distance = _distance_to(_into_primitive_frames(placed, frames, hand, prim), prims, prim)
+        pair, member = ((distance > 0) & clusters.fine.valid[group]).nonzero(as_tuple=True)
         inside = torch.zeros(translation.shape[0], len(self.points), dtype=torch.bool, device=translation.device)
         # Every write is True, so repeated (hand, point) pairs cannot make the result depend on order.
         inside[hand[pair], members[pair, member]] = True
