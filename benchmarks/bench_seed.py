@@ -68,11 +68,12 @@ def catalogued_instances(root_uri: str, source_uri: str, scales: list[float]) ->
     from workers.storage import Root
 
     wanted = {round(scale, 6) for scale in scales}
-    rows = [
-        row
-        for row in catalogue_rows(read_catalogue(Root.open(root_uri)))
-        if row["source"] == source_uri and round(row["scale"], 6) in wanted
-    ]
+    rows = {}
+    for row in catalogue_rows(read_catalogue(Root.open(root_uri))):
+        # One instance per scale: a catalogue can hold the same (object, scale) row twice.
+        if row["source"] == source_uri and round(row["scale"], 6) in wanted:
+            rows.setdefault((row["object_id"], round(row["scale"], 6)), row)
+    rows = list(rows.values())
     # load_instance keeps one object per process; these share it, so take each one now.
     return [load_instance(root_uri, ObjectRef.from_catalogue_row(row)) for row in sorted(rows, key=lambda r: r["scale"])]
 
@@ -88,7 +89,7 @@ def make_seed_generator(spec: str, threads: int):
     return SeedGenerator(generator.params, num_threads=threads)
 
 
-def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], np.ndarray]:
+def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], list[np.ndarray]]:
     """Sample and label one catalogued source at every scale (one worker's task)."""
     import torch
 
@@ -105,7 +106,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], n
         if args.density is not None:
             protocol = dataclasses.replace(protocol, object_density_kg_m3=args.density)
         backend = make_backend(args.backend, protocol)
-    rows, joints = [], []
+    rows, poses_of_rows = [], []
     for obj in catalogued_instances(args.root, source_uri, [float(s) for s in args.scales.split(",")]):
         tic, cpu_tic = time.perf_counter(), time.process_time()
         candidates = generator.sample(obj, args.candidates, args.seed)
@@ -116,7 +117,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], n
             "sample_cpu_s": time.process_time() - cpu_tic,
         }
         poses = candidates.hand_poses
-        joints.append(poses[:, POSE_JOINTS])
+        poses_of_rows.append(poses)
         with torch.no_grad():
             penetration = max_penetration(
                 torch.as_tensor(poses, dtype=torch.float64), torch.tensor(obj.points, dtype=torch.float64)
@@ -131,7 +132,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], n
             flush=True,
         )
         rows.append(row)
-    return rows, np.concatenate(joints)
+    return rows, poses_of_rows
 
 
 def main() -> None:
@@ -149,6 +150,7 @@ def main() -> None:
     )
     parser.add_argument("--root", default="/tmp/ugg-bench-root", help="dataset root the objects are catalogued in")
     parser.add_argument("--json", type=Path, help="write the per-(object, scale) rows and the summary here")
+    parser.add_argument("--poses", type=Path, help="write every grasp's hand pose here (.npz, in the rows' order)")
     args = parser.parse_args()
 
     from concurrent.futures import ProcessPoolExecutor
@@ -168,7 +170,8 @@ def main() -> None:
             results = list(pool.map(run_object, [args] * len(sources), sources))
     wall = time.perf_counter() - tic
     rows = [row for object_rows, _ in results for row in object_rows]
-    joints = np.concatenate([object_joints for _, object_joints in results])
+    poses = np.concatenate([row_poses for _, object_poses in results for row_poses in object_poses])
+    joints = poses[:, POSE_JOINTS]
 
     grasps = len(rows) * args.candidates
     entropy_mean, entropy_std = joint_angle_entropy(joints, JOINT_LOWER, JOINT_UPPER)
@@ -198,7 +201,11 @@ def main() -> None:
     }
     print(json.dumps(summary, indent=1))
     if args.json:
-        args.json.write_text(json.dumps({"params": generator.params_dict(), "rows": rows, "summary": summary}, indent=1))
+        args.json.write_text(
+            json.dumps({"generator": generator.id, "params": generator.params_dict(), "rows": rows, "summary": summary}, indent=1)
+        )
+    if args.poses:
+        np.savez(args.poses, hand_poses=poses)
 
 
 if __name__ == "__main__":
