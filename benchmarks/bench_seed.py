@@ -1,7 +1,7 @@
 """Seed generator benchmark: grasp quality in the gravity trials, and grasps per second.
 
 For every object of ``--objects`` at every scale of ``--scales``, samples
-``--candidates`` grasps with ``seed-v1`` (default params unless
+``--candidates`` grasps with the seed generator (default params unless
 ``--generator seed:KEY=VALUE,...`` overrides them), labels them with the trial backend (``--backend``; ``none``
 skips the trials) and prints, over all grasps:
 
@@ -86,7 +86,7 @@ def make_seed_generator(spec: str, threads: int):
     return SeedGenerator(generator.params, num_threads=threads)
 
 
-def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], np.ndarray]:
+def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], list[np.ndarray]]:
     """Sample and label one catalogued source at every scale (one worker's task)."""
     import torch
 
@@ -103,7 +103,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], n
         if args.density is not None:
             protocol = dataclasses.replace(protocol, object_density_kg_m3=args.density)
         backend = make_backend(args.backend, protocol)
-    rows, joints = [], []
+    rows, poses_of_rows = [], []
     for obj in catalogued_instances(args.root, source_uri, [float(s) for s in args.scales.split(",")]):
         tic, cpu_tic = time.perf_counter(), time.process_time()
         candidates = generator.sample(obj, args.candidates, args.seed)
@@ -114,7 +114,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], n
             "sample_cpu_s": time.process_time() - cpu_tic,
         }
         poses = candidates.hand_poses
-        joints.append(poses[:, POSE_JOINTS])
+        poses_of_rows.append(poses)
         with torch.no_grad():
             penetration = max_penetration(
                 torch.as_tensor(poses, dtype=torch.float64), torch.tensor(obj.points, dtype=torch.float64)
@@ -129,7 +129,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], n
             flush=True,
         )
         rows.append(row)
-    return rows, np.concatenate(joints)
+    return rows, poses_of_rows
 
 
 def main() -> None:
@@ -147,6 +147,7 @@ def main() -> None:
     )
     parser.add_argument("--root", default=None, help="dataset root the objects are catalogued in (default: a new temp folder)")
     parser.add_argument("--json", type=Path, help="write the per-(object, scale) rows and the summary here")
+    parser.add_argument("--poses", type=Path, help="write every grasp's hand pose here (.npz, in the rows' order)")
     args = parser.parse_args()
     if args.root is None:
         import tempfile
@@ -170,7 +171,8 @@ def main() -> None:
             results = list(pool.map(run_object, [args] * len(sources), sources))
     wall = time.perf_counter() - tic
     rows = [row for object_rows, _ in results for row in object_rows]
-    joints = np.concatenate([object_joints for _, object_joints in results])
+    poses = np.concatenate([row_poses for _, object_poses in results for row_poses in object_poses])
+    joints = poses[:, POSE_JOINTS]
 
     grasps = len(rows) * args.candidates
     entropy_mean, entropy_std = joint_angle_entropy(joints, JOINT_LOWER, JOINT_UPPER)
@@ -200,7 +202,11 @@ def main() -> None:
     }
     print(json.dumps(summary, indent=1))
     if args.json:
-        args.json.write_text(json.dumps({"params": generator.params_dict(), "rows": rows, "summary": summary}, indent=1))
+        args.json.write_text(
+            json.dumps({"generator": generator.id, "params": generator.params_dict(), "rows": rows, "summary": summary}, indent=1)
+        )
+    if args.poses:
+        np.savez(args.poses, hand_poses=poses)
 
 
 if __name__ == "__main__":
