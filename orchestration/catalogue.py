@@ -9,14 +9,18 @@ so two runs adding objects at once never overwrite each other's part.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from schemas.layout import CATALOGUE_ERROR_SCOPE
 from ugg.conventions import SCALES, scale_key
 from workers.errors import ErrorRecord, write_errors
 from workers.stages import StageFailure
 from workers.storage import Root
+
+if TYPE_CHECKING:
+    from ugg.objects.sources import MeshSource
 
 
 @dataclass
@@ -38,7 +42,7 @@ class AddReport:
 
 def add_objects(
     root_uri: str,
-    spec: str,
+    spec: str | Sequence[MeshSource],
     *,
     runner,
     scales: tuple[float, ...] = SCALES,
@@ -46,14 +50,23 @@ def add_objects(
     prepare_params=None,
     coacd_params=None,
     on_progress: Callable[[int, int], None] | None = None,
+    content_ids: Mapping[str, str] | None = None,
 ) -> AddReport:
-    """Prepare and decompose every mesh of ``spec`` into the catalogue at ``root_uri``."""
+    """Prepare and decompose every mesh of ``spec`` (an ``--objects`` argument or the sources
+    themselves) into the catalogue at ``root_uri``.
+
+    A source counts as cached when its uri is catalogued with the same parameters at every scale;
+    with ``content_ids`` (source uri → object id computed from the file's content, as ``refresh``
+    does) a source listed there counts as cached only when *that* object id is, so a file whose
+    content changed under the same name is prepared again.
+    """
     from ugg.objects.sources import resolve_objects
     from workers.catalogue import PrepareObjectStage, write_catalogue_part
     from workers.dataset import Dataset
 
     root = Root.open(root_uri)
-    sources = resolve_objects(spec)
+    sources = resolve_objects(spec) if isinstance(spec, str) else list(spec)
+    content_ids = dict(content_ids or {})
     stage = PrepareObjectStage(
         root_uri=root.uri,
         scales=tuple(scales),
@@ -73,11 +86,17 @@ def add_objects(
     ids = {(src, pp, dp): oid for oid, src, _, pp, dp in zip(*columns)}
     todo = []
     for source in sources:
-        if all((source.uri, scale_key(scale), *signature) in known for scale in stage.scales):
+        if source.uri in content_ids:
+            object_id = content_ids[source.uri]
+            if all((object_id, scale_key(scale), *signature) in present for scale in stage.scales):
+                report.cached += 1
+                report.object_ids[source.uri] = object_id
+                continue
+        elif all((source.uri, scale_key(scale), *signature) in known for scale in stage.scales):
             report.cached += 1
             report.object_ids[source.uri] = ids[(source.uri, *signature)]
-        else:
-            todo.append(source)
+            continue
+        todo.append(source)
 
     rows = []
     done = report.cached

@@ -53,6 +53,11 @@ class RoundRequest:
     force: bool = False
     #: Fraction of grasps whose trial is also written as MCAP (not an input: labels do not depend on it).
     record_mcap: float = 0.0
+    #: The sources to label, when the caller picked them (``refresh``); ``None`` resolves ``objects``.
+    sources: tuple | None = None
+    #: ``(source uri, object id)`` computed from the files' content (``refresh``), so that a file
+    #: changed under the same name is catalogued again (``orchestration.catalogue.add_objects``).
+    content_ids: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass
@@ -137,38 +142,29 @@ def run_round(
     """Label ``request`` into its round and return the summary (also written to ``reports/``)."""
     from orchestration.catalogue import add_objects
     from orchestration.package_versions import package_versions
-    from ugg.generators import describe_generator, make_generator
-    from ugg.objects.mesh import PrepareParams
+    from ugg.generators import make_generator
     from ugg.objects.sources import resolve_objects
     from workers.dataset import Dataset
-    from workers.decompose import CoacdParams
     from workers.lease import Lease
-    from workers.trials import protocol_json_for, resolve_backend
 
     root = Root.open(request.root)
-    backend = resolve_backend(request.backend)
-    protocol_json = protocol_json_for(backend, request.protocol)
-    identity = describe_generator(request.generator)
-    sources = resolve_objects(request.objects)
+    inputs, identity, backend, protocol_json = round_inputs(request.generator, request.backend, request.protocol,
+                                                            request.seed)
+    sources = list(request.sources) if request.sources is not None else resolve_objects(request.objects)
     # A replay decides scales and counts per object from its records; a sampler takes the requested ones.
     replayed = make_generator(request.generator) if identity.decides_counts else None
     recorded = {src.uri: replayed.recorded_counts(src.name) for src in sources} if replayed else {}
     replay = any(counts is not None for counts in recorded.values())
     scales_needed = {s for counts in recorded.values() for s in (counts or {})} if replay else set(request.scales)
-    catalogue_params = {"prepare": json.loads(PrepareParams().to_json()), "decompose": json.loads(CoacdParams().key_json())}
+    catalogue_params = inputs.catalogue_params
 
     with Lease(root, ROUND_LEASE.format(round=request.round), what=f"round {request.round}"):
         report = add_objects(
-            root.uri, request.objects, runner=runner, scales=tuple(sorted(scales_needed)) or SCALES,
+            root.uri, sources, runner=runner, scales=tuple(sorted(scales_needed)) or SCALES,
             on_progress=lambda done, total: on_event("prepare", {"done": done, "total": total}),
+            content_ids=dict(request.content_ids),
         )
         dataset = Dataset(root)
-        protocol = json.loads(protocol_json)
-        inputs = RoundInputs(
-            generator=identity.id, generator_params=json.loads(identity.params_json),
-            checkpoint_sha256=identity.checkpoint_sha256, block_size=identity.block_size, backend=backend,
-            protocol=protocol["id"], protocol_params=protocol, seed=request.seed, catalogue_params=catalogue_params,
-        )
         digest = inputs.digest()
         manifest = read_manifest(root, request.round)
         if manifest is not None and manifest.inputs_digest != digest:
@@ -238,6 +234,26 @@ def run_round(
     return summary
 
 
+def round_inputs(generator: str, backend: str, protocol: str | None, seed: int):
+    """``(RoundInputs, generator identity, backend name, protocol JSON)`` of a request: what fixes a round."""
+    from ugg.generators import describe_generator
+    from ugg.objects.mesh import PrepareParams
+    from workers.decompose import CoacdParams
+    from workers.trials import protocol_json_for, resolve_backend
+
+    backend_name = resolve_backend(backend)
+    protocol_json = protocol_json_for(backend_name, protocol)
+    identity = describe_generator(generator)
+    protocol_params = json.loads(protocol_json)
+    catalogue_params = {"prepare": json.loads(PrepareParams().to_json()), "decompose": json.loads(CoacdParams().key_json())}
+    inputs = RoundInputs(
+        generator=identity.id, generator_params=json.loads(identity.params_json),
+        checkpoint_sha256=identity.checkpoint_sha256, block_size=identity.block_size, backend=backend_name,
+        protocol=protocol_params["id"], protocol_params=protocol_params, seed=seed, catalogue_params=catalogue_params,
+    )
+    return inputs, identity, backend_name, protocol_json
+
+
 def _catalogue_rows(dataset, object_ids: list[str], catalogue_params: dict) -> list[dict]:
     """Plain catalogue rows (no points) of ``object_ids`` under the round's catalogue parameters."""
     import pyarrow.compute as pc
@@ -275,6 +291,10 @@ def _pending_jobs(root, dataset, manifest, identity, backend, protocol_json, dig
     from workers.labelling import ShardJob, read_shard_identity, shard_stats
 
     pending = []
+    # A compacted shard stands for the shards it covers (which `dataset compact --prune` may have
+    # deleted); one whose file is gone is dropped, and its shards are checked as if never compacted.
+    manifest.compacted = [c for c in manifest.compacted if root.exists(c.path)]
+    covered = manifest.covered()
     for part in manifest.parts:
         by_shard: dict[int, list[WorkItem]] = {}
         for d in part.draws:
@@ -283,6 +303,9 @@ def _pending_jobs(root, dataset, manifest, identity, backend, protocol_json, dig
             job_path = ShardJob(root.uri, manifest.round, part.part, shard, part.shards, (), {}, identity, backend,
                                 protocol_json, digest).path
             record = part.written.get(shard)
+            if (part.part, shard) in covered:
+                summary.shards_skipped += 1
+                continue
             if root.exists(job_path):
                 recorded_digest, sha = read_shard_identity(root, job_path)
                 if record is not None and record.sha256 == sha:

@@ -335,8 +335,10 @@ def dataset() -> None:
 @dataset.command("info")
 @root_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of a table.")
-def dataset_info(root: str, as_json: bool) -> None:
-    """Rounds, rows, success rates, objects and errors of ROOT (read through the dataset reader)."""
+@click.option("--version", "version_number", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Read exactly the files of dataset version N (checked by sha256).")
+def dataset_info(root: str, as_json: bool, version_number: int | None) -> None:
+    """Rounds, rows, success rates, objects, errors and versions of ROOT (read through the dataset reader)."""
     import json
     import os
 
@@ -344,7 +346,8 @@ def dataset_info(root: str, as_json: bool) -> None:
 
     if "://" not in root and not os.path.isdir(root):
         raise click.BadParameter(f"{root} is not a folder", param_hint="--root")
-    info = Dataset.open(root).info()
+    reader = Dataset.open(root, version=version_number)
+    info = reader.info() | {"versions": reader.versions_info()}
     if as_json:
         click.echo(json.dumps(info, indent=2))
         return
@@ -359,7 +362,123 @@ def dataset_info(root: str, as_json: bool) -> None:
         pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
         table.add_row(str(r["round"]), r["status"], r["generator"], r["backend"], str(r["parts"]), str(r["shards"]),
                       str(r["rows"]), str(r["objects"]), pct(r["success_rate"]), pct(r["success_all6_rate"]), str(r["errors"]))
-    Console(width=200 if not sys.stdout.isatty() else None).print(table)
+    console = Console(width=200 if not sys.stdout.isatty() else None)
+    console.print(table)
+    if info["versions"]:
+        pinned = f" (this table: version {info['version']})" if info["version"] else ""
+        versions = Table(title=f"{len(info['versions'])} dataset versions{pinned}")
+        for column in ("version", "parent", "created", "rows", "shards", "catalogue parts", "changed"):
+            versions.add_column(column)
+        for v in info["versions"]:
+            versions.add_row(str(v["version"]), str(v["parent"] or "-"), v["created_at"], str(v["rows"]), str(v["shards"]),
+                             str(v["catalogue_parts"]), _describe_change(v["changed"]))
+        console.print(versions)
+
+
+def _describe_change(changed: dict) -> str:
+    if "compacted" in changed:
+        return f"compacted {changed['compacted']['shards_in']} shards into {changed['compacted']['shards_out']}"
+    if "note" in changed:
+        return changed["note"]
+    return (f"round {changed.get('round')}: +{len(changed.get('new_objects', []))} objects, "
+            f"{len(changed.get('changed_objects', []))} changed, +{changed.get('new_candidates', 0)} candidates, "
+            f"{len(changed.get('quarantined', []))} quarantined")
+
+
+@dataset.command("compact")
+@root_option
+@click.option("--target-rows", type=click.IntRange(min=1), default=100_000, show_default=True, metavar="N",
+              help="Rows per compacted shard (the last one of a round may hold fewer).")
+@click.option("--prune", is_flag=True,
+              help="Also delete the shards compacted shards stand for: versions that list them can no longer be read.")
+@click.pass_obj
+def dataset_compact(ctx: CliContext, root: str, target_rows: int, prune: bool) -> None:
+    """Merge the small shards of finished rounds into shards of about N rows, as a new dataset version.
+
+    No row changes; readers pinned to older versions keep working until --prune.
+    Holds the root's refresh lease (exit 75 while a refresh runs).
+    """
+    import os
+
+    from orchestration.compact import compact
+
+    if "://" not in root and not os.path.isdir(root):
+        raise click.BadParameter(f"{root} is not a folder", param_hint="--root")
+    report = compact(root, target_rows=target_rows, prune=prune)
+    ctx.say(report.line())
+
+
+@cli.command()
+@root_option
+@click.option("--objects", "objects_spec", required=True, metavar="SOURCE",
+              help="The meshes the dataset should cover: builtin[:N], a mesh file or folder, or dexgraspnet:DIR.")
+@click.option("--generator", default="seed", show_default=True, metavar="GEN", help="seed[:KEY=VALUE,...].")
+@click.option("--candidates-per-object", type=click.IntRange(min=1), default=4, show_default=True,
+              help="Candidates every (object, scale) should have under the current generator, backend and protocol.")
+@click.option("--scales", default="0.08,0.1", show_default=True, metavar="S1,S2,...", help="Object scales in metres.")
+@click.option("--backend", type=click.Choice(["sapien", "pybullet"]), default="sapien", show_default=True)
+@click.option("--protocol", default=None, metavar="ID", help="Trial protocol id (default: the current one).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--round", "round_index", type=click.IntRange(min=0), default=None,
+              help="Label into this round (default: the newest round made from the current inputs, else a new one).")
+@click.option("--shards", type=click.IntRange(min=1), default=8, show_default=True, help="Shards for what this run adds.")
+@click.option("--relabel", is_flag=True,
+              help="Relabel (object, scale) pairs labelled only under another protocol or an older backend version.")
+@workers_option
+@address_option
+@executor_option
+@click.pass_obj
+def refresh(
+    ctx: CliContext,
+    root: str,
+    objects_spec: str,
+    generator: str,
+    candidates_per_object: int,
+    scales: str,
+    backend: str,
+    protocol: str | None,
+    seed: int,
+    round_index: int | None,
+    shards: int,
+    relabel: bool,
+    workers: int | None,
+    address: str | None,
+    executor: str,
+) -> None:
+    """The nightly job: catalogue and label only what SOURCE has that ROOT lacks, then write a dataset version.
+
+    Exit status: 0 done or nothing new (one line says which), 3 partial (some
+    inputs quarantined, the rest labelled), 75 another refresh holds ROOT,
+    2 bad input.
+    """
+    from orchestration.refresh import RefreshRequest
+    from orchestration.refresh import refresh as run_refresh
+
+    sessions = []
+
+    def make_runner():
+        runner, session = _runner(executor, address, workers, ctx)
+        sessions.append(session)
+        return runner
+
+    request = RefreshRequest(root=root, objects=objects_spec, generator=generator,
+                             candidates_per_object=candidates_per_object, scales=_parse_scales(scales),
+                             backend=backend, protocol=protocol, seed=seed, round=round_index, shards=shards,
+                             relabel=relabel)
+    try:
+        with _StageProgress(ctx.quiet) as progress:
+            outcome = run_refresh(request, make_runner=make_runner, on_event=progress.event)
+    finally:
+        for session in sessions:
+            if session is not None:
+                from orchestration.runtime import stop_ray
+
+                stop_ray(session)
+    click.echo(outcome.line(), err=True)
+    for line in outcome.quarantined:
+        ctx.say(f"warning: quarantined {line}")
+    if outcome.exit_code:
+        raise SystemExit(outcome.exit_code)
 
 
 @cli.command()

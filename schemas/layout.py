@@ -25,6 +25,13 @@ MCAP = "mcap/round-{round:04d}/{grasp_id}.mcap"
 REPORT = "reports/round-{round:04d}.json"
 CHECKPOINTS = "checkpoints/{kind}"
 ROUNDS_DIR = "rounds"
+#: Immutable dataset versions (``schemas.dataset_version``), written only by the holder of ``REFRESH_LEASE``.
+VERSIONS_DIR = "versions"
+VERSION = "versions/v{version:04d}.json"
+#: The lease of the one process that may refresh, compact or version a root at a time.
+REFRESH_LEASE = "_refresh.lease.json"
+#: Shards merged by ``dataset compact``, named by the digest of their bytes.
+COMPACT_SHARD = "rounds/round-{round:04d}/compact-{digest}.parquet"
 
 #: Error scope of the catalogue (``objects add``), beside the per-round scopes.
 CATALOGUE_ERROR_SCOPE = "objects"

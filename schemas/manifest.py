@@ -22,8 +22,9 @@ from typing import Any
 from schemas.version import major
 from ugg.conventions import scale_key
 
-#: Version of the manifest layout (2: parts and draws; 1 had one fixed shard plan per round).
-MANIFEST_VERSION = "2.0"
+#: Version of the manifest layout (2: parts and draws; 1 had one fixed shard plan per round;
+#: 2.1 adds ``compacted``, which readers of 2.0 ignore).
+MANIFEST_VERSION = "2.1"
 ROUND_STATUSES = ("running", "complete")
 
 
@@ -89,6 +90,16 @@ class DrawRecord:
         return cls(int(shard), str(object_id), str(object_name), float(scale), int(first), int(count), int(seed))
 
 
+@dataclass(frozen=True)
+class CompactedRecord:
+    """A shard written by ``dataset compact``: the rows of the ``covers`` shards ``[part, shard]``, in that order."""
+
+    path: str
+    rows: int
+    sha256: str
+    covers: list[list[int]]
+
+
 @dataclass
 class RoundPart:
     """The draws one run added to a round and their shards."""
@@ -112,6 +123,8 @@ class RoundManifest:
     status: str = "running"
     parts: list[RoundPart] = field(default_factory=list)
     package_versions: dict[str, str] = field(default_factory=dict)
+    #: Compacted shards, each standing for the written shards it covers (those may be pruned).
+    compacted: list[CompactedRecord] = field(default_factory=list)
     created_at: str = ""
     updated_at: str = ""
     schema_version: str = MANIFEST_VERSION
@@ -129,9 +142,21 @@ class RoundManifest:
         """``(part, shard, record)`` of every written shard, in order."""
         return [(p.part, s, r) for p in self.parts for s, r in sorted(p.written.items())]
 
+    def covered(self) -> set[tuple[int, int]]:
+        """``(part, shard)`` of every shard a compacted shard stands for."""
+        return {(int(p), int(s)) for record in self.compacted for p, s in record.covers}
+
+    def files(self) -> list[tuple[str, int, str]]:
+        """``(path, rows, sha256)`` of the files that hold the round's rows now: the compacted shards
+        first, then every written shard no compacted shard covers."""
+        covered = self.covered()
+        return [(c.path, c.rows, c.sha256) for c in self.compacted] + [
+            (r.path, r.rows, r.sha256) for p, s, r in self.shard_records() if (p, s) not in covered
+        ]
+
     @property
     def rows(self) -> int:
-        return sum(r.rows for _, _, r in self.shard_records())
+        return sum(rows for _, rows, _ in self.files())
 
     def to_json(self) -> str:
         data = asdict(self)
@@ -182,6 +207,7 @@ class RoundManifest:
                 status=str(data["status"]),
                 parts=parts,
                 package_versions=dict(data.get("package_versions", {})),
+                compacted=[CompactedRecord(**c) for c in data.get("compacted", [])],
                 created_at=str(data.get("created_at", "")),
                 updated_at=str(data.get("updated_at", "")),
                 schema_version=version,
@@ -217,5 +243,12 @@ class RoundManifest:
                     raise ManifestError(f"{source}: part {index}: shard {shard} outside 0..{part.shards - 1}")
                 if record.rows < 0 or len(record.sha256) != 64:
                     raise ManifestError(f"{source}: part {index}: shard {shard}: bad rows or sha256")
+        written = {(p, s) for p, s, _ in self.shard_records()}
+        for record in self.compacted:
+            covers = {(int(p), int(s)) for p, s in record.covers}
+            if not covers or not covers <= written or len(record.sha256) != 64:
+                raise ManifestError(f"{source}: compacted shard {record.path} covers shards that are not written")
+        if len(self.covered()) != sum(len(c.covers) for c in self.compacted):
+            raise ManifestError(f"{source}: a shard is covered by two compacted shards")
         if self.status == "complete" and not all(p.complete for p in self.parts):
             raise ManifestError(f"{source}: complete but some shards are not written")

@@ -16,7 +16,11 @@ filesystem (a local folder or ``s3://…``):
   ``(object_id, scale_key)``, the one scale key (``ugg.conventions.scale_key``);
 - ``find_grasp(grasp_id)``: one row by id, reading the ``grasp_id`` column of
   each shard and the row's shard only;
-- ``info()``: rounds, rows, success rates, objects and errors (``dataset info``).
+- ``info()``: rounds, rows, success rates, objects and errors (``dataset info``);
+- ``versions()`` / ``version(n)`` / ``at_version(n)``: the immutable dataset
+  versions (``versions/vNNNN.json``); ``Dataset.at_version(n)`` is a reader
+  pinned to exactly the files version ``n`` lists (checked by size, and by
+  sha256 unless ``verify=False``), whatever was added or compacted since.
 
 Without project code, the shards read as plain Parquet, e.g. in duckdb:
 ``SELECT avg(success::INT) FROM 'ROOT/rounds/*/*.parquet'``.
@@ -33,7 +37,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from schemas import GRASPS, OBJECTS, validate
-from schemas.layout import CATALOGUE_ERROR_SCOPE, MANIFEST, OBJECTS_DIR, ROUNDS_DIR, round_scope
+from schemas.dataset_version import DatasetVersion, VersionError
+from schemas.layout import CATALOGUE_ERROR_SCOPE, MANIFEST, OBJECTS_DIR, ROUNDS_DIR, VERSION, VERSIONS_DIR, round_scope
 from schemas.manifest import RoundManifest
 from ugg.conventions import N_POINTS, SCALE_KEY_DECIMALS
 from workers.storage import Root
@@ -67,15 +72,69 @@ class Dataset:
     """Read access to one dataset root."""
 
     root: Root
+    #: The version this reader is pinned to (``at_version``); ``None`` reads the root as it is now.
+    pinned: DatasetVersion | None = None
     _manifests: dict[int, RoundManifest] = field(default_factory=dict, repr=False)
 
     @classmethod
-    def open(cls, uri: str) -> Dataset:
-        return cls(Root.open(uri))
+    def open(cls, uri: str, version: int | None = None, verify: bool = True) -> Dataset:
+        dataset = cls(Root.open(uri))
+        return dataset if version is None else dataset.at_version(version, verify=verify)
+
+    # --- versions -----------------------------------------------------------------
+    def versions(self) -> list[int]:
+        """Numbers of the dataset versions written so far, ascending."""
+        found = []
+        for path in self.root.list(VERSIONS_DIR, suffix=".json"):
+            name = path.rsplit("/", 1)[-1][:-len(".json")]
+            if name.startswith("v") and name[1:].isdigit():
+                found.append(int(name[1:]))
+        return sorted(found)
+
+    def version(self, number: int) -> DatasetVersion:
+        path = VERSION.format(version=number)
+        if not self.root.exists(path):
+            known = self.versions()
+            raise FileNotFoundError(f"{self.root.path(path)}: no version {number} (versions: {known or 'none'})")
+        return DatasetVersion.from_json(self.root.read_bytes(path).decode(), source=self.root.path(path))
+
+    def latest_version(self) -> DatasetVersion | None:
+        known = self.versions()
+        return self.version(known[-1]) if known else None
+
+    def at_version(self, number: int, verify: bool = True) -> Dataset:
+        """A reader of exactly the files of version ``number``.
+
+        Every file must exist with its recorded size; with ``verify`` its
+        sha256 is checked too (one read of every file). Raises
+        ``VersionError`` naming the first file that is gone or changed (e.g.
+        pruned by ``dataset compact --prune``).
+        """
+        import hashlib
+
+        import pyarrow.fs as pafs
+
+        pinned = self.version(number)
+        for record in pinned.files():
+            info = self.root.fs.get_file_info(self.root.path(record.path))
+            if info.type == pafs.FileType.NotFound:
+                raise VersionError(f"version {number}: {record.path} is gone (pruned?); this version cannot be read")
+            if info.size != record.bytes:
+                raise VersionError(f"version {number}: {record.path} has {info.size} bytes, the version says {record.bytes}")
+            if verify:
+                digest = hashlib.sha256()
+                with self.root.fs.open_input_stream(self.root.path(record.path)) as stream:
+                    while chunk := stream.read(1 << 20):
+                        digest.update(chunk)
+                if digest.hexdigest() != record.sha256:
+                    raise VersionError(f"version {number}: {record.path} changed since the version was written (sha256)")
+        return Dataset(self.root, pinned=pinned)
 
     # --- rounds -----------------------------------------------------------------
     def rounds(self) -> list[int]:
-        """Indices of the rounds that have a manifest, ascending."""
+        """Indices of the rounds that have a manifest (pinned: that hold a shard of the version), ascending."""
+        if self.pinned is not None:
+            return sorted({s.round for s in self.pinned.shards})
         found = []
         for folder in self.root.list_dirs(ROUNDS_DIR):
             name = folder.rsplit("/", 1)[-1]
@@ -93,8 +152,10 @@ class Dataset:
 
     def shard_paths(self, rounds: Sequence[int] | None = None) -> list[str]:
         """Root-relative paths of the written shards of ``rounds`` (default: all), in manifest order."""
+        if self.pinned is not None:
+            return [s.path for s in self.pinned.shards if rounds is None or s.round in set(rounds)]
         chosen = self.rounds() if rounds is None else list(rounds)
-        return [record.path for k in chosen for _, _, record in self.manifest(k).shard_records()]
+        return [path for k in chosen for path, _, _ in self.manifest(k).files()]
 
     def grasps_dataset(self, rounds: Sequence[int] | None = None) -> pads.Dataset:
         """The shards as one ``pyarrow.dataset`` (schema ``grasps``), for scans in batches."""
@@ -141,7 +202,8 @@ class Dataset:
         """Catalogue rows, one per ``CATALOGUE_KEY`` (parts may overlap when two runs catalogued at once)."""
         import pyarrow.dataset as pads
 
-        parts = [self.root.path(p) for p in self.root.list(OBJECTS_DIR, suffix=".parquet")]
+        listed = [c.path for c in self.pinned.catalogue] if self.pinned is not None else self.root.list(OBJECTS_DIR, ".parquet")
+        parts = [self.root.path(p) for p in listed]
         if not parts:
             table = OBJECTS.empty_table()
             return table.select(list(columns)) if columns else table
@@ -204,12 +266,25 @@ class Dataset:
         catalogue = self.catalogue(["object_id", "scale"])
         return {
             "root": self.root.uri,
+            "version": None if self.pinned is None else self.pinned.version,
             "objects": len(set(catalogue.column("object_id").to_pylist())),
             "catalogue_rows": catalogue.num_rows,
             "catalogue_errors": self.errors(CATALOGUE_ERROR_SCOPE).num_rows,
             "rounds": rounds,
             "rows": sum(r["rows"] for r in rounds),
         }
+
+    def versions_info(self) -> list[dict]:
+        """One summary per version (``dataset info`` lists them)."""
+        summaries = []
+        for number in self.versions():
+            v = self.version(number)
+            summaries.append({
+                "version": v.version, "parent": v.parent, "created_at": v.created_at, "rows": v.rows,
+                "shards": len(v.shards), "catalogue_parts": len(v.catalogue), "generator": v.generator,
+                "backend": v.backend, "protocol": v.protocol, "changed": v.changed,
+            })
+        return summaries
 
 
 def join_on_scale_key(grasps: pa.Table, objects: pa.Table, object_columns: Sequence[str]) -> pa.Table:

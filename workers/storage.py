@@ -70,19 +70,26 @@ class Root:
     def create_exclusive(self, relative: str, data: bytes) -> bool:
         """Create a file only if no file has that name; ``False`` if one exists.
 
-        On a local root this is atomic (``O_CREAT | O_EXCL``, then the bytes).
-        pyarrow exposes no conditional write for object stores, so there it is
-        check-then-write, and a caller that needs certainty reads the file back.
+        On a local root this is atomic and all-or-nothing: the bytes go to a
+        temporary file that is hard-linked to the name (``link`` fails if the
+        name exists), so a kill never leaves a half-written file under the
+        name. pyarrow exposes no conditional write for object stores, so there
+        it is check-then-write, and a caller that needs certainty reads the
+        file back.
         """
         final = self.path(relative)
-        self.fs.create_dir(final.rsplit("/", 1)[0], recursive=True)
+        folder = final.rsplit("/", 1)[0]
+        self.fs.create_dir(folder, recursive=True)
         if self.is_local:
+            tmp = f"{folder}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[1]}"
+            with open(tmp, "wb") as out:
+                out.write(data)
             try:
-                fd = os.open(final, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+                os.link(tmp, final)
             except FileExistsError:
                 return False
-            with os.fdopen(fd, "wb") as out:
-                out.write(data)
+            finally:
+                os.unlink(tmp)
             return True
         if self.exists(relative):
             return False
