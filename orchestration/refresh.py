@@ -10,8 +10,8 @@ One refresh per root at a time (the root's lease, ``REFRESH_LEASE``). A refresh
 2. picks the round (see :func:`choose_round`) and counts, for every
    (object, scale), the candidates already drawn under the current
    generator, backend and protocol; without ``relabel`` candidates drawn
-   under another protocol (an older one) count too, so a protocol change
-   relabels nothing unless asked;
+   under another protocol or another version of the same backend (older
+   ones) count too, so such a change relabels nothing unless asked;
 3. when nothing is missing and the newest version still describes the root,
    stops: no file is written (only its lease is created and removed) and
    Ray is never started;
@@ -104,28 +104,33 @@ def file_sha256(path: str) -> str:
     return digest.hexdigest()
 
 
-def choose_round(dataset, digest: str, explicit: int | None, backend: str, relabel: bool) -> int:
-    """The round a refresh labels into (module docstring)."""
+def choose_round(dataset, digest: str, explicit: int | None, backend_package: str, relabel: bool) -> int:
+    """The round a refresh labels into (module docstring); ``backend_package`` is the engine's package name."""
     if explicit is not None:
         return explicit
     rounds = dataset.rounds()
     if relabel:
         from orchestration.package_versions import package_versions
 
-        backend_version = package_versions().get(backend)
+        backend_version = package_versions().get(backend_package)
     for k in reversed(rounds):
         manifest = dataset.manifest(k)
         if manifest.inputs_digest != digest:
             continue
-        if relabel and manifest.package_versions.get(backend) != backend_version:
+        if relabel and manifest.package_versions.get(backend_package) != backend_version:
             continue
         return k
     return (rounds[-1] + 1) if rounds else 0
 
 
-def _same_but_protocol(a, b) -> bool:
-    """Whether two rounds' inputs differ at most in the protocol (an older protocol version)."""
-    return set(a.differences(b)) <= {"protocol", "protocol_params"}
+def _family(versioned_id: str) -> str:
+    """``sapien-gravity-v1`` → ``sapien-gravity``: the backend without its version."""
+    return versioned_id.rsplit("-v", 1)[0]
+
+
+def _same_but_versions(a, b) -> bool:
+    """Whether two rounds' inputs differ at most in the protocol or the backend's version (not its engine)."""
+    return set(a.differences(b)) <= {"protocol", "protocol_params", "backend"} and _family(a.backend) == _family(b.backend)
 
 
 def refresh(
@@ -160,6 +165,8 @@ def refresh(
         dataset = Dataset(root)
         latest = dataset.latest_version()
         remembered = latest.sources if latest is not None else {}
+        # A file moved or copied under another name is still recognised by its bytes.
+        by_sha = {r.sha256: r for r in remembered.values()}
 
         # 1. Content ids; unchanged quarantined files are left alone.
         content_ids: dict[str, str] = {}
@@ -168,6 +175,8 @@ def refresh(
         for source in sources:
             sha = file_sha256(source.path)
             known = remembered.get(source.uri)
+            if known is None or known.sha256 != sha:
+                known = by_sha.get(sha, known)
             if known is not None and known.sha256 == sha:
                 if known.object_id is None:
                     outcome.still_quarantined += 1
@@ -184,12 +193,14 @@ def refresh(
 
         # 2. What is missing, per (object, scale).
         digest = inputs.digest()
-        outcome.round = choose_round(dataset, digest, request.round, backend, request.relabel)
+        # package_versions() names the engine's package ("sapien"), not the backend id ("sapien-gravity-v1").
+        package = backend.split("-", 1)[0]
+        outcome.round = choose_round(dataset, digest, request.round, package, request.relabel)
         drawn: dict[tuple[str, float], int] = {}
         for k in dataset.rounds():
             manifest = dataset.manifest(k)
             counts = (k == outcome.round and manifest.inputs_digest == digest) or (
-                not request.relabel and _same_but_protocol(manifest.inputs, inputs))
+                not request.relabel and _same_but_versions(manifest.inputs, inputs))
             if counts:
                 for key, n in manifest.drawn().items():
                     drawn[key] = max(drawn.get(key, 0), n)

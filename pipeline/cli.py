@@ -465,10 +465,19 @@ def refresh(
                              candidates_per_object=candidates_per_object, scales=_parse_scales(scales),
                              backend=backend, protocol=protocol, seed=seed, round=round_index, shards=shards,
                              relabel=relabel)
+    # Progress bars only once there is work, so that a night with nothing new prints one line.
+    progress = _StageProgress(quiet=True)
+
+    def on_event(kind: str, info: dict) -> None:
+        nonlocal progress
+        if progress._quiet and not ctx.quiet:
+            progress = _StageProgress(quiet=False).__enter__()
+        progress.event(kind, info)
+
     try:
-        with _StageProgress(ctx.quiet) as progress:
-            outcome = run_refresh(request, make_runner=make_runner, on_event=progress.event)
+        outcome = run_refresh(request, make_runner=make_runner, on_event=on_event)
     finally:
+        progress.__exit__(None, None, None)
         for session in sessions:
             if session is not None:
                 from orchestration.runtime import stop_ray

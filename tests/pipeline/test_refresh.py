@@ -108,8 +108,18 @@ def test_a_newly_added_mesh_is_the_only_one_labelled_and_old_shards_keep_their_b
     assert len(v2.catalogue) == 2 and dataset.catalogue(["object_id"]).num_rows == 2
 
 
-def test_a_mesh_changed_under_the_same_name_is_a_new_object(first_refresh, tmp_path):
-    root, source = copy_of(first_refresh, tmp_path)
+def test_a_copied_source_folder_is_recognised_by_content_and_there_is_nothing_to_do(first_refresh, tmp_path):
+    root, source = copy_of(first_refresh, tmp_path)  # every file under another name now
+    before = mtimes(root)
+    result = refresh(root, source)
+    assert result.returncode == 0 and result.stderr.strip().startswith("nothing new"), result.stderr
+    assert mtimes(root) == before
+
+
+def test_a_mesh_changed_under_the_same_name_is_a_new_object(tmp_path):
+    source, root = tmp_path / "incoming", tmp_path / "root"
+    write_mesh(source / "box.obj", trimesh.creation.box((1.0, 0.6, 0.4)))
+    assert refresh(root, source).returncode == 0
     old_ids = set(Dataset.open(str(root)).catalogue(["object_id"]).column("object_id").to_pylist())
     write_mesh(source / "box.obj", trimesh.creation.box((1.0, 0.3, 0.3)))
     result = refresh(root, source)
@@ -223,9 +233,69 @@ def test_compaction_keeps_every_row_old_versions_read_until_prune_and_nothing_is
         Dataset.open(str(root), version=last)
     assert rows(Dataset.open(str(root), version=last + 1)) == all_rows
     # The round engine sees the compacted shard for the pruned ones: a refresh has nothing to do.
-    time.sleep(0)  # (mtime resolution is ns; nothing to wait for)
     before_mtimes = mtimes(root)
     again = refresh(root, source)
-    assert again.returncode == 0 and again.stderr.startswith("nothing new"), again.stderr
+    assert again.returncode == 0 and again.stderr.strip().startswith("nothing new"), again.stderr
     assert mtimes(root) == before_mtimes
     assert pa.Table.from_pylist(rows(Dataset.open(str(root)))).num_rows == len(all_rows)
+
+
+def test_relabel_only_when_asked_for_rows_of_an_older_backend_version(first_refresh, tmp_path):
+    root, source = copy_of(first_refresh, tmp_path)
+    manifest_path = root / "rounds" / "round-0000" / "_manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest["package_versions"]["sapien"] = "0.0.1"  # as if labelled by an older SAPIEN
+    manifest_path.write_text(json.dumps(manifest))
+
+    plain = refresh(root, source)
+    assert plain.returncode == 0 and plain.stderr.strip().startswith("nothing new"), plain.stderr
+
+    relabel = refresh(root, source, "--relabel")
+    assert relabel.returncode == 0, relabel.stderr
+    dataset = Dataset.open(str(root))
+    assert dataset.rounds() == [0, 1]
+    old = dataset.grasps([0], ["hand_pose"]).column("hand_pose").to_pylist()
+    new = dataset.grasps([1], ["hand_pose"]).column("hand_pose").to_pylist()
+    # The same candidates (same generator and seed), labelled again by the installed backend.
+    assert len(new) == 2 and sorted(map(tuple, new)) == sorted(map(tuple, old))
+    assert dataset.latest_version().changed["round"] == 1
+
+    again = refresh(root, source, "--relabel")
+    assert again.returncode == 0 and again.stderr.strip().startswith("nothing new"), again.stderr
+
+
+def test_sigkill_during_a_refresh_then_rerun_completes_to_the_uninterrupted_version(first_refresh, tmp_path):
+    import os
+    import signal
+
+    reference_root, reference_source = copy_of(first_refresh, tmp_path / "reference")
+    killed_root, killed_source = copy_of(first_refresh, tmp_path / "killed")
+    for source in (reference_source, killed_source):
+        for index in range(2):
+            write_mesh(source / f"ball{index}.obj", trimesh.creation.icosphere(subdivisions=1 + index))
+    assert refresh(reference_root, reference_source, "--shards", "2").returncode == 0
+
+    args = [sys.executable, "-m", "pipeline.cli", "--quiet", "refresh", "--root", str(killed_root), "--objects",
+            str(killed_source), *TINY, "--shards", "2"]
+    driver = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        first_new_shard = killed_root / "rounds" / "round-0000"
+        deadline = 600
+        while deadline > 0 and len(list(first_new_shard.glob("part-0001-*.parquet"))) < 1 and driver.poll() is None:
+            time.sleep(0.2)  # polling for the shard, not waiting for a result
+            deadline -= 0.2
+    finally:
+        try:
+            os.killpg(driver.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        driver.wait(30)
+    assert Dataset.open(str(killed_root)).versions() == [1]  # killed before its version
+
+    assert refresh(killed_root, killed_source, "--shards", "2").returncode == 0
+    killed, reference = Dataset.open(str(killed_root)), Dataset.open(str(reference_root))
+    assert killed.versions() == reference.versions() == [1, 2]
+    v_killed, v_reference = killed.version(2), reference.version(2)
+    assert [s.path for s in v_killed.shards] == [s.path for s in v_reference.shards]
+    assert [c.path for c in v_killed.catalogue] == [c.path for c in v_reference.catalogue]
+    assert rows(killed) == rows(reference)
