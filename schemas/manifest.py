@@ -22,9 +22,9 @@ from typing import Any
 from schemas.version import major
 from ugg.conventions import scale_key
 
-#: Version of the manifest layout (2: parts and draws; 1 had one fixed shard plan per round;
-#: 2.1 adds ``compacted``, which readers of 2.0 ignore).
-MANIFEST_VERSION = "2.1"
+#: Version of the manifest layout (2: parts and draws; 1 had one fixed shard plan per round).
+#: ``compacted`` is optional (absent means none), so adding it kept the version.
+MANIFEST_VERSION = "2.0"
 ROUND_STATUSES = ("running", "complete")
 
 
