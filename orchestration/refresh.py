@@ -233,6 +233,12 @@ def refresh(
         changed: dict = {"round": outcome.round, "new_objects": sorted(outcome.new_objects),
                          "changed_objects": sorted(outcome.changed_objects)}
         if todo or unfinished:
+            # The round summary lists every quarantined item of the round; this run is partial only for new ones.
+            from schemas.layout import round_scope
+
+            earlier = dataset.errors(round_scope(outcome.round))
+            earlier_lines = {f"{i}: {r}" for i, r in zip(earlier.column("input").to_pylist(),
+                                                         earlier.column("reason").to_pylist())}
             runner = make_runner()
             summary = run_round(
                 RoundRequest(
@@ -254,7 +260,7 @@ def refresh(
                 outcome.summary = summary
                 outcome.new_candidates = summary.new_candidates
                 outcome.shards_written = summary.shards_written
-                outcome.quarantined = list(summary.quarantined)
+                outcome.quarantined = [line for line in summary.quarantined if line not in earlier_lines]
                 if summary.status != "complete":
                     outcome.quarantined.append(f"round {summary.round} is not complete (rerun to retry)")
             changed |= {"new_candidates": outcome.new_candidates, "shards_written": outcome.shards_written,

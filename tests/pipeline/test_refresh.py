@@ -297,5 +297,8 @@ def test_sigkill_during_a_refresh_then_rerun_completes_to_the_uninterrupted_vers
     assert killed.versions() == reference.versions() == [1, 2]
     v_killed, v_reference = killed.version(2), reference.version(2)
     assert [s.path for s in v_killed.shards] == [s.path for s in v_reference.shards]
-    assert [c.path for c in v_killed.catalogue] == [c.path for c in v_reference.catalogue]
+    # Catalogue parts differ in bytes only by the source folder's name (each copy has its own).
+    assert len(v_killed.catalogue) == len(v_reference.catalogue)
+    columns = ["object_id", "scale", "points", "parts_ref"]
+    assert killed.catalogue(columns).sort_by("object_id").equals(reference.catalogue(columns).sort_by("object_id"))
     assert rows(killed) == rows(reference)
