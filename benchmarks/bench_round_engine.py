@@ -89,6 +89,8 @@ class RayDataRunner:
         from workers.stages import run_stages
 
         stages = chain.stages
+        if not items:
+            return
 
         class ApplyChain:
             def __call__(self, row: dict) -> dict:
@@ -122,9 +124,20 @@ def run_in_process(root: Path, request_args: dict, runner_kind: str, workers: in
     return {"wall_s": wall, "rows": summary.rows, "phase_rate": summary.trials_per_s, "command_rate": summary.rows / wall}
 
 
+def _dump(results: dict, path: Path | None) -> None:
+    """Results so far (a long benchmark that fails late keeps what it measured)."""
+    print(json.dumps(results, default=str), flush=True)
+    if path:
+        path.write_text(json.dumps(results, indent=2, default=str) + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--before", help="git revision to compare with (run from a temporary worktree)")
+    parser.add_argument("--after", default="HEAD", help="git revision measured as the current code (a temporary worktree, "
+                        "so edits made while the benchmark runs do not leak in)")
+    parser.add_argument("--after-args", default="", help="extra label arguments for the current code only, e.g. "
+                        "'--protocol gravity-6dir-v1' to compare with a revision that knows only v1")
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--shards", type=int, default=8)
     parser.add_argument("--memory-shards", type=int, default=64)
@@ -143,29 +156,36 @@ def main() -> None:
         base = work / "catalogued"
         subprocess.run([sys.executable, "-m", "pipeline.cli", "--quiet", "objects", "add", objects, "--root", str(base),
                         "--executor", "inline"], check=True, env={**os.environ, "PYTHONPATH": here})
-        variants = {"current": here}
+        trees = {"current": (options.after, work / "after")}
         if options.before:
-            old = work / "before"
-            subprocess.run(["git", "-C", here, "worktree", "add", "--detach", str(old), options.before], check=True,
+            trees[f"before ({options.before})"] = (options.before, work / "before")
+        variants = {}
+        for name, (revision, folder) in trees.items():
+            subprocess.run(["git", "-C", here, "worktree", "add", "--detach", str(folder), revision], check=True,
                            capture_output=True)
-            variants[f"before ({options.before})"] = str(old)
+            variants[name] = str(folder)
+        after_args = options.after_args.split()
         runs: dict[str, list[dict]] = {name: [] for name in variants}
         for repeat in range(options.repeats):
             for name, path in variants.items():
                 root = work / f"{name.split()[0]}-{repeat}"
                 shutil.copytree(base, root)
-                runs[name].append(run_label(root, [*args, "--shards", str(options.shards)], path))
+                extra = tuple(after_args) if name == "current" else ()
+                runs[name].append(run_label(root, [*args, "--shards", str(options.shards)], path, extra))
                 shutil.rmtree(root)
         results["label"] = {
             name: {key: statistics.median(r[key] for r in rs) for key in ("wall_s", "phase_rate", "command_rate", "peak_tree_rss_mb")}
             for name, rs in runs.items()
         }
+        results["label_runs"] = runs
+        _dump(results, options.json)
 
         memory = {}
         for label_, extra in (("bounded (default)", ()), ("unbounded", ("--max-in-flight", str(options.memory_shards)))):
             root = work / f"memory-{len(memory)}"
             shutil.copytree(base, root)
-            memory[label_] = run_label(root, [*args, "--shards", str(options.memory_shards)], here, extra)
+            memory[label_] = run_label(root, [*args, "--shards", str(options.memory_shards)], variants["current"],
+                                       (*after_args, *extra))
             shutil.rmtree(root)
         if options.before:
             root = work / "memory-before"
@@ -173,17 +193,21 @@ def main() -> None:
             memory[f"before ({options.before})"] = run_label(root, [*args, "--shards", str(options.memory_shards)],
                                                              variants[f"before ({options.before})"])
         results["memory"] = memory
+        _dump(results, options.json)
 
         engines = {}
         request = {"objects": objects, "generator": generator, "shards": options.shards}
+        if "--protocol" in after_args:
+            request["protocol"] = after_args[after_args.index("--protocol") + 1]
         for kind in ("ray-runner", "ray-data"):
             root = work / kind
             shutil.copytree(base, root)
             engines[kind] = run_in_process(root, request, kind, options.workers)
         results["runners"] = engines
     finally:
-        if options.before:
-            subprocess.run(["git", "-C", here, "worktree", "remove", "--force", str(work / "before")], capture_output=True)
+        for folder in ("after", "before"):
+            if (work / folder).exists():
+                subprocess.run(["git", "-C", here, "worktree", "remove", "--force", str(work / folder)], capture_output=True)
         shutil.rmtree(work, ignore_errors=True)
 
     for name, r in results["label"].items():

@@ -155,7 +155,7 @@ def refresh(
 
     # Bad input fails before the lease is taken.
     sources = resolve_objects(request.objects)
-    inputs, identity, backend, _ = round_inputs(request.generator, request.backend, request.protocol, request.seed)
+    inputs, identity, backend, _, _ = round_inputs(request.generator, request.backend, request.protocol, request.seed)
     if identity.decides_counts:
         raise ValueError(f"--generator {request.generator}: refresh labels sampled candidates; replay with 'label'")
     root = Root.open(request.root)

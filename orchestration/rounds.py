@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from schemas.layout import MANIFEST, REPORT, ROUND_DIR, ROUND_LEASE, round_scope
+from schemas.layout import MANIFEST, REPORT, ROUND_DIR, ROUND_LEASE, SHARD, round_scope
 from schemas.manifest import DrawRecord, RoundInputs, RoundManifest, RoundPart, ShardRecord
 from ugg.conventions import SCALES, scale_key
 from workers.plan import ObjectScale, WorkItem, assign_shards, new_draws
@@ -53,6 +53,10 @@ class RoundRequest:
     force: bool = False
     #: Fraction of grasps whose trial is also written as MCAP (not an input: labels do not depend on it).
     record_mcap: float = 0.0
+    #: A discriminator checkpoint (folder, URI or ``default``) that scores every candidate before simulation.
+    disc: str | None = None
+    #: With ``disc``: simulate only the top ``keep`` of each (object, scale)'s candidates drawn by this run.
+    keep: int | None = None
     #: The sources to label, when the caller picked them (``refresh``); ``None`` resolves ``objects``.
     sources: tuple | None = None
     #: ``(source uri, object id)`` computed from the files' content (``refresh``), so that a file
@@ -133,6 +137,13 @@ def remove_round(root: Root, round_index: int) -> None:
     root.delete(REPORT.format(round=round_index))
 
 
+def round_lease(root: Root, round_index: int):
+    """The lease a driver of ``round_index`` holds (``workers.lease.Lease``)."""
+    from workers.lease import Lease
+
+    return Lease(root, ROUND_LEASE.format(round=round_index), what=f"round {round_index}")
+
+
 def run_round(
     request: RoundRequest,
     *,
@@ -145,11 +156,10 @@ def run_round(
     from ugg.generators import make_generator
     from ugg.objects.sources import resolve_objects
     from workers.dataset import Dataset
-    from workers.lease import Lease
 
     root = Root.open(request.root)
-    inputs, identity, backend, protocol_json = round_inputs(request.generator, request.backend, request.protocol,
-                                                            request.seed)
+    inputs, identity, backend, protocol_json, scorer = round_inputs(
+        request.generator, request.backend, request.protocol, request.seed, request.disc, request.keep)
     sources = list(request.sources) if request.sources is not None else resolve_objects(request.objects)
     # A replay decides scales and counts per object from its records; a sampler takes the requested ones.
     replayed = make_generator(request.generator) if identity.decides_counts else None
@@ -158,7 +168,7 @@ def run_round(
     scales_needed = {s for counts in recorded.values() for s in (counts or {})} if replay else set(request.scales)
     catalogue_params = inputs.catalogue_params
 
-    with Lease(root, ROUND_LEASE.format(round=request.round), what=f"round {request.round}"):
+    with round_lease(root, request.round):
         report = add_objects(
             root.uri, sources, runner=runner, scales=tuple(sorted(scales_needed)) or SCALES,
             on_progress=lambda done, total: on_event("prepare", {"done": done, "total": total}),
@@ -198,7 +208,7 @@ def run_round(
 
         draws = new_draws(requested, manifest.drawn(), identity.block_size, request.seed)
         if draws:
-            cut = assign_shards(draws, request.shards)
+            cut = assign_shards(draws, request.shards, keep_pairs_together=scorer is not None and scorer.keep is not None)
             part = RoundPart(
                 part=len(manifest.parts), shards=len(cut),
                 request={"objects": request.objects, "candidates_per_object": request.candidates_per_object,
@@ -220,7 +230,7 @@ def run_round(
 
         started = time.perf_counter()
         if jobs:
-            _run_jobs(root, manifest, jobs, identity, backend, protocol_json, runner, summary, on_event)
+            _run_jobs(root, manifest, jobs, identity, backend, protocol_json, runner, summary, on_event, scorer)
         summary.simulate_wall_s = time.perf_counter() - started
 
         manifest.status = "complete" if all(p.complete for p in manifest.parts) else "running"
@@ -234,24 +244,33 @@ def run_round(
     return summary
 
 
-def round_inputs(generator: str, backend: str, protocol: str | None, seed: int):
-    """``(RoundInputs, generator identity, backend name, protocol JSON)`` of a request: what fixes a round."""
+def round_inputs(generator: str, backend: str, protocol: str | None, seed: int, disc: str | None = None,
+                 keep: int | None = None):
+    """``(RoundInputs, generator identity, backend id, protocol JSON, scorer or None)`` of a request: what fixes a round."""
     from ugg.generators import describe_generator
     from ugg.objects.mesh import PrepareParams
     from workers.decompose import CoacdParams
     from workers.trials import protocol_json_for, resolve_backend
 
-    backend_name = resolve_backend(backend)
-    protocol_json = protocol_json_for(backend_name, protocol)
+    protocol_json = protocol_json_for(backend, protocol)
+    backend_id = resolve_backend(backend, protocol)
     identity = describe_generator(generator)
+    if keep is not None and disc is None:
+        raise ValueError("--keep needs --disc: candidates are ranked by a discriminator")
+    scorer = None
+    if disc is not None:
+        from workers.scorers import describe_scorer
+
+        scorer = describe_scorer(disc, keep)
     protocol_params = json.loads(protocol_json)
     catalogue_params = {"prepare": json.loads(PrepareParams().to_json()), "decompose": json.loads(CoacdParams().key_json())}
     inputs = RoundInputs(
         generator=identity.id, generator_params=json.loads(identity.params_json),
-        checkpoint_sha256=identity.checkpoint_sha256, block_size=identity.block_size, backend=backend_name,
+        checkpoint_sha256=identity.checkpoint_sha256, block_size=identity.block_size, backend=backend_id,
         protocol=protocol_params["id"], protocol_params=protocol_params, seed=seed, catalogue_params=catalogue_params,
+        scorer=None if scorer is None else scorer.as_inputs(),
     )
-    return inputs, identity, backend_name, protocol_json
+    return inputs, identity, backend_id, protocol_json, scorer
 
 
 def _catalogue_rows(dataset, object_ids: list[str], catalogue_params: dict) -> list[dict]:
@@ -300,8 +319,7 @@ def _pending_jobs(root, dataset, manifest, identity, backend, protocol_json, dig
         for d in part.draws:
             by_shard.setdefault(d.shard, []).append(WorkItem(d.object_id, d.object_name, d.scale, d.first, d.count, d.seed))
         for shard in range(part.shards):
-            job_path = ShardJob(root.uri, manifest.round, part.part, shard, part.shards, (), {}, identity, backend,
-                                protocol_json, digest).path
+            job_path = SHARD.format(round=manifest.round, part=part.part, shard=shard, shards=part.shards)
             record = part.written.get(shard)
             if (part.part, shard) in covered:
                 summary.shards_skipped += 1
@@ -328,11 +346,11 @@ def _pending_jobs(root, dataset, manifest, identity, backend, protocol_json, dig
     ]
 
 
-def _run_jobs(root, manifest, jobs, identity, backend, protocol_json, runner, summary, on_event) -> None:
+def _run_jobs(root, manifest, jobs, identity, backend, protocol_json, runner, summary, on_event, scorer=None) -> None:
     from workers.labelling import ShardWork, round_chain, write_shard
 
     sample_gpus = _sample_gpus(runner, identity)
-    chain = round_chain(identity, backend, protocol_json, sample_gpus=sample_gpus)
+    chain = round_chain(identity, backend, protocol_json, sample_gpus=sample_gpus, scorer=scorer)
 
     def record(outcome, attempts: int) -> None:
         part = manifest.parts[outcome.part]

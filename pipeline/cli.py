@@ -254,6 +254,10 @@ def objects_list(root: str, as_json: bool) -> None:
 @click.option("--protocol", default=None, metavar="ID", help="Trial protocol id (default: the current one).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--force", is_flag=True, help="Replace a round that was made from other inputs.")
+@click.option("--disc", default=None, metavar="DIR|default",
+              help="Score every candidate with this discriminator checkpoint (the disc_score column).")
+@click.option("--keep", type=click.IntRange(min=1), default=None, metavar="N",
+              help="With --disc: simulate only the top N of each (object, scale)'s candidates drawn by this run.")
 @click.option("--max-in-flight", type=click.IntRange(min=1), default=None, metavar="N",
               help="Shards submitted at once (default: twice the workers); bounds the driver's and object store's memory.")
 @click.option("--record-mcap", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True, metavar="FRACTION",
@@ -275,6 +279,8 @@ def label(
     protocol: str | None,
     seed: int,
     force: bool,
+    disc: str | None,
+    keep: int | None,
     max_in_flight: int | None,
     record_mcap: float,
     workers: int | None,
@@ -287,15 +293,28 @@ def label(
     skipped; only missing or damaged shards are redone. A rerun that asks for
     more candidates, objects or scales labels only what is new.
     """
+    import os
+
     from orchestration.rounds import RoundRequest, run_round
     from ugg.generators import describe_generator
     from ugg.objects.sources import resolve_objects
-    from workers.trials import protocol_json_for, resolve_backend
+    from workers.trials import protocol_json_for
 
     # Bad input fails here, in one line, before Ray starts.
     resolve_objects(objects_spec)
     describe_generator(generator)
-    protocol_json_for(resolve_backend(backend), protocol)
+    protocol_json_for(backend, protocol)
+    if keep is not None and disc is None:
+        raise click.BadParameter("needs --disc: candidates are ranked by a discriminator", param_hint="--keep")
+    if disc is not None:
+        from workers.scorers import describe_scorer
+
+        describe_scorer(disc, keep)
+    if "://" in root or os.path.isdir(root):
+        from orchestration.rounds import round_lease
+        from workers.storage import Root
+
+        round_lease(Root.open(root), round_index).check_free()  # refuse before Ray starts
     config = RoundRequest(
         root=root,
         objects=objects_spec,
@@ -309,6 +328,8 @@ def label(
         seed=seed,
         force=force,
         record_mcap=record_mcap,
+        disc=disc,
+        keep=keep,
     )
     runner, session = _runner(executor, address, workers, ctx)
     if max_in_flight is not None and hasattr(runner, "max_in_flight"):
@@ -325,6 +346,66 @@ def label(
         _print_summary(summary, root)
     if summary.nothing_to_do:
         ctx.say(f"round {summary.round} already holds every requested candidate: nothing to do ({summary.rows} rows)")
+
+
+def _parse_rounds(text: str | None) -> tuple[int, ...] | None:
+    if not text:
+        return None
+    try:
+        rounds = tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError:
+        raise click.BadParameter(f"'{text}' is not a comma-separated list of round numbers", param_hint="--rounds") from None
+    if not rounds or any(r < 0 for r in rounds):
+        raise click.BadParameter("round numbers are non-negative integers", param_hint="--rounds")
+    return rounds
+
+
+@cli.command("train-disc")
+@root_option
+@click.option("--rounds", default=None, metavar="K1,K2,...", help="Rounds to train from (default: all).")
+@click.option("--label", "label_column", type=click.Choice(["success", "success_all6"]), default="success", show_default=True)
+@click.option("--epochs", type=click.IntRange(min=1), default=20, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=2), default=64, show_default=True)
+@click.option("--validation-fraction", type=click.FloatRange(0.01, 0.9), default=0.2, show_default=True,
+              help="Share of the objects held out (split by object, never by row).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the split and the batch order.")
+@click.option("--out", default=None, metavar="DIR", help="Checkpoint folder (default: ROOT/checkpoints/disc/<label>-<data digest>).")
+@click.option("--ray-workers", type=click.IntRange(min=1), default=1, show_default=True, help="Ray Train workers (with --address).")
+@address_option
+@click.pass_obj
+def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str, epochs: int, batch_size: int,
+               validation_fraction: float, seed: int, out: str | None, ray_workers: int, address: str | None) -> None:
+    """Train the physics discriminator from ROOT's labelled shards (resumes after a kill).
+
+    Locally it runs plain torch on the CPU; with --address (or RAY_ADDRESS) the same
+    training function runs on Ray Train's TorchTrainer.
+    """
+    import json
+    import os
+
+    from orchestration.runtime import cluster_address
+    from orchestration.train_disc import DiscTrainRequest
+    from orchestration.train_disc import train_disc as run
+
+    if "://" not in root and not os.path.isdir(root):
+        raise click.BadParameter(f"{root} is not a folder", param_hint="--root")
+    request = DiscTrainRequest(root=root, rounds=_parse_rounds(rounds), label=label_column, epochs=epochs, out=out,
+                               seed=seed, validation_fraction=validation_fraction, batch_size=batch_size,
+                               workers=ray_workers, address=cluster_address(address))
+    session = None
+    if request.address:
+        from orchestration.runtime import start_ray
+
+        session = start_ray(request.address, None)
+    try:
+        result = run(request, log=ctx.say)
+    finally:
+        if session is not None:
+            from orchestration.runtime import stop_ray
+
+            stop_ray(session)
+    ctx.say(f"checkpoint: {result['out']}")
+    click.echo(json.dumps(result["metrics"], indent=2, default=str))
 
 
 @cli.group()
