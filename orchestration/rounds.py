@@ -57,6 +57,11 @@ class RoundRequest:
     disc: str | None = None
     #: With ``disc``: simulate only the top ``keep`` of each (object, scale)'s candidates drawn by this run.
     keep: int | None = None
+    #: The sources to label, when the caller picked them (``refresh``); ``None`` resolves ``objects``.
+    sources: tuple | None = None
+    #: ``(source uri, object id)`` computed from the files' content (``refresh``), so that a file
+    #: changed under the same name is catalogued again (``orchestration.catalogue.add_objects``).
+    content_ids: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass
@@ -148,45 +153,28 @@ def run_round(
     """Label ``request`` into its round and return the summary (also written to ``reports/``)."""
     from orchestration.catalogue import add_objects
     from orchestration.package_versions import package_versions
-    from ugg.generators import describe_generator, make_generator
-    from ugg.objects.mesh import PrepareParams
+    from ugg.generators import make_generator
     from ugg.objects.sources import resolve_objects
     from workers.dataset import Dataset
-    from workers.decompose import CoacdParams
-    from workers.trials import protocol_json_for, resolve_backend
 
     root = Root.open(request.root)
-    protocol_json = protocol_json_for(request.backend, request.protocol)
-    backend = resolve_backend(request.backend, request.protocol)
-    identity = describe_generator(request.generator)
-    if request.keep is not None and request.disc is None:
-        raise ValueError("--keep needs --disc: candidates are ranked by a discriminator")
-    scorer = None
-    if request.disc is not None:
-        from workers.scorers import describe_scorer
-
-        scorer = describe_scorer(request.disc, request.keep)
-    sources = resolve_objects(request.objects)
+    inputs, identity, backend, protocol_json, scorer = round_inputs(
+        request.generator, request.backend, request.protocol, request.seed, request.disc, request.keep)
+    sources = list(request.sources) if request.sources is not None else resolve_objects(request.objects)
     # A replay decides scales and counts per object from its records; a sampler takes the requested ones.
     replayed = make_generator(request.generator) if identity.decides_counts else None
     recorded = {src.uri: replayed.recorded_counts(src.name) for src in sources} if replayed else {}
     replay = any(counts is not None for counts in recorded.values())
     scales_needed = {s for counts in recorded.values() for s in (counts or {})} if replay else set(request.scales)
-    catalogue_params = {"prepare": json.loads(PrepareParams().to_json()), "decompose": json.loads(CoacdParams().key_json())}
+    catalogue_params = inputs.catalogue_params
 
     with round_lease(root, request.round):
         report = add_objects(
-            root.uri, request.objects, runner=runner, scales=tuple(sorted(scales_needed)) or SCALES,
+            root.uri, sources, runner=runner, scales=tuple(sorted(scales_needed)) or SCALES,
             on_progress=lambda done, total: on_event("prepare", {"done": done, "total": total}),
+            content_ids=dict(request.content_ids),
         )
         dataset = Dataset(root)
-        protocol = json.loads(protocol_json)
-        inputs = RoundInputs(
-            generator=identity.id, generator_params=json.loads(identity.params_json),
-            checkpoint_sha256=identity.checkpoint_sha256, block_size=identity.block_size, backend=backend,
-            protocol=protocol["id"], protocol_params=protocol, seed=request.seed, catalogue_params=catalogue_params,
-            scorer=None if scorer is None else scorer.as_inputs(),
-        )
         digest = inputs.digest()
         manifest = read_manifest(root, request.round)
         if manifest is not None and manifest.inputs_digest != digest:
@@ -256,6 +244,35 @@ def run_round(
     return summary
 
 
+def round_inputs(generator: str, backend: str, protocol: str | None, seed: int, disc: str | None = None,
+                 keep: int | None = None):
+    """``(RoundInputs, generator identity, backend id, protocol JSON, scorer or None)`` of a request: what fixes a round."""
+    from ugg.generators import describe_generator
+    from ugg.objects.mesh import PrepareParams
+    from workers.decompose import CoacdParams
+    from workers.trials import protocol_json_for, resolve_backend
+
+    protocol_json = protocol_json_for(backend, protocol)
+    backend_id = resolve_backend(backend, protocol)
+    identity = describe_generator(generator)
+    if keep is not None and disc is None:
+        raise ValueError("--keep needs --disc: candidates are ranked by a discriminator")
+    scorer = None
+    if disc is not None:
+        from workers.scorers import describe_scorer
+
+        scorer = describe_scorer(disc, keep)
+    protocol_params = json.loads(protocol_json)
+    catalogue_params = {"prepare": json.loads(PrepareParams().to_json()), "decompose": json.loads(CoacdParams().key_json())}
+    inputs = RoundInputs(
+        generator=identity.id, generator_params=json.loads(identity.params_json),
+        checkpoint_sha256=identity.checkpoint_sha256, block_size=identity.block_size, backend=backend_id,
+        protocol=protocol_params["id"], protocol_params=protocol_params, seed=seed, catalogue_params=catalogue_params,
+        scorer=None if scorer is None else scorer.as_inputs(),
+    )
+    return inputs, identity, backend_id, protocol_json, scorer
+
+
 def _catalogue_rows(dataset, object_ids: list[str], catalogue_params: dict) -> list[dict]:
     """Plain catalogue rows (no points) of ``object_ids`` under the round's catalogue parameters."""
     import pyarrow.compute as pc
@@ -293,6 +310,10 @@ def _pending_jobs(root, dataset, manifest, identity, backend, protocol_json, dig
     from workers.labelling import ShardJob, read_shard_identity, shard_stats
 
     pending = []
+    # A compacted shard stands for the shards it covers (which `dataset compact --prune` may have
+    # deleted); one whose file is gone is dropped, and its shards are checked as if never compacted.
+    manifest.compacted = [c for c in manifest.compacted if root.exists(c.path)]
+    covered = manifest.covered()
     for part in manifest.parts:
         by_shard: dict[int, list[WorkItem]] = {}
         for d in part.draws:
@@ -300,6 +321,9 @@ def _pending_jobs(root, dataset, manifest, identity, backend, protocol_json, dig
         for shard in range(part.shards):
             job_path = SHARD.format(round=manifest.round, part=part.part, shard=shard, shards=part.shards)
             record = part.written.get(shard)
+            if (part.part, shard) in covered:
+                summary.shards_skipped += 1
+                continue
             if root.exists(job_path):
                 recorded_digest, sha = read_shard_identity(root, job_path)
                 if record is not None and record.sha256 == sha:

@@ -102,6 +102,7 @@ def _train_on_ray(config, train_batches, validation_batches, out, data_digests, 
     import ray
     from ray.train import RunConfig, ScalingConfig
     from ray.train.torch import TorchTrainer
+
     from ugg.disc.train import train_loop_per_worker
 
     use_gpu = ray.cluster_resources().get("GPU", 0) >= request.workers
