@@ -171,10 +171,12 @@ def decompose(prepared: PreparedMesh, params: CoacdParams, cache: ConvexPartsCac
     crashes, raises or yields no usable part, the convex hull of the whole
     mesh stands in (method ``convex_hull_fallback``, with the reason). Every
     part is re-hulled with trimesh and slivers below ``MIN_PART_VOLUME`` are
-    dropped. Results are cached, except a timed-out run's fallback: a timeout
-    says more about the machine and the budget than about the mesh, so a later
-    run with more time tries again. Raises ``MeshError`` only if even the
-    mesh's own convex hull is not a solid.
+    dropped. Results are cached under the settings' digest, except a timed-out
+    run's fallback: a timeout says more about the machine and the budget than
+    about the mesh, so a later run with more time tries again. The fallback is
+    still stored, under its own name (``<digest>hull``), so the catalogue row
+    that uses it points at parts that exist. Raises ``MeshError`` only if even
+    the mesh's own convex hull is not a solid.
     """
     cached = cache.get(prepared.object_id, params)
     if cached is not None:
@@ -201,12 +203,12 @@ def decompose(prepared: PreparedMesh, params: CoacdParams, cache: ConvexPartsCac
     result = ConvexParts(
         parts=tuple(parts),
         method=method,
-        params_digest=params.digest(),
+        # Not hex, so the name never collides with a real digest and `cache.get` misses it next time.
+        params_digest=params.digest() + ("hull" if timed_out else ""),
         elapsed_s=time.monotonic() - started,
         reason=reason,
     )
-    if not timed_out:
-        cache.put(prepared.object_id, result)
+    cache.put(prepared.object_id, result)
     return result, False
 
 

@@ -108,6 +108,11 @@ def test_timeout_falls_back_to_the_convex_hull(tmp_path):
     assert not multiprocessing.active_children()
     # A timeout is not cached: a later run with more time tries again.
     assert cache.get(prepared.object_id, heavy) is None
+    # But the fallback is stored under its own name, so a catalogue row can point at parts that exist.
+    from workers.decompose import load_parts
+
+    [(stored_vertices, _)] = load_parts(cache.root, cache.key(prepared.object_id, parts.params_digest))
+    assert np.array_equal(stored_vertices, hull_vertices)
 
 
 def test_a_crashing_coacd_falls_back_and_the_caller_survives(tmp_path):
