@@ -143,6 +143,7 @@ def main() -> None:
     parser.add_argument("--memory-shards", type=int, default=64)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--only-runners", action="store_true", help="measure only RayRunner against Ray Data")
     options = parser.parse_args()
     if dexgraspnet_sample() is None:
         raise SystemExit(MISSING)
@@ -160,13 +161,15 @@ def main() -> None:
         if options.before:
             trees[f"before ({options.before})"] = (options.before, work / "before")
         variants = {}
+        if options.only_runners:
+            trees = {}
         for name, (revision, folder) in trees.items():
             subprocess.run(["git", "-C", here, "worktree", "add", "--detach", str(folder), revision], check=True,
                            capture_output=True)
             variants[name] = str(folder)
         after_args = options.after_args.split()
         runs: dict[str, list[dict]] = {name: [] for name in variants}
-        for repeat in range(options.repeats):
+        for repeat in range(0 if options.only_runners else options.repeats):
             for name, path in variants.items():
                 root = work / f"{name.split()[0]}-{repeat}"
                 shutil.copytree(base, root)
@@ -181,13 +184,15 @@ def main() -> None:
         _dump(results, options.json)
 
         memory = {}
-        for label_, extra in (("bounded (default)", ()), ("unbounded", ("--max-in-flight", str(options.memory_shards)))):
+        for label_, extra in () if options.only_runners else (
+            ("bounded (default)", ()), ("unbounded", ("--max-in-flight", str(options.memory_shards)))
+        ):
             root = work / f"memory-{len(memory)}"
             shutil.copytree(base, root)
             memory[label_] = run_label(root, [*args, "--shards", str(options.memory_shards)], variants["current"],
                                        (*after_args, *extra))
             shutil.rmtree(root)
-        if options.before:
+        if options.before and not options.only_runners:
             root = work / "memory-before"
             shutil.copytree(base, root)
             memory[f"before ({options.before})"] = run_label(root, [*args, "--shards", str(options.memory_shards)],
@@ -195,25 +200,29 @@ def main() -> None:
         results["memory"] = memory
         _dump(results, options.json)
 
-        engines = {}
         request = {"objects": objects, "generator": generator, "shards": options.shards}
         if "--protocol" in after_args:
             request["protocol"] = after_args[after_args.index("--protocol") + 1]
-        for kind in ("ray-runner", "ray-data"):
-            root = work / kind
-            shutil.copytree(base, root)
-            engines[kind] = run_in_process(root, request, kind, options.workers)
-        results["runners"] = engines
+        engine_runs: dict[str, list[dict]] = {"ray-runner": [], "ray-data": []}
+        for repeat in range(options.repeats):  # alternating, so a change of load hits both alike
+            for kind in engine_runs:
+                root = work / f"{kind}-{repeat}"
+                shutil.copytree(base, root)
+                engine_runs[kind].append(run_in_process(root, request, kind, options.workers))
+                shutil.rmtree(root)
+        results["runner_runs"] = engine_runs
+        results["runners"] = {k: {key: statistics.median(r[key] for r in rs) for key in ("wall_s", "phase_rate")}
+                              for k, rs in engine_runs.items()}
     finally:
         for folder in ("after", "before"):
             if (work / folder).exists():
                 subprocess.run(["git", "-C", here, "worktree", "remove", "--force", str(work / folder)], capture_output=True)
         shutil.rmtree(work, ignore_errors=True)
 
-    for name, r in results["label"].items():
+    for name, r in results.get("label", {}).items():
         print(f"label {name}: {r['phase_rate']:.2f} rows/s in the round phase, {r['command_rate']:.2f} rows/s whole command "
               f"({r['wall_s']:.1f} s), peak tree RSS {r['peak_tree_rss_mb']:.0f} MiB")
-    for name, r in results["memory"].items():
+    for name, r in results.get("memory", {}).items():
         print(f"{options.memory_shards} shards, {name}: peak tree RSS {r['peak_tree_rss_mb']:.0f} MiB, {r['wall_s']:.1f} s")
     for name, r in results["runners"].items():
         print(f"in-process round, {name}: {r['phase_rate']:.2f} rows/s in the round phase, {r['wall_s']:.1f} s")
