@@ -29,13 +29,18 @@ class Root:
 
     @classmethod
     def open(cls, uri: str | os.PathLike[str]) -> Root:
+        """The root at ``uri``; creates nothing (folders appear with the first file written
+        into them, so a command that fails early leaves no empty root behind).
+
+        ``NotADirectoryError`` when a local ``uri`` names an existing file.
+        """
         text = os.fspath(uri)
         if "://" not in text:
             local = Path(text).expanduser().resolve()
-            local.mkdir(parents=True, exist_ok=True)
+            if local.exists() and not local.is_dir():
+                raise NotADirectoryError(f"{text} is not a folder")
             return cls(uri=str(local), fs=pafs.LocalFileSystem(), base=str(local))
         fs, base = pafs.FileSystem.from_uri(text)
-        fs.create_dir(base, recursive=True)
         return cls(uri=text, fs=fs, base=base.rstrip("/"))
 
     def path(self, relative: str) -> str:

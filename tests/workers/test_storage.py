@@ -30,3 +30,19 @@ def test_schema_metadata_survives_the_write(tmp_path):
     root.write_table_atomic("g.parquet", grasps_table(2))
     assert root.read_table("g.parquet").schema.metadata[b"ugg.table"] == b"grasps"
     assert isinstance(root.read_table("g.parquet"), pa.Table)
+
+
+def test_opening_a_root_creates_nothing_until_a_file_is_written(tmp_path):
+    root = Root.open(tmp_path / "new" / "root")
+    assert not (tmp_path / "new").exists()
+    assert root.list("rounds") == [] and not root.exists("objects")
+    root.write_bytes_atomic("rounds/x.bin", b"1")
+    assert (tmp_path / "new" / "root" / "rounds" / "x.bin").read_bytes() == b"1"
+
+
+def test_a_root_that_is_a_file_is_refused(tmp_path):
+    import pytest
+
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(NotADirectoryError, match="is not a folder"):
+        Root.open(tmp_path / "file")
