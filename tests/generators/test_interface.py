@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ugg.conventions import N_CONTACTS, POSE_DIM
-from ugg.generators import KNOWN_SPECS, Candidates, Generator, make_generator
+from ugg.generators import KNOWN_SPECS, Candidates, Generator, check_generator, make_generator
 
 
 def test_candidates_accept_the_contract_shapes_with_or_without_anchors():
@@ -97,3 +97,26 @@ def test_seed_spec_overrides_numeric_params_and_refuses_bad_values():
     assert nested.params.optimizer.learning_rate == make_generator("seed").params.optimizer.learning_rate
     with pytest.raises(ValueError, match="invalid Adam restarts"):
         make_generator("seed:optimizer.restarts=0")
+
+
+@pytest.mark.parametrize(
+    "spec", ["diffusion:latest", "dexgraspnet", "seed:fast", "seed:iterations=many", "seed:optimizer.restarts=0",
+             "seed:iterations=-1"],
+)
+def test_check_generator_refuses_what_make_generator_refuses_with_the_same_message(spec):
+    with pytest.raises(ValueError) as made:
+        make_generator(spec)
+    with pytest.raises(ValueError) as checked:
+        check_generator(spec)
+    assert str(checked.value) == str(made.value)
+
+
+def test_checking_seed_specs_leaves_torch_unimported():
+    script = (
+        "import sys; import ugg.generators as g; g.check_generator('seed:iterations=40,weights.pen=5'); "
+        "g.check_generator('seed')\n"
+        "try: g.check_generator('seed:iterations=x')\n"
+        "except ValueError: print('refused', 'torch' in sys.modules)"
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == "refused False"

@@ -5,8 +5,14 @@ generator's dependencies only when that generator is made.
 """
 
 from ugg.generators.base import Candidates, Generator, GeneratorIdentity
-from ugg.generators.registry import KNOWN_SPECS, build_generator, describe_generator, make_generator
+from ugg.generators.registry import (
+    KNOWN_SPECS,
+    build_generator,
+    check_generator,
+    describe_generator,
+    make_generator,
+)
 
 __all__ = [
-    "KNOWN_SPECS", "Candidates", "Generator", "GeneratorIdentity", "build_generator", "describe_generator", "make_generator",
+    "KNOWN_SPECS", "Candidates", "Generator", "GeneratorIdentity", "build_generator", "check_generator", "describe_generator", "make_generator",
 ]

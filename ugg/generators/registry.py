@@ -35,14 +35,14 @@ def _with_override(params: object, dotted: str, value: int | float) -> object:
     return dataclasses.replace(params, **{name: value})
 
 
-def _seed(argument: str | None) -> Generator:
-    """``seed`` or ``seed:iterations=100,optimizer.restarts=3``: numeric ``SeedParams`` fields
-    overridden, nested ones by dotted name."""
-    from ugg.seed.generator import SeedGenerator, SeedParams
+def seed_params(argument: str | None):
+    """The ``SeedParams`` of ``seed`` or ``seed:iterations=100,optimizer.restarts=3``: numeric fields
+    overridden, nested ones by dotted name. Plain data, no torch: the CLI checks a spec with it."""
+    from ugg.seed.params import SeedParams
 
     params = SeedParams()
     if not argument:
-        return SeedGenerator(params)
+        return params
     numeric = _numeric_fields(params)
     for item in argument.split(","):
         key, sep, text = item.partition("=")
@@ -52,8 +52,17 @@ def _seed(argument: str | None) -> Generator:
             value = numeric[key](text)
         except ValueError:
             raise ValueError(f"'seed:{argument}': {key} needs a number, got {text!r}") from None
-        params = _with_override(params, key, value)
-    return SeedGenerator(params)
+        try:
+            params = _with_override(params, key, value)
+        except ValueError as exc:
+            raise ValueError(f"'seed:{argument}': {exc}") from None
+    return params
+
+
+def _seed(argument: str | None) -> Generator:
+    from ugg.seed.generator import SeedGenerator
+
+    return SeedGenerator(seed_params(argument))
 
 
 def _dexgraspnet(argument: str | None) -> Generator:
@@ -83,6 +92,21 @@ def make_generator(spec: str) -> Generator:
     if name not in _FACTORIES:
         raise ValueError(f"unknown generator spec {spec!r}; known: {', '.join(KNOWN_SPECS)}")
     return _FACTORIES[name][1](argument or None)
+
+
+#: name → a check of the spec's argument that is cheaper than building the generator (no torch);
+#: a name without one is checked by building it (cheap for the replay).
+_CHECKS: dict[str, Callable[[str | None], object]] = {"seed": seed_params}
+
+
+def check_generator(spec: str) -> None:
+    """Raise ``ValueError`` (the same message ``make_generator`` would give) for an unknown or
+    malformed spec, without the cost of building the generator where a cheaper check exists."""
+    name, _, argument = spec.partition(":")
+    if name in _CHECKS:
+        _CHECKS[name](argument or None)
+    else:
+        make_generator(spec)
 
 
 def describe_generator(spec: str) -> GeneratorIdentity:

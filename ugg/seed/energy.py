@@ -19,7 +19,6 @@ on the palmar side of the phalanges), chosen per hand by index.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
@@ -33,17 +32,7 @@ from ugg.hand.distance import (
 from ugg.hand.geometry import HandPoints, points_in_world
 from ugg.hand.kinematics import forward_kinematics
 from ugg.seed.object_surface import ObjectSurface
-
-
-@dataclass(frozen=True)
-class EnergyWeights:
-    """Weights of the terms; the defaults are DexGraspNet's (E_fc has weight 1 there)."""
-
-    fc: float = 1.0
-    dis: float = 100.0
-    pen: float = 100.0
-    spen: float = 10.0
-    joints: float = 1.0
+from ugg.seed.params import EnergyWeights
 
 
 class EnergyTerms(NamedTuple):

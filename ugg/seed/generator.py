@@ -17,8 +17,6 @@ threads give the same bytes.
 from __future__ import annotations
 
 import contextlib
-import math
-from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -29,47 +27,11 @@ from ugg.hand.geometry import contact_candidates
 from ugg.hand.rotations import matrix_to_rot6d, rot6d_to_matrix
 from ugg.objects.instance import ObjectInstance
 from ugg.seed.anchors import contact_anchors
-from ugg.seed.energy import EnergyWeights, SeedEnergy
+from ugg.seed.energy import SeedEnergy
 from ugg.seed.initialization import initial_poses
 from ugg.seed.object_surface import ObjectSurface
-from ugg.seed.optimizer import AdamRestarts, adam_with_restarts
-
-
-@dataclass(frozen=True)
-class SeedParams:
-    """Everything that determines ``seed-v1``'s output (recorded as ``generator_params``).
-
-    Lengths in metres, angles in radians. ``iterations`` gradient steps per
-    hand, split over ``optimizer.restarts``; ``n_contacts`` contact candidates
-    per hand enter the force-closure and distance terms; ``candidates_per_link``
-    is the density of the hand's candidate set; ``anchor_eta_m`` is η of the
-    contact anchors (DESIGN §3). ``batch_size`` hands are optimised together, and each batch
-    draws from its own seeded streams, so it is part of the result too.
-
-    Defaults, measured in SAPIEN trials (benchmarks/README.md): 600 steps and
-    6 contacts (with the annealing, 600 steps gave 57 % success against 45 % at
-    300 and 65 % at 1000, for 1.7 times the cost; 6 contacts 64 % against 57 %
-    with DexGraspNet's 4, 8 no better and deeper), two Adam restarts (68 % success,
-    41 % all six; three 69 % and 39 %, four 67 % and 35 %); a start nearer than
-    DexGraspNet's (hull inflated 0.1 m, palm 0 to 5 cm behind it, against its
-    0.2 m and 20 to 30 cm: 64 % against 36 % in 600 annealing steps).
-    """
-
-    iterations: int = 600
-    batch_size: int = 32
-    n_contacts: int = 6
-    weights: EnergyWeights = field(default_factory=EnergyWeights)
-    optimizer: AdamRestarts = field(default_factory=AdamRestarts)
-    hull_inflation_m: float = 0.1
-    distance_range_m: tuple[float, float] = (0.0, 0.05)
-    tilt_range_rad: tuple[float, float] = (-math.pi / 6, math.pi / 6)
-    joint_jitter: float = 0.1
-    candidates_per_link: int = 10
-    anchor_eta_m: float = 0.005
-
-    def __post_init__(self) -> None:
-        if self.iterations < 0 or self.batch_size < 1 or self.n_contacts < 1:
-            raise ValueError(f"invalid seed params: {self}")
+from ugg.seed.optimizer import adam_with_restarts
+from ugg.seed.params import SeedParams
 
 
 @contextlib.contextmanager

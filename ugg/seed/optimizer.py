@@ -15,31 +15,16 @@ gradients per hand, in the SAPIEN trials, two restarts gave 67.6 % success and
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import torch
+
+from ugg.seed.params import AdamRestarts
 
 #: E(pose (B, 31), contact_index (B, K)) -> energy (B,), differentiable in pose.
 EnergyFunction = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 #: Fresh (pose (B, 31), contact_index (B, K)) for one run; drawn from the caller's seeded streams.
 StartFunction = Callable[[], tuple[torch.Tensor, torch.Tensor]]
-
-
-@dataclass(frozen=True)
-class AdamRestarts:
-    """``restarts`` runs of ``iterations // restarts`` Adam steps each, starting at ``learning_rate``.
-
-    Adam's step is about ``learning_rate`` per pose coordinate, so 0.005 moves
-    the palm by millimetres and the joints by a third of a degree per step.
-    """
-
-    restarts: int = 2
-    learning_rate: float = 0.005
-
-    def __post_init__(self) -> None:
-        if self.restarts < 1 or not self.learning_rate > 0:
-            raise ValueError(f"invalid Adam restarts: {self}")
 
 
 def descend(
