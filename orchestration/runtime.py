@@ -8,6 +8,7 @@ code (DESIGN §6), and tests here must stay on loopback anyway.
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 
@@ -31,19 +32,21 @@ def cluster_address(explicit: str | None) -> str | None:
     return explicit or os.environ.get("RAY_ADDRESS") or None
 
 
-def start_ray(address: str | None, workers: int | None) -> RaySession:
+def start_ray(address: str | None, workers: int | None, log_level: int = logging.WARNING) -> RaySession:
     """Initialise Ray for this driver and describe the session.
 
     ``address=None`` starts a private embedded instance (``address="local"``,
     so a stale ``/tmp/ray/ray_current_cluster`` is never picked up), sized by
-    ``workers`` CPUs, without dashboard, on loopback.
+    ``workers`` CPUs, without dashboard, on loopback. ``log_level`` is the
+    driver's Ray logger level: WARNING keeps Ray's start-up INFO lines out of a
+    user's terminal.
     """
     import ray
 
     if ray.is_initialized():
         return RaySession(address=address, embedded=address is None, cpus=ray.cluster_resources().get("CPU", 0.0))
     if address:
-        ray.init(address=address, log_to_driver=False)
+        ray.init(address=address, log_to_driver=False, logging_level=log_level)
         return RaySession(address=address, embedded=False, cpus=ray.cluster_resources().get("CPU", 0.0))
     import tempfile
 
@@ -60,6 +63,7 @@ def start_ray(address: str | None, workers: int | None) -> RaySession:
         # The embedded mode is for one laptop: keep Ray's own overhead small.
         object_store_memory=512 * 1024 * 1024,
         _temp_dir=temp_dir,
+        logging_level=log_level,
     )
     return RaySession(address=None, embedded=True, cpus=float(cpus), temp_dir=temp_dir)
 

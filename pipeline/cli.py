@@ -41,22 +41,39 @@ def _parse_scales(text: str | None) -> tuple[float, ...]:
     return scales
 
 
-def _runner(kind: str, address: str | None, workers: int | None, ctx: CliContext):
-    """The stage runner for a command: inline in this process, or Ray (embedded or cluster)."""
+def _runner(kind: str, address: str | None, workers: int | None, ctx: CliContext, announce: bool = True):
+    """The stage runner for a command: inline in this process, or Ray (embedded or cluster).
+
+    Ray's own start-up lines are kept out of the terminal unless ``--debug``;
+    ``announce`` says which executor runs (``executor: ...``)."""
+    import logging
+
     from orchestration.runner import InlineRunner, RayRunner
 
     if kind == "inline":
         return InlineRunner(), None
     from orchestration.runtime import cluster_address, start_ray
 
-    session = start_ray(cluster_address(address), workers)
+    session = start_ray(cluster_address(address), workers, log_level=logging.INFO if ctx.debug else logging.WARNING)
     where = f"Ray cluster {session.address}" if not session.embedded else f"embedded Ray on 127.0.0.1 ({session.cpus:g} CPUs)"
-    ctx.say(f"executor: {where}")
+    if announce:
+        ctx.say(f"executor: {where}")
     return RayRunner(), session
 
 
+def _table_console(stderr: bool = False):
+    """A rich console for tables: the terminal's width on a terminal; piped, no width limit, so
+    that ids and paths come out whole for grep and scripts."""
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    if stream.isatty():
+        return Console(stderr=stderr)
+    return Console(stderr=stderr, width=100_000, no_color=True)
+
+
 class _Progress:
-    """A rich progress bar on stderr, or nothing with --quiet."""
+    """A rich progress bar on stderr when it is a terminal (gone when done), else nothing; nothing with --quiet."""
 
     def __init__(self, description: str, quiet: bool):
         self._quiet = quiet
@@ -65,7 +82,7 @@ class _Progress:
         self._task = None
 
     def __enter__(self) -> _Progress:
-        if not self._quiet:
+        if not self._quiet and sys.stderr.isatty():
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -75,7 +92,7 @@ class _Progress:
                 MofNCompleteColumn(),
                 TimeElapsedColumn(),
                 console=Console(stderr=True),
-                transient=False,
+                transient=True,
             )
             self._progress.__enter__()
             self._task = self._progress.add_task(self._description, total=None)
@@ -172,15 +189,19 @@ def objects_add(
     (DexGraspNet's meshdata/<code>/coacd/decomposed.obj, used as they are).
     Bad meshes are quarantined under ROOT/errors/objects/ and the rest go on.
     """
+    from pipeline.inputs import check_objects, check_root
+
+    # Bad input fails here, in one line, before anything heavy is imported, Ray starts or ROOT is made.
+    check_root(root, must_exist=False)
+    check_objects(source, "SOURCE")
+    parsed_scales = _parse_scales(scales)
+
     import dataclasses
 
     from orchestration.catalogue import add_objects
-    from ugg.objects.sources import resolve_objects
     from workers.decompose import CoacdParams
 
-    parsed_scales = _parse_scales(scales)
     coacd_params = CoacdParams() if coacd_timeout is None else dataclasses.replace(CoacdParams(), timeout_s=coacd_timeout)
-    resolve_objects(source)  # bad input fails here, before Ray starts
     runner, session = _runner(executor, address, workers, ctx)
     try:
         with _Progress("prepare-decompose", ctx.quiet) as progress:
@@ -216,6 +237,9 @@ def objects_list(root: str, as_json: bool) -> None:
     """List the catalogued objects, one line per object."""
     import json
 
+    from pipeline.inputs import check_root
+
+    check_root(root, must_exist=True)
     from orchestration.catalogue import list_objects
 
     entries = list_objects(root)
@@ -223,12 +247,12 @@ def objects_list(root: str, as_json: bool) -> None:
         for entry in entries:
             click.echo(json.dumps(entry))
         return
-    from rich.console import Console
     from rich.table import Table
 
     table = Table(title=f"{len(entries)} objects in {root}")
     for column in ("object_id", "name", "scales", "parts", "method", "watertight", "source"):
-        table.add_column(column)
+        # Ids and paths wrap on a narrow terminal instead of losing their ends to an ellipsis.
+        table.add_column(column, overflow="fold")
     for e in entries:
         table.add_row(
             e["object_id"],
@@ -239,7 +263,7 @@ def objects_list(root: str, as_json: bool) -> None:
             "yes" if e["watertight"] else "no",
             e["source"],
         )
-    Console().print(table)
+    _table_console().print(table)
 
 
 @cli.command()
@@ -258,6 +282,9 @@ def objects_list(root: str, as_json: bool) -> None:
               help="Shards submitted at once (default: twice the workers); bounds the driver's and object store's memory.")
 @click.option("--record-mcap", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True, metavar="FRACTION",
               help="Also write this fraction of the trials as MCAP under ROOT/mcap/ (Foxglove).")
+@click.option("--verbose", "-v", is_flag=True,
+              help="Also the executor line, and the summary table when there was nothing to do.")
+@click.option("--json", "as_json", is_flag=True, help="Print the round's summary as one JSON object on stdout.")
 @workers_option
 @address_option
 @executor_option
@@ -277,6 +304,8 @@ def label(
     force: bool,
     max_in_flight: int | None,
     record_mcap: float,
+    verbose: bool,
+    as_json: bool,
     workers: int | None,
     address: str | None,
     executor: str,
@@ -287,15 +316,17 @@ def label(
     skipped; only missing or damaged shards are redone. A rerun that asks for
     more candidates, objects or scales labels only what is new.
     """
-    from orchestration.rounds import RoundRequest, run_round
-    from ugg.generators import describe_generator
-    from ugg.objects.sources import resolve_objects
-    from workers.trials import protocol_json_for, resolve_backend
+    from pipeline.inputs import check_backend, check_generator, check_objects, check_protocol, check_root
 
-    # Bad input fails here, in one line, before Ray starts.
-    resolve_objects(objects_spec)
-    describe_generator(generator)
-    protocol_json_for(resolve_backend(backend), protocol)
+    # Bad input fails here, in one line, before anything heavy is imported, Ray starts or ROOT is made.
+    check_root(root, must_exist=False)
+    check_objects(objects_spec, "--objects")
+    check_generator(generator)
+    check_protocol(check_backend(backend), protocol)
+    parsed_scales = _parse_scales(scales)
+
+    from orchestration.rounds import RoundRequest, run_round
+
     config = RoundRequest(
         root=root,
         objects=objects_spec,
@@ -303,14 +334,14 @@ def label(
         shards=shards,
         round=round_index,
         candidates_per_object=candidates_per_object,
-        scales=_parse_scales(scales),
+        scales=parsed_scales,
         backend=backend,
         protocol=protocol,
         seed=seed,
         force=force,
         record_mcap=record_mcap,
     )
-    runner, session = _runner(executor, address, workers, ctx)
+    runner, session = _runner(executor, address, workers, ctx, announce=verbose)
     if max_in_flight is not None and hasattr(runner, "max_in_flight"):
         runner.max_in_flight = max_in_flight
     try:
@@ -321,10 +352,17 @@ def label(
             from orchestration.runtime import stop_ray
 
             stop_ray(session)
-    if not ctx.quiet:
+    if as_json:
+        import json
+
+        click.echo(json.dumps(summary.__dict__))
+    if summary.nothing_to_do and not verbose:
+        ctx.say(f"round {summary.round} already holds every requested candidate: nothing to do "
+                f"({summary.rows} rows; --verbose for the summary, or reports/round-{summary.round:04d}.json)")
+    elif not ctx.quiet:
         _print_summary(summary, root)
-    if summary.nothing_to_do:
-        ctx.say(f"round {summary.round} already holds every requested candidate: nothing to do ({summary.rows} rows)")
+        if summary.nothing_to_do:
+            ctx.say(f"round {summary.round} already holds every requested candidate: nothing to do")
 
 
 @cli.group()
@@ -338,17 +376,16 @@ def dataset() -> None:
 def dataset_info(root: str, as_json: bool) -> None:
     """Rounds, rows, success rates, objects and errors of ROOT (read through the dataset reader)."""
     import json
-    import os
 
+    from pipeline.inputs import check_root
+
+    check_root(root, must_exist=True)
     from workers.dataset import Dataset
 
-    if "://" not in root and not os.path.isdir(root):
-        raise click.BadParameter(f"{root} is not a folder", param_hint="--root")
     info = Dataset.open(root).info()
     if as_json:
         click.echo(json.dumps(info, indent=2))
         return
-    from rich.console import Console
     from rich.table import Table
 
     table = Table(title=f"{info['rows']} rows in {len(info['rounds'])} rounds; {info['objects']} objects "
@@ -359,7 +396,7 @@ def dataset_info(root: str, as_json: bool) -> None:
         pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
         table.add_row(str(r["round"]), r["status"], r["generator"], r["backend"], str(r["parts"]), str(r["shards"]),
                       str(r["rows"]), str(r["objects"]), pct(r["success_rate"]), pct(r["success_all6_rate"]), str(r["errors"]))
-    Console(width=200 if not sys.stdout.isatty() else None).print(table)
+    _table_console().print(table)
 
 
 @cli.command()
@@ -372,6 +409,11 @@ def dataset_info(root: str, as_json: bool) -> None:
 @click.pass_obj
 def replay(ctx: CliContext, root: str, grasp_id: str, out: str, backend: str | None, direction: str | None) -> None:
     """Re-run one labelled grasp and write it as MCAP, to watch in Foxglove."""
+    from pipeline.inputs import check_backend, check_root
+
+    check_root(root, must_exist=True)
+    if backend is not None:
+        check_backend(backend)
     from pipeline.replay import replay_grasp
 
     try:
@@ -385,7 +427,8 @@ def replay(ctx: CliContext, root: str, grasp_id: str, out: str, backend: str | N
 
 
 class _StageProgress:
-    """One progress bar per stage of a round, on stderr."""
+    """One progress bar per stage of a round, on stderr when it is a terminal (gone when done);
+    retries are reported either way, unless --quiet."""
 
     def __init__(self, quiet: bool):
         self._quiet = quiet
@@ -393,13 +436,13 @@ class _StageProgress:
         self._tasks: dict[str, object] = {}
 
     def __enter__(self) -> _StageProgress:
-        if not self._quiet:
+        if not self._quiet and sys.stderr.isatty():
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
             self._progress = Progress(
                 TextColumn("[bold]{task.description:<18}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                console=Console(stderr=True),
+                console=Console(stderr=True), transient=True,
             )
             self._progress.__enter__()
         return self
@@ -410,6 +453,12 @@ class _StageProgress:
         return self._tasks[name]
 
     def event(self, kind: str, info: dict) -> None:
+        if kind == "retry" and not self._quiet:
+            message = f"retry shard {info['shard']} (attempt {info['attempt']}): {info['reason']}"
+            if self._progress is None:
+                click.echo(message, err=True)
+            else:
+                self._progress.console.print(message)
         if self._progress is None:
             return
         if kind == "prepare":
@@ -419,8 +468,6 @@ class _StageProgress:
             self._progress.update(self._bar(name, info["total"]), completed=info["skipped"], total=info["total"])
         elif kind == "written":
             self._progress.advance(self._bar("sample+simulate", None))
-        elif kind == "retry":
-            self._progress.console.print(f"retry shard {info['shard']} (attempt {info['attempt']}): {info['reason']}")
 
     def __exit__(self, *exc) -> None:
         if self._progress is not None:
@@ -444,6 +491,8 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point: one-line errors for users (``error: …``), tracebacks with --debug."""
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
+    if not debug:
+        _quiet_third_party_warnings()
     try:
         cli.main(args=args, prog_name="ugg-pipeline", standalone_mode=False)
     except click.exceptions.Exit as exc:
@@ -463,6 +512,19 @@ def main(argv: list[str] | None = None) -> None:
         suffix = "" if code != 1 else " (run with --debug for the traceback)"
         click.echo(f"error: {type(exc).__name__ + ': ' if code == 1 else ''}{text}{suffix}", err=True)
         raise SystemExit(code) from None
+
+
+#: The project's own packages: their warnings are for the user; those of dependencies are not.
+_OWN_MODULES = r"(ugg|workers|orchestration|pipeline|schemas)(\.|$)"
+
+
+def _quiet_third_party_warnings() -> None:
+    """Keep dependencies' warnings (deprecations, SAPIEN's "Failed to find system libvulkan" where no
+    renderer is used) out of the terminal; ``--debug`` shows them. The project's own warnings stay."""
+    import warnings
+
+    warnings.simplefilter("ignore")
+    warnings.filterwarnings("default", module=_OWN_MODULES)
 
 
 def _exit_code(exc: Exception) -> int:

@@ -96,7 +96,7 @@ def test_address_and_job_submit_give_the_local_rows(loopback_cluster, builtin8_r
 
     run_cli("label", "--root", str(roots["local"]), *ROUND, "--executor", "inline")
     attached = run_cli(
-        "label", "--root", str(roots["address"]), *ROUND, "--address", loopback_cluster["address"],
+        "label", "--root", str(roots["address"]), *ROUND, "--address", loopback_cluster["address"], "--verbose",
         env=loopback_cluster["env"],
     )
     assert f"Ray cluster {loopback_cluster['address']}" in attached.stderr

@@ -103,8 +103,8 @@ def resolve_objects(spec: str) -> list[MeshSource]:
     if path.exists():
         return _resolve_path(path)
     if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+:", text):
-        raise ValueError(f"--objects {spec!r}: unknown form; accepted: {ACCEPTED_FORMS}")
-    raise ValueError(f"--objects {spec!r}: no such file or folder {str(path)!r}; accepted: {ACCEPTED_FORMS}")
+        raise ValueError(f"{spec!r}: unknown form; accepted: {ACCEPTED_FORMS}")
+    raise ValueError(f"{spec!r}: no such file or folder {str(path)!r}; accepted: {ACCEPTED_FORMS}")
 
 
 def _resolve_builtin(text: str) -> list[MeshSource]:
@@ -113,17 +113,17 @@ def _resolve_builtin(text: str) -> list[MeshSource]:
         return sources
     count_text = text[len("builtin:") :]
     if not count_text.isdigit():
-        raise ValueError(f"--objects {text!r}: expected 'builtin:N' with N a whole number; accepted: {ACCEPTED_FORMS}")
+        raise ValueError(f"{text!r}: expected 'builtin:N' with N a whole number; accepted: {ACCEPTED_FORMS}")
     count = int(count_text)
     if not 1 <= count <= len(sources):
-        raise ValueError(f"--objects {text!r}: N must be between 1 and {len(sources)} (the builtin meshes available)")
+        raise ValueError(f"{text!r}: N must be between 1 and {len(sources)} (the builtin meshes available)")
     return sources[:count]
 
 
 def _resolve_path(path: Path) -> list[MeshSource]:
     if path.is_file():
         if path.suffix.lower() not in MESH_EXTENSIONS:
-            raise ValueError(f"--objects {str(path)!r}: unsupported mesh type {path.suffix!r}; expected one of {MESH_EXTENSIONS}")
+            raise ValueError(f"{str(path)!r}: unsupported mesh type {path.suffix!r}; expected one of {MESH_EXTENSIONS}")
         absolute = path.resolve()
         return [MeshSource(uri=absolute.as_uri(), path=str(absolute), name=absolute.stem)]
     folder = path.resolve()
@@ -132,7 +132,7 @@ def _resolve_path(path: Path) -> list[MeshSource]:
         key=lambda found: found.relative_to(folder).as_posix(),
     )
     if not files:
-        raise ValueError(f"--objects {str(path)!r}: no meshes ({' '.join(MESH_EXTENSIONS)}) in this folder or below")
+        raise ValueError(f"{str(path)!r}: no meshes ({' '.join(MESH_EXTENSIONS)}) in this folder or below")
     # The name keeps the sub-folder so that a/cup.obj and b/cup.obj stay apart.
     return [
         MeshSource(uri=found.as_uri(), path=str(found), name=found.relative_to(folder).with_suffix("").as_posix())
@@ -145,17 +145,17 @@ def _resolve_dexgraspnet(directory: str) -> list[MeshSource]:
     already normalised to the unit sphere and already split into CoACD pieces."""
     meshdata = Path(directory).expanduser()
     if not meshdata.is_dir():
-        raise ValueError(f"--objects 'dexgraspnet:{directory}': no such folder {str(meshdata)!r}")
+        raise ValueError(f"'dexgraspnet:{directory}': no such folder {str(meshdata)!r}")
     codes = sorted(entry.name for entry in meshdata.iterdir() if entry.is_dir())
     missing = [code for code in codes if not (meshdata / code / "coacd" / "decomposed.obj").is_file()]
     if missing:
         raise ValueError(
-            f"--objects 'dexgraspnet:{directory}': {len(missing)} object folder(s) lack coacd/decomposed.obj: "
+            f"'dexgraspnet:{directory}': {len(missing)} object folder(s) lack coacd/decomposed.obj: "
             + ", ".join(missing[:5])
             + (" …" if len(missing) > 5 else "")
         )
     if not codes:
-        raise ValueError(f"--objects 'dexgraspnet:{directory}': no object folders in {str(meshdata)!r}")
+        raise ValueError(f"'dexgraspnet:{directory}': no object folders in {str(meshdata)!r}")
     return [
         MeshSource(
             uri=f"dexgraspnet:{code}",

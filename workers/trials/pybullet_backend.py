@@ -8,6 +8,7 @@ solver; the engine-specific choices, fixed by this backend id, are in
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -87,13 +88,35 @@ class PybulletGravityBackend(TrialBackend):
         return PybulletEngine(self.protocol, self.slots)
 
 
+def _import_pybullet():
+    """``import pybullet`` without the "pybullet build time: ..." line its C module prints on import
+    (noise in a user's terminal and in scripts' output): both file descriptors go to /dev/null
+    for the first import only."""
+    import sys
+
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        import pybullet
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+    return pybullet
+
+
 class PybulletEngine(SlotEngine):
     """One PyBullet DIRECT client per slot, each holding one hand and the current object."""
 
     def __init__(self, protocol: GravityProtocol, n_slots: int):
-        import pybullet
-
-        self._p = pybullet
+        self._p = _import_pybullet()
         self.protocol = protocol
         self.n_slots = n_slots
         self._tempdir = tempfile.TemporaryDirectory(prefix="ugg-pybullet-")
