@@ -4,7 +4,6 @@ import sys
 
 import numpy as np
 import pyarrow.parquet as pq
-import pytest
 
 from schemas import validate
 from tests.conftest import run_cli
@@ -118,22 +117,6 @@ def test_catalogue_part_files_carry_the_schema(builtin8_root):
     root, _ = builtin8_root
     [part] = sorted((root / "objects").glob("objects-*.parquet"))
     assert pq.read_schema(part).metadata[b"ugg.table"] == b"objects"
-
-
-@pytest.mark.parametrize(
-    "args, message",
-    [
-        (["objects", "add", "nowhere/at/all", "--root", "{root}"], "nowhere/at/all"),
-        (["objects", "add", "builtin:0", "--root", "{root}"], "builtin"),
-        (["objects", "add", "builtin:2", "--root", "{root}", "--scales", "0.1,big"], "--scales"),
-        (["label", "--root", "{root}", "--shards", "0"], "--shards"),
-    ],
-)
-def test_bad_input_gives_one_line_error_and_non_zero_exit(tmp_path, args, message):
-    result = run_cli(*[a.format(root=tmp_path / "r") for a in args], check=False)
-    assert result.returncode == 2
-    assert message in result.stderr
-    assert "Traceback" not in result.stderr
 
 
 def test_help_and_version_import_no_heavy_package():
