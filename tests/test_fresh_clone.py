@@ -59,8 +59,15 @@ def test_a_fresh_clone_without_shared_data_runs_help_and_a_tiny_label_round(tmp_
     helped = cli("--help")
     assert helped.returncode == 0 and "label" in helped.stdout and "objects" in helped.stdout
 
+    # A box rather than builtin:1: CoACD of the duck can exceed its 120 s budget on a loaded machine, and a
+    # timed-out fallback is not cached (workers/decompose.py), so the round would quarantine the object.
+    import trimesh
+
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box(extents=(1.0, 0.7, 0.5)).export(meshes / "box.obj")
     root = tmp_path / "data"
-    tiny = ["label", "--root", str(root), "--objects", "builtin:1", "--scales", "0.1", "--candidates-per-object", "2",
+    tiny = ["label", "--root", str(root), "--objects", str(meshes), "--scales", "0.1", "--candidates-per-object", "2",
             "--generator", "seed:iterations=10", "--shards", "1", "--executor", "inline"]
     first = cli(*tiny)
     assert first.returncode == 0, first.stderr

@@ -88,7 +88,13 @@ def test_identical_rerun_simulates_nothing_changes_no_byte_and_says_so(reference
     result = label(reference_round, "--shards", "4", "--workers", "2")
     assert {p.name: p.read_bytes() for p in shards_of(reference_round)} == before
     assert report(reference_round)["trials_simulated"] == 0 and report(reference_round)["shards_skipped"] == 4
-    assert "nothing to do" in result.stderr
+    [line] = result.stderr.splitlines()  # one line: no Ray start-up line, no table, no progress bars
+    assert "nothing to do" in line and result.stdout == ""
+
+    verbose = label(reference_round, "--shards", "4", "--verbose", "--json", executor="inline")
+    assert "shards written / skipped" in verbose.stderr and "nothing to do" in verbose.stderr
+    summary = json.loads(verbose.stdout)
+    assert summary["trials_simulated"] == 0 and summary["rows"] == report(reference_round)["rows"] == 12
 
 
 @pytest.mark.parametrize("shards", ["1", "3"])

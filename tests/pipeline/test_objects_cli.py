@@ -38,6 +38,10 @@ def test_objects_list_prints_every_object(builtin8_root):
     assert all(e["scales"] == [0.06, 0.08, 0.1, 0.12, 0.15] for e in entries)
     table = run_cli("objects", "list", "--root", str(root)).stdout
     assert "8 objects" in table and "duck" in table
+    # Piped, the table has no width limit: every id and source whole, one line per object.
+    for entry in entries:
+        [line] = [ln for ln in table.splitlines() if entry["object_id"] in ln]
+        assert entry["source"] in line and entry["name"] in line
 
 
 def _write_box(path, size=1.0, offset=0.0):
