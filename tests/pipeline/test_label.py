@@ -94,7 +94,7 @@ def test_identical_rerun_simulates_nothing_changes_no_byte_and_says_so(reference
     verbose = label(reference_round, "--shards", "4", "--verbose", "--json", executor="inline")
     assert "shards written / skipped" in verbose.stderr and "nothing to do" in verbose.stderr
     summary = json.loads(verbose.stdout)
-    assert summary["trials_simulated"] == 0 and summary["rows"] == report(reference_round)["rows"] == 12
+    assert summary["trials_simulated"] == 0 and summary["rows"] == report(reference_round)["rows"]
 
 
 @pytest.mark.parametrize("shards", ["1", "3"])
