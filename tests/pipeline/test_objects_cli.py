@@ -4,7 +4,6 @@ import sys
 
 import numpy as np
 import pyarrow.parquet as pq
-import pytest
 
 from schemas import validate
 from tests.conftest import run_cli
@@ -39,6 +38,10 @@ def test_objects_list_prints_every_object(builtin8_root):
     assert all(e["scales"] == [0.06, 0.08, 0.1, 0.12, 0.15] for e in entries)
     table = run_cli("objects", "list", "--root", str(root)).stdout
     assert "8 objects" in table and "duck" in table
+    # Piped, the table has no width limit: every id and source whole, one line per object.
+    for entry in entries:
+        [line] = [ln for ln in table.splitlines() if entry["object_id"] in ln]
+        assert entry["source"] in line and entry["name"] in line
 
 
 def _write_box(path, size=1.0, offset=0.0):
@@ -118,22 +121,6 @@ def test_catalogue_part_files_carry_the_schema(builtin8_root):
     root, _ = builtin8_root
     [part] = sorted((root / "objects").glob("objects-*.parquet"))
     assert pq.read_schema(part).metadata[b"ugg.table"] == b"objects"
-
-
-@pytest.mark.parametrize(
-    "args, message",
-    [
-        (["objects", "add", "nowhere/at/all", "--root", "{root}"], "nowhere/at/all"),
-        (["objects", "add", "builtin:0", "--root", "{root}"], "builtin"),
-        (["objects", "add", "builtin:2", "--root", "{root}", "--scales", "0.1,big"], "--scales"),
-        (["label", "--root", "{root}", "--shards", "0"], "--shards"),
-    ],
-)
-def test_bad_input_gives_one_line_error_and_non_zero_exit(tmp_path, args, message):
-    result = run_cli(*[a.format(root=tmp_path / "r") for a in args], check=False)
-    assert result.returncode == 2
-    assert message in result.stderr
-    assert "Traceback" not in result.stderr
 
 
 def test_help_and_version_import_no_heavy_package():

@@ -19,7 +19,6 @@ on the palmar side of the phalanges), chosen per hand by index.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -29,18 +28,8 @@ from ugg.hand.distance import joint_limit_violation
 from ugg.hand.geometry import HandPoints, primitive_frames, primitives, surface_points
 from ugg.hand.kinematics import LinkFrames, link_frames_in_palm, split_pose
 from ugg.seed.object_surface import ObjectSurface
+from ugg.seed.params import EnergyWeights
 from ugg.seed.proximity import HandSelfPenetration, ObjectPenetration
-
-
-@dataclass(frozen=True)
-class EnergyWeights:
-    """Weights of the terms; the defaults are DexGraspNet's (E_fc has weight 1 there)."""
-
-    fc: float = 1.0
-    dis: float = 100.0
-    pen: float = 100.0
-    spen: float = 10.0
-    joints: float = 1.0
 
 
 class EnergyTerms(NamedTuple):
