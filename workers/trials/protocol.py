@@ -195,7 +195,10 @@ class GravityProtocolV2(GravityProtocolBase):
     real gravity, growing with scale and initial penetration; thresholds,
     contact-only labelling and friction moved all-six by at most 4 points,
     armature 0.001 kg m² (the MJCF's, ``mjcf_joint_armature``) plus more
-    iterations by over 10. The iteration count is the measured sweep's choice.
+    iterations by over 10. The iteration count is the measured sweep's choice,
+    and so is the squeeze's smaller joint clip (``squeeze_max_joint_step_rad``
+    0.05 rad): where push-outs remain, the squeeze's step drives them, not the
+    grasp's initial penetration.
     ``mjcf_joint_damping`` adds the MJCF's passive joint damping (N m s/rad) to
     the drive damping; the MJCF's ``frictionloss`` has no counterpart in either
     engine (PhysX's joint friction is a coefficient on the transmitted force,
@@ -205,6 +208,10 @@ class GravityProtocolV2(GravityProtocolBase):
     PROTOCOL_ID: ClassVar[str] = "gravity-6dir-v2"
 
     solver_position_iterations: int = 16
+    # A gentler squeeze: each joint moves at most 0.05 rad (v1: 0.15). Measured on the sample with
+    # the armature and 16 iterations: all six 88.0 % against 85.5 %, success 96.4 % against 95.2 %,
+    # the pushed-off and 10 cm controls unchanged (benchmarks/README.md).
+    squeeze_max_joint_step_rad: float = 0.05
     mjcf_joint_armature: bool = True
     mjcf_joint_damping: bool = False
 

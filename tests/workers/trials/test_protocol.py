@@ -41,13 +41,15 @@ def test_protocol_defaults_are_design_section_4():
     assert not protocol.joint_dynamics().armature and not protocol.joint_dynamics().damping
 
 
-def test_the_default_protocol_is_v2_v1_plus_armature_and_iterations():
+def test_the_default_protocol_is_v2_v1_plus_armature_iterations_and_a_gentler_squeeze():
     v1, v2 = GravityProtocolV1(), GravityProtocol()
     assert type(v2) is GravityProtocolV2 and v2.id == PROTOCOL_ID == "gravity-6dir-v2"
     assert set(PROTOCOLS) == {"gravity-6dir-v1", "gravity-6dir-v2"}
     assert v2.joint_dynamics().armature and v2.solver_position_iterations > v1.solver_position_iterations
     # Everything else is v1's.
-    shared = {f.name for f in dataclasses.fields(GravityProtocolV1)} - {"solver_position_iterations"}
+    assert v2.squeeze_max_joint_step_rad < v1.squeeze_max_joint_step_rad
+    shared = {f.name for f in dataclasses.fields(GravityProtocolV1)} - {"solver_position_iterations",
+                                                                        "squeeze_max_joint_step_rad"}
     assert {name: getattr(v2, name) for name in shared} == {name: getattr(v1, name) for name in shared}
     # The diagnosis stays with the class, so nobody drops the armature unknowingly.
     assert "armature" in GravityProtocolV2.__doc__ and "push-out" in GravityProtocolV2.__doc__

@@ -34,8 +34,8 @@ def _assert_each_version_reproduces_itself(obj, poses) -> dict:
             assert np.array_equal(first[name][column], again[name][column]), (name, column)
     v1, v2 = (first[name] for name in VERSIONS)
     assert v1["protocol"][()] == "gravity-6dir-v1" and v2["protocol"][()] == "gravity-6dir-v2"
-    # The same hand side (squeeze, penetration); other physics.
-    assert np.array_equal(v1["squeezed_qpos"], v2["squeezed_qpos"])
+    # The same candidates (penetration at the pose itself); another squeeze and other physics.
+    assert np.array_equal(v1["max_penetration_m"], v2["max_penetration_m"])
     assert not np.array_equal(v1["dir_displacement_m"], v2["dir_displacement_m"])
     return first
 
