@@ -65,7 +65,8 @@ ENGINE_SETTINGS: dict = {
     "deterministic_overlapping_pairs": True,
 }
 
-#: Engine settings of ``pybullet-gravity-v2``: v1's (Bullet has no armature to add).
+#: Engine settings of ``pybullet-gravity-v2``: v1's. Of v2's changes Bullet takes only the squeeze's
+#: clip (it has no joint armature, and its iteration count is its own).
 ENGINE_SETTINGS_V2: dict = dict(ENGINE_SETTINGS)
 
 
