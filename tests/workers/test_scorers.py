@@ -28,7 +28,7 @@ def test_the_shipped_default_loads_by_its_recorded_hash_and_scores_in_0_1():
 
 
 def test_a_folder_that_is_not_a_discriminator_or_whose_weights_changed_is_refused(tmp_path):
-    with pytest.raises(ValueError, match="no config.json"):
+    with pytest.raises(ValueError, match=r"no config\.json"):
         describe_scorer(str(tmp_path), None)
     (tmp_path / "config.json").write_text(json.dumps({"kind": "ugg-generator", "weights_sha256": "0" * 64}))
     with pytest.raises(ValueError, match="not a physics-discriminator checkpoint"):
