@@ -37,6 +37,8 @@ class DiscTrainRequest:
     #: Ray Train workers when a cluster address is given.
     workers: int = 1
     address: str | None = None
+    #: Train on exactly the files of this dataset version (``versions/vNNNN.json``), checked by sha256.
+    version: int | None = None
 
 
 def default_out(root: Dataset, name: str) -> str:
@@ -51,7 +53,7 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     """Train (or resume) the discriminator of ``request``; returns the last validation metrics and the paths."""
     from ugg.disc.train import TrainConfig, train_discriminator
 
-    dataset = Dataset.open(request.root)
+    dataset = Dataset.open(request.root, version=request.version)
     rounds = list(request.rounds) if request.rounds is not None else dataset.rounds()
     if not rounds:
         raise ValueError(f"{dataset.root.uri} has no labelled rounds to train from")
@@ -85,7 +87,7 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
 
     config = TrainConfig(epochs=request.epochs, seed=request.seed, torch_threads=1 if request.address is None else None)
     data_digests = {"shards": digests, "label": request.label, "rounds": rounds, "split": split.to_dict(),
-                    "class_balance": balance}
+                    "class_balance": balance, "dataset_version": request.version}
     extra = {"command": "ugg-pipeline train-disc", "request": {k: v for k, v in request.__dict__.items() if k != "address"}}
     if request.address is None:
         Path(out).mkdir(parents=True, exist_ok=True)

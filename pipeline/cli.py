@@ -409,27 +409,30 @@ def _parse_rounds(text: str | None) -> tuple[int, ...] | None:
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the split and the batch order.")
 @click.option("--out", default=None, metavar="DIR", help="Checkpoint folder (default: ROOT/checkpoints/disc/<label>-<data digest>).")
 @click.option("--ray-workers", type=click.IntRange(min=1), default=1, show_default=True, help="Ray Train workers (with --address).")
+@click.option("--version", "version_number", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Train on exactly the files of dataset version N (checked by sha256).")
 @address_option
 @click.pass_obj
 def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str, epochs: int, batch_size: int,
-               validation_fraction: float, seed: int, out: str | None, ray_workers: int, address: str | None) -> None:
+               validation_fraction: float, seed: int, out: str | None, ray_workers: int, version_number: int | None,
+               address: str | None) -> None:
     """Train the physics discriminator from ROOT's labelled shards (resumes after a kill).
 
     Locally it runs plain torch on the CPU; with --address (or RAY_ADDRESS) the same
     training function runs on Ray Train's TorchTrainer.
     """
     import json
-    import os
 
+    from pipeline.inputs import check_root
+
+    check_root(root, must_exist=True)
     from orchestration.runtime import cluster_address
     from orchestration.train_disc import DiscTrainRequest
     from orchestration.train_disc import train_disc as run
 
-    if "://" not in root and not os.path.isdir(root):
-        raise click.BadParameter(f"{root} is not a folder", param_hint="--root")
     request = DiscTrainRequest(root=root, rounds=_parse_rounds(rounds), label=label_column, epochs=epochs, out=out,
                                seed=seed, validation_fraction=validation_fraction, batch_size=batch_size,
-                               workers=ray_workers, address=cluster_address(address))
+                               workers=ray_workers, address=cluster_address(address), version=version_number)
     session = None
     if request.address:
         from orchestration.runtime import start_ray
