@@ -62,6 +62,11 @@ class RefreshRequest:
     round: int | None = None
     shards: int = 8
     relabel: bool = False
+    #: A discriminator (folder, URI or ``default``) scoring every candidate, and the top n kept per (object, scale).
+    disc: str | None = None
+    keep: int | None = None
+    #: Retrain the discriminator (``train-disc`` on every round) once this many rows arrived since its last training.
+    retrain_disc_after: int | None = None
 
 
 @dataclass
@@ -80,6 +85,8 @@ class RefreshOutcome:
     version: int | None = None
     nothing_to_do: bool = False
     summary: object = None
+    #: The discriminator checkpoint this run trained (``retrain_disc_after``), or ``None``.
+    retrained_disc: str | None = None
 
     @property
     def exit_code(self) -> int:
@@ -129,8 +136,10 @@ def _family(versioned_id: str) -> str:
 
 
 def _same_but_versions(a, b) -> bool:
-    """Whether two rounds' inputs differ at most in the protocol or the backend's version (not its engine)."""
-    return set(a.differences(b)) <= {"protocol", "protocol_params", "backend"} and _family(a.backend) == _family(b.backend)
+    """Whether two rounds' inputs differ at most in the protocol or the backend's version (not its engine),
+    or in the scorer: a candidate labelled without a discriminator's ranking is still labelled."""
+    allowed = {"protocol", "protocol_params", "backend", "scorer"}
+    return set(a.differences(b)) <= allowed and _family(a.backend) == _family(b.backend)
 
 
 def refresh(
@@ -155,7 +164,8 @@ def refresh(
 
     # Bad input fails before the lease is taken.
     sources = resolve_objects(request.objects)
-    inputs, identity, backend, _, _ = round_inputs(request.generator, request.backend, request.protocol, request.seed)
+    inputs, identity, backend, _, _ = round_inputs(request.generator, request.backend, request.protocol, request.seed,
+                                                   request.disc, request.keep)
     if identity.decides_counts:
         raise ValueError(f"--generator {request.generator}: refresh labels sampled candidates; replay with 'label'")
     root = Root.open(request.root)
@@ -245,7 +255,7 @@ def refresh(
                     root=root.uri, objects=request.objects, generator=request.generator, shards=request.shards,
                     round=outcome.round, candidates_per_object=request.candidates_per_object,
                     scales=tuple(request.scales), backend=request.backend, protocol=request.protocol,
-                    seed=request.seed,
+                    seed=request.seed, disc=request.disc, keep=request.keep,
                     sources=tuple(todo) if todo else tuple(s for s in sources if content_ids.get(s.uri) in in_round),
                     content_ids=tuple(sorted(content_ids.items())),
                 ),
@@ -275,10 +285,34 @@ def refresh(
             else:
                 learnt[source.uri] = SourceRecord(sha256=learnt[source.uri].sha256, reason=reason)
         dataset = Dataset(root)
+        if request.retrain_disc_after is not None:
+            outcome.retrained_disc = _retrain_disc_if_due(dataset, request.retrain_disc_after)
+            if outcome.retrained_disc:
+                changed |= {"retrained_disc": outcome.retrained_disc}
         version = write_version(dataset, changed=changed, generator=identity.id, backend=backend,
                                 protocol=inputs.protocol, sources=learnt)
         outcome.version = version.version if version is not None else (latest.version if latest else None)
     return outcome
+
+
+def _retrain_disc_if_due(dataset, after_rows: int) -> str | None:
+    """Train a discriminator on every round when ``after_rows`` rows arrived since the last one refresh trained.
+
+    The last training's row count is in ``checkpoints/disc/refresh/trained_rows.json``; each training
+    goes to a folder named by its data (``train-disc``'s default), so none overwrites another.
+    """
+    import json
+
+    from orchestration.train_disc import DiscTrainRequest, train_disc
+
+    rows = sum(dataset.manifest(k).rows for k in dataset.rounds())
+    marker = "checkpoints/disc/refresh/trained_rows.json"
+    trained = json.loads(dataset.root.read_bytes(marker))["rows"] if dataset.root.exists(marker) else 0
+    if rows - trained < after_rows:
+        return None
+    result = train_disc(DiscTrainRequest(root=dataset.root.uri), log=lambda message: None)
+    dataset.root.write_bytes_atomic(marker, (json.dumps({"rows": rows, "checkpoint": result["out"]}) + "\n").encode())
+    return result["out"]
 
 
 def _catalogued(dataset, catalogue_params: dict) -> set[tuple[str, float]]:

@@ -545,6 +545,11 @@ def dataset_compact(ctx: CliContext, root: str, target_rows: int, prune: bool) -
 @click.option("--shards", type=click.IntRange(min=1), default=8, show_default=True, help="Shards for what this run adds.")
 @click.option("--relabel", is_flag=True,
               help="Relabel (object, scale) pairs labelled only under another protocol or an older backend version.")
+@click.option("--disc", default=None, metavar="DIR|default", help="Score every new candidate with this discriminator.")
+@click.option("--keep", type=click.IntRange(min=1), default=None, metavar="N",
+              help="With --disc: simulate only the top N of each (object, scale)'s new candidates.")
+@click.option("--retrain-disc-after", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Retrain the discriminator on every round once N new rows arrived since refresh last trained it.")
 @workers_option
 @address_option
 @executor_option
@@ -562,6 +567,9 @@ def refresh(
     round_index: int | None,
     shards: int,
     relabel: bool,
+    disc: str | None,
+    keep: int | None,
+    retrain_disc_after: int | None,
     workers: int | None,
     address: str | None,
     executor: str,
@@ -572,6 +580,18 @@ def refresh(
     inputs quarantined, the rest labelled), 75 another refresh holds ROOT,
     2 bad input.
     """
+    from pipeline.inputs import check_backend, check_generator, check_objects, check_protocol, check_root
+
+    check_root(root, must_exist=False)
+    check_objects(objects_spec, "--objects")
+    check_generator(generator)
+    check_protocol(check_backend(backend), protocol)
+    if keep is not None and disc is None:
+        raise click.BadParameter("needs --disc: candidates are ranked by a discriminator", param_hint="--keep")
+    if disc is not None:
+        from workers.scorers import describe_scorer
+
+        describe_scorer(disc, keep)
     from orchestration.refresh import RefreshRequest
     from orchestration.refresh import refresh as run_refresh
 
@@ -585,7 +605,7 @@ def refresh(
     request = RefreshRequest(root=root, objects=objects_spec, generator=generator,
                              candidates_per_object=candidates_per_object, scales=_parse_scales(scales),
                              backend=backend, protocol=protocol, seed=seed, round=round_index, shards=shards,
-                             relabel=relabel)
+                             relabel=relabel, disc=disc, keep=keep, retrain_disc_after=retrain_disc_after)
     # Progress bars only once there is work, so that a night with nothing new prints one line.
     progress = _StageProgress(quiet=True)
 
@@ -605,6 +625,8 @@ def refresh(
 
                 stop_ray(session)
     click.echo(outcome.line(), err=True)
+    if outcome.retrained_disc:
+        ctx.say(f"retrained the discriminator: {outcome.retrained_disc}")
     for line in outcome.quarantined:
         ctx.say(f"warning: quarantined {line}")
     if outcome.exit_code:

@@ -302,3 +302,22 @@ def test_sigkill_during_a_refresh_then_rerun_completes_to_the_uninterrupted_vers
     columns = ["object_id", "scale", "points", "parts_ref"]
     assert killed.catalogue(columns).sort_by("object_id").equals(reference.catalogue(columns).sort_by("object_id"))
     assert rows(killed) == rows(reference)
+
+
+def test_refresh_retrains_the_discriminator_once_enough_new_rows_arrived_and_scores_with_it(tmp_path):
+    source = tmp_path / "incoming"
+    for name, mesh in (("box", trimesh.creation.box((1.0, 0.6, 0.4))), ("ball", trimesh.creation.icosphere(2)),
+                       ("can", trimesh.creation.cylinder(radius=0.4, height=1.0))):
+        write_mesh(source / f"{name}.obj", mesh)
+    root = tmp_path / "root"
+    first = refresh(root, source, "--retrain-disc-after", "6", check=True)
+    assert "retrained the discriminator" in first.stderr
+    marker = json.loads((root / "checkpoints/disc/refresh/trained_rows.json").read_text())
+    assert marker["rows"] == 6 and (Path(marker["checkpoint"]) / "model.safetensors").exists()
+    # Two more rows (a new mesh): fewer than 6 new, so no retraining; the new candidates are scored.
+    write_mesh(source / "pill.obj", trimesh.creation.capsule(radius=0.3, height=0.8))
+    second = refresh(root, source, "--retrain-disc-after", "6", "--disc", marker["checkpoint"], "--round", "1",
+                     check=True)
+    assert "retrained" not in second.stderr
+    scored = Dataset.open(root).grasps([1], ["disc_score"]).column("disc_score").to_pylist()
+    assert scored and all(s is not None for s in scored)
