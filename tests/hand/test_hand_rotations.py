@@ -80,7 +80,9 @@ def test_matrix_euler_round_trip(quaternion):
     matrix = rotation_from(quaternion)
     angles = matrix_to_euler_sxyz(matrix)
     assert -np.pi / 2 <= angles[1] <= np.pi / 2
-    np.testing.assert_allclose(euler_sxyz_to_matrix(angles), matrix, atol=1e-9)
+    # Near gimbal lock (pitch ±π/2) the split into roll and yaw is ill-conditioned: hypothesis found
+    # quaternions with float32-epsilon components whose round trip is off by 1.9e-9.
+    np.testing.assert_allclose(euler_sxyz_to_matrix(angles), matrix, atol=1e-8)
 
 
 @settings(max_examples=200)
