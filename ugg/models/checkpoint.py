@@ -186,7 +186,9 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 def _check_safetensors_layout(data: bytes, source: str) -> None:
     """Refuse anything but a complete safetensors file, naming what it looks like instead."""
-    if data[:1] == b"\x80" or data[:2] == b"PK":
+    # A safetensors header length can have 0x80 or "PK" as its low bytes; only a file
+    # without the header's opening brace at byte 8 is named for what it looks like.
+    if (data[:1] == b"\x80" or data[:2] == b"PK") and data[8:9] != b"{":
         looks_like = "a pickle" if data[:1] == b"\x80" else "a zip archive (torch.save)"
         raise CheckpointError(source, f"not a safetensors file (looks like {looks_like}); refusing to load it")
     if len(data) < 8:
