@@ -64,7 +64,7 @@ PRESETS: dict[str, GeneratorConfig] = {
     "tiny": GeneratorConfig(
         preset="tiny",
         object_vae=ObjectVAEConfig(hidden=16),
-        denoiser=DenoiserConfig(width=32, depth=2, heads=2, local_tokens=16, group_size=16),
+        denoiser=DenoiserConfig(width=64, depth=2, heads=4, local_tokens=16, group_size=16),
     ),
     "cpu": GeneratorConfig(
         preset="cpu",

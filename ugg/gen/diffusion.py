@@ -113,6 +113,7 @@ def diffusion_loss(
     x0: Modalities,
     generator: torch.Generator | None,
     clean_probability: float = 0.25,
+    total_timesteps: int | None = None,
 ) -> LossParts:
     """Algorithm 1's loss ‖ε_ξ(x_t, t) − ε‖² with asynchronous timesteps.
 
@@ -122,7 +123,7 @@ def diffusion_loss(
     73; the total is their sum.
     """
     batch = x0.hand.shape[0]
-    timesteps = draw_timesteps(batch, model.config.timesteps, clean_probability, generator)
+    timesteps = draw_timesteps(batch, total_timesteps or model.config.timesteps, clean_probability, generator)
     noisy, noise = add_noise(scheduler, x0, timesteps, generator)
     predicted = model(noisy, timesteps)
     parts = {}

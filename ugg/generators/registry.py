@@ -64,11 +64,37 @@ def _dexgraspnet(argument: str | None) -> Generator:
     return DexGraspNetReplay(argument)
 
 
-#: name → (spec form shown to users, factory). A trained generator will add
-#: ``ugg`` → ``ugg:CHECKPOINT`` here.
+def _ugg(argument: str | None) -> Generator:
+    """``ugg`` (the checkpoint shipped in ``ugg/gen/checkpoints/default``) or ``ugg:DIR`` (a
+    ``ugg-generator`` checkpoint folder), either with comma-separated overrides:
+    ``ugg:DIR,sampler=ddpm,steps=200,tta_steps=0`` or ``ugg:,sampler=ddim`` for the shipped one.
+    Keys: ``sampler`` (ddpm|ddim; alone it brings that sampler's default steps, DDPM 200,
+    DDIM 50), ``steps``, ``eta``, ``tta_steps``, ``tta_learning_rate``, ``batch_size``.
+    The folder is everything before the first comma."""
+    import dataclasses
+
+    from ugg.gen.generator import SHIPPED_CHECKPOINT, UGGGenerator, UGGParams
+
+    directory, *items = (argument or "").split(",")
+    fields = {f.name: f.type for f in dataclasses.fields(UGGParams) if f.name != "checkpoint"}
+    parse = {"int": int, "float": float, "str": str}
+    overrides: dict[str, object] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"'ugg:{argument}': expected DIR,KEY=VALUE,... with KEY one of {', '.join(sorted(fields))}")
+        try:
+            overrides[key] = parse[str(fields[key])](text)
+        except ValueError:
+            raise ValueError(f"'ugg:{argument}': {key} needs a {fields[key]}, got {text!r}") from None
+    return UGGGenerator(directory or SHIPPED_CHECKPOINT, **overrides)
+
+
+#: name → (spec form shown to users, factory).
 _FACTORIES: dict[str, tuple[str, Callable[[str | None], Generator]]] = {
     "seed": ("seed", _seed),
     "dexgraspnet": ("dexgraspnet:DIR", _dexgraspnet),
+    "ugg": ("ugg[:DIR][,KEY=VALUE...]", _ugg),
 }
 
 #: The spec forms ``make_generator`` accepts, for help texts and error messages.
@@ -76,7 +102,8 @@ KNOWN_SPECS: tuple[str, ...] = tuple(form for form, _ in _FACTORIES.values())
 
 
 def make_generator(spec: str) -> Generator:
-    """The generator a spec names: ``seed`` (seed-v1, default params) or ``dexgraspnet:DIR`` (replay).
+    """The generator a spec names: ``seed`` (seed-v1, default params), ``dexgraspnet:DIR`` (replay)
+    or ``ugg[:DIR][,KEY=VALUE...]`` (ugg-v1 from a checkpoint, see ``_ugg``).
 
     Raises ``ValueError`` naming the known spec forms for anything else.
     """

@@ -1,0 +1,123 @@
+"""UGG generator benchmark: grasps per second of ``ugg-v1`` sampling on this CPU.
+
+For one object at one scale, times ``UGGGenerator.sample`` (grasp mode, a
+block of ``--n`` candidates) for DDPM with the full 200 steps and DDIM at its
+default 50 steps, each without and with test-time adaptation (100 Adam
+steps), at ``--threads`` torch threads (1: a per-core figure, as a Ray worker
+with one CPU runs it). Prints, per configuration, the median over
+``--repeats`` of grasps per second of wall clock and per second of this
+process's CPU time (the second stays meaningful on a machine shared with
+other work).
+
+Without ``--checkpoint`` the networks are an untrained ``--preset``
+generator: sampling cost does not depend on the weights, but TTA's does a
+little (the penetration term differentiates only the object points inside a
+hand, and untrained samples are placed anywhere), so report which was used.
+
+    PYTHONPATH=. python benchmarks/bench_gen.py                       # cpu preset, duck at 0.08, 32 grasps
+    PYTHONPATH=. python benchmarks/bench_gen.py --checkpoint DIR --repeats 5
+    PYTHONPATH=. python benchmarks/bench_gen.py --preset paper --configs ddim-50
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+CONFIGS = {
+    "ddpm-200": dict(sampler="ddpm", steps=200, tta_steps=0),
+    "ddpm-200+tta": dict(sampler="ddpm", steps=200, tta_steps=100),
+    "ddim-50": dict(sampler="ddim", steps=50, tta_steps=0),
+    "ddim-50+tta": dict(sampler="ddim", steps=50, tta_steps=100),
+}
+
+
+def untrained_checkpoint(preset_name: str, directory: Path) -> Path:
+    """A ``ugg-generator`` checkpoint of freshly initialised networks (seed 0)."""
+    from ugg.gen.codec import LatentCodec
+    from ugg.gen.config import preset
+    from ugg.gen.denoiser import UViTDenoiser
+    from ugg.gen.model import GENERATOR_KIND
+    from ugg.gen.training import generator_tensors
+    from ugg.models.checkpoint import save_checkpoint
+
+    config = preset(preset_name)
+    torch.manual_seed(0)
+    codec = LatentCodec(config.hand_vae, config.object_vae).eval()
+    denoiser = UViTDenoiser(config.denoiser).eval()
+    save_checkpoint(directory, generator_tensors(codec, denoiser), {"kind": GENERATOR_KIND, "config": config.to_dict()})
+    return directory
+
+
+def builtin_object(name: str, scale: float):
+    """A builtin mesh normalised as the catalogue does, with its seeded 2048 points (no CoACD:
+    sampling needs only the points; the mesh itself stands in as the one part)."""
+    from ugg.objects.instance import ObjectInstance
+    from ugg.objects.mesh import point_seed, prepare_mesh, sample_surface_points
+    from ugg.objects.sources import builtin_sources
+
+    source = next(s for s in builtin_sources() if s.name == name)
+    mesh = prepare_mesh(source)
+    points, normals = sample_surface_points(mesh.vertices, mesh.faces, scale, seed=point_seed(mesh.object_id, scale))
+    vertices = mesh.vertices * scale
+    return ObjectInstance(mesh.object_id, name, scale, vertices, mesh.faces, ((vertices, mesh.faces),), points, normals)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", help="a ugg-generator checkpoint folder (default: untrained --preset)")
+    parser.add_argument("--preset", default="cpu", choices=["tiny", "cpu", "paper"])
+    parser.add_argument("--object", default="duck")
+    parser.add_argument("--scale", type=float, default=0.08)
+    parser.add_argument("--n", type=int, default=32, help="grasps per sample call (one block)")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated subset of {', '.join(CONFIGS)}")
+    args = parser.parse_args()
+
+    from ugg.gen.generator import UGGGenerator
+
+    obj = builtin_object(args.object, args.scale)
+    with tempfile.TemporaryDirectory() as scratch:
+        checkpoint = Path(args.checkpoint) if args.checkpoint else untrained_checkpoint(args.preset, Path(scratch) / "gen")
+        rows = []
+        for name in args.configs.split(","):
+            generator = UGGGenerator(checkpoint, num_threads=args.threads, batch_size=args.n, **CONFIGS[name])
+            generator.sample(obj, args.n, seed=0)  # warm-up: first-call allocations and caches
+            wall, cpu = [], []
+            for repeat in range(args.repeats):
+                start_wall, start_cpu = time.perf_counter(), time.process_time()
+                candidates = generator.sample(obj, args.n, seed=repeat + 1)
+                wall.append(time.perf_counter() - start_wall)
+                cpu.append(time.process_time() - start_cpu)
+            assert np.isfinite(candidates.hand_poses).all()
+            row = {
+                "config": name,
+                "grasps_per_s_wall": round(args.n / statistics.median(wall), 2),
+                "grasps_per_cpu_s": round(args.n / statistics.median(cpu), 2),
+                "median_wall_s": round(statistics.median(wall), 3),
+            }
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+        summary = {
+            "checkpoint": str(args.checkpoint or f"untrained {args.preset}"),
+            "preset": generator.model.config.preset,
+            "object": args.object,
+            "scale": args.scale,
+            "n": args.n,
+            "threads": args.threads,
+            "repeats": args.repeats,
+            "rows": rows,
+        }
+        print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,54 @@
+"""Learnability: trained on one object with 8 grasps, grasp-mode samples land on the training grasps.
+
+The pose distance is the Euclidean distance of the model's normalised pose
+(joints in [-1, 1] by their limits, rot6d, translation / 0.3 m). The rule the
+model must learn is the training set itself: samples must sit much nearer to
+some training grasp than training grasps sit to each other, and cover more
+than one of them (a collapsed model that always returns one grasp fails).
+"""
+
+import dataclasses
+
+import pytest
+import torch
+
+from tests.gen.fixtures import box_with_grasps, repeating_batches
+from ugg.gen.generator import UGGGenerator
+from ugg.gen.normalization import normalize_pose
+from ugg.gen.training import TrainConfig, train_diffusion, train_hand_vae, train_object_vae
+
+
+def _pose_vectors(poses) -> torch.Tensor:
+    joints, rot6d, translation = normalize_pose(torch.as_tensor(poses))
+    return torch.cat([joints, rot6d, translation], dim=-1)
+
+
+@pytest.fixture(scope="module")
+def overfit(tmp_path_factory):
+    obj, poses, anchors = box_with_grasps(8)
+    obj = dataclasses.replace(obj, points=obj.points[:256].copy(), normals=obj.normals[:256].copy())
+    batches = repeating_batches(obj, poses, anchors, 16)
+    root = tmp_path_factory.mktemp("overfit")
+    common = dict(preset="tiny", min_learning_rate=1e-4, checkpoint_every=10_000, log_every=50)
+    train_hand_vae(TrainConfig(**common, steps=300, learning_rate=1e-2), batches, root / "hand")
+    train_object_vae(TrainConfig(**common, steps=50, learning_rate=3e-3), batches, root / "object")
+    train_diffusion(
+        TrainConfig(**common, steps=2000, learning_rate=3e-3, clean_probability=0.5),
+        batches,
+        root / "gen",
+        hand_vae_dir=root / "hand",
+        object_vae_dir=root / "object",
+    )
+    return obj, poses, root / "gen"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim"])
+def test_grasp_mode_samples_land_on_the_training_grasps(overfit, sampler):
+    obj, poses, checkpoint = overfit
+    training = _pose_vectors(poses)
+    between = torch.cdist(training, training).fill_diagonal_(float("inf")).min()
+    generator = UGGGenerator(checkpoint, sampler=sampler, tta_steps=0, batch_size=32)
+    nearest = torch.cdist(_pose_vectors(generator.sample(obj, 32, seed=0).hand_poses), training).min(dim=1)
+    assert nearest.values.median() < 0.25 * between, (nearest.values, between)
+    assert len(set(nearest.indices.tolist())) >= 4

@@ -1,0 +1,164 @@
+"""``ugg-v1``: candidates sampled from a trained UGG checkpoint, refined by test-time adaptation.
+
+For each block of ``batch_size`` candidates of an object: the object's points
+are encoded once (object VAE posterior mean), the hand and anchors are
+generated in ``grasp`` mode (t_o = 0) by the chosen sampler, decoded (hand VAE
+decoder, joints clamped, rot6d orthonormalised) and then adapted for
+``tta_steps`` Adam steps against penetration and the generated anchors
+(``ugg.gen.tta``). Anchors are reported as generated, in metres.
+
+Determinism: block k of ``sample(obj, n, seed)`` draws from a torch generator
+seeded by numpy ``SeedSequence([seed, k])``; every block is computed at full
+``batch_size`` and cut, so the index-th candidate does not depend on ``n``
+(DESIGN §3), and only CPU-deterministic ops are used.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ugg.conventions import N_CONTACTS, POSE_DIM
+from ugg.gen.denoiser import Modalities
+from ugg.gen.diffusion import SAMPLERS, make_scheduler, sample
+from ugg.gen.model import UGGModel, load_generator
+from ugg.gen.tta import TTAParams, adapt
+from ugg.generators.base import Candidates, Generator
+from ugg.objects.instance import ObjectInstance
+
+#: Where the package's default checkpoint (``--generator ugg``) lives.
+SHIPPED_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "default")
+
+#: Reverse steps when a spec names a sampler but no ``steps``: DDPM runs the full chain (Algorithm 2).
+DEFAULT_STEPS = {"ddpm": 200, "ddim": 50}
+
+
+@dataclass(frozen=True)
+class UGGParams:
+    """Everything that determines ``ugg-v1``'s output (recorded as ``generator_params``).
+
+    ``checkpoint`` is the sha256 of the checkpoint's weights; ``sampler`` is
+    ``ddpm`` or ``ddim`` with ``steps`` reverse steps (DDIM with η = ``eta``);
+    ``tta_steps`` Adam steps of test-time adaptation at ``tta_learning_rate``
+    (0 turns it off); ``batch_size`` candidates are drawn per seeded block.
+    """
+
+    checkpoint: str
+    sampler: str = "ddim"
+    steps: int = DEFAULT_STEPS["ddim"]
+    eta: float = 0.0
+    tta_steps: int = 100
+    tta_learning_rate: float = TTAParams().learning_rate
+    batch_size: int = 32
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
+        if self.steps < 1 or self.tta_steps < 0 or self.batch_size < 1 or not 0 <= self.eta <= 1:
+            raise ValueError(f"invalid ugg params: {self}")
+
+    def tta(self) -> TTAParams:
+        return TTAParams(steps=self.tta_steps, learning_rate=self.tta_learning_rate)
+
+
+@contextlib.contextmanager
+def _torch_threads(count: int):
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _block_generator(seed: int, block: int) -> torch.Generator:
+    state = np.random.SeedSequence([seed, block]).generate_state(1, np.uint64)[0]
+    return torch.Generator().manual_seed(int(state))
+
+
+class UGGGenerator(Generator):
+    """Grasps from a UGG checkpoint folder; ``num_threads`` torch threads (a resource, not a param)."""
+
+    id = "ugg-v1"
+
+    def __init__(self, directory: str | os.PathLike, *, num_threads: int = 1, **overrides):
+        """Load ``directory`` (a ``ugg-generator`` checkpoint); ``overrides`` are ``UGGParams`` fields.
+
+        Naming ``sampler`` without ``steps`` takes that sampler's default steps
+        (``DEFAULT_STEPS``).
+        """
+        if num_threads < 1:
+            raise ValueError(f"num_threads must be at least 1, got {num_threads}")
+        if "checkpoint" in overrides:
+            raise ValueError("the checkpoint hash comes from the folder, it cannot be overridden")
+        if "sampler" in overrides and "steps" not in overrides:
+            overrides["steps"] = DEFAULT_STEPS.get(overrides["sampler"], 1)
+        self.model: UGGModel = load_generator(directory)
+        self.directory = str(directory)
+        self.params = UGGParams(checkpoint=self.model.weights_sha256, **overrides)
+        self.num_threads = num_threads
+
+    # -------------------------------------------------------------- the three modes, in metres
+
+    def _condition(self, batch: int, object_global=None, object_local=None, hand=None) -> Modalities:
+        c = self.model.config
+        points, local_dim = c.object_vae.points, c.object_vae.local_dim
+        return Modalities(
+            object_global if object_global is not None else torch.zeros(batch, c.object_vae.global_dim),
+            object_local if object_local is not None else torch.zeros(batch, points, local_dim),
+            hand if hand is not None else torch.zeros(batch, c.denoiser.hand_dim),
+            torch.zeros(batch, c.denoiser.anchors, 3),
+        )
+
+    def _sample(self, mode: str, condition: Modalities, generator: torch.Generator) -> Modalities:
+        scheduler = make_scheduler(self.model.config.schedule, self.params.sampler)
+        return sample(
+            self.model.denoiser, scheduler, mode, condition, generator, steps=self.params.steps, eta=self.params.eta
+        )
+
+    def grasps(self, points: torch.Tensor, generator: torch.Generator, batch: int, tta: bool = True):
+        """Grasp mode for one object's points (N, 3): (poses (batch, 31), anchors (batch, N_c, 3)), metres,
+        adapted by TTA when ``tta`` and ``tta_steps`` > 0."""
+        codec = self.model.codec
+        object_global, object_local = codec.encode_object(points[None])
+        condition = self._condition(batch, object_global.expand(batch, -1), object_local.expand(batch, -1, -1))
+        x = self._sample("grasp", condition, generator)
+        poses, anchors = codec.decode_hand(x.hand), codec.decode_anchors(x.anchors)
+        if tta and self.params.tta_steps > 0:
+            poses = adapt(poses, points, anchors, self.params.tta())
+        return poses, anchors
+
+    def objects(self, poses: torch.Tensor, generator: torch.Generator):
+        """Object mode for hands (B, 31): (object points (B, N, 3), anchors (B, N_c, 3)), metres."""
+        codec = self.model.codec
+        x = self._sample("object", self._condition(poses.shape[0], hand=codec.encode_hand(poses)), generator)
+        return codec.decode_object(x.object_global, x.object_local), codec.decode_anchors(x.anchors)
+
+    def joint(self, batch: int, generator: torch.Generator):
+        """Joint mode: (object points (B, N, 3), poses (B, 31), anchors (B, N_c, 3)), metres, no TTA."""
+        codec = self.model.codec
+        x = self._sample("joint", self._condition(batch), generator)
+        points = codec.decode_object(x.object_global, x.object_local)
+        return points, codec.decode_hand(x.hand), codec.decode_anchors(x.anchors)
+
+    # -------------------------------------------------------------- the Generator contract
+
+    def sample(self, obj: ObjectInstance, n: int, seed: int) -> Candidates:
+        """``n`` grasps of ``obj`` with their generated contact anchors (see the module docstring)."""
+        if n < 0 or seed < 0:
+            raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
+        size = self.params.batch_size
+        poses, anchors = [np.zeros((0, POSE_DIM), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
+        with _torch_threads(self.num_threads):
+            points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
+            for block, start in enumerate(range(0, n, size)):
+                count = min(size, n - start)
+                pose, anchor = self.grasps(points, _block_generator(seed, block), size)
+                poses.append(pose[:count].numpy().astype(np.float32))
+                anchors.append(anchor[:count].numpy().astype(np.float32))
+        return Candidates(hand_poses=np.concatenate(poses), contact_anchors=np.concatenate(anchors))

@@ -1,0 +1,67 @@
+"""A trained UGG generator as one object: its config, the two VAEs and the denoiser, loaded from a checkpoint."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+from ugg.gen.codec import LatentCodec
+from ugg.gen.config import GeneratorConfig
+from ugg.gen.denoiser import UViTDenoiser
+from ugg.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+
+GENERATOR_KIND = "ugg-generator"
+
+
+@dataclass
+class UGGModel:
+    """The networks of one generator checkpoint, in eval mode, float32."""
+
+    config: GeneratorConfig
+    codec: LatentCodec
+    denoiser: UViTDenoiser
+    document: dict[str, Any]
+
+    @property
+    def weights_sha256(self) -> str:
+        return str(self.document["weights_sha256"])
+
+
+def load_generator(directory: str | os.PathLike) -> UGGModel:
+    """Load a ``ugg-generator`` checkpoint folder (``ugg.models.checkpoint`` checks kind, layout and hash).
+
+    fp16 weights are cast to float32. A config or tensor set that does not fit
+    the networks raises ``CheckpointError`` naming the folder.
+    """
+    tensors, document = load_checkpoint(directory, GENERATOR_KIND)
+    data = {key: value for key, value in document["config"].items() if key != "vae_sources"}
+    try:
+        config = GeneratorConfig.from_dict(data)
+    except (KeyError, TypeError, ValueError) as error:
+        raise CheckpointError(str(directory), f"config does not describe a UGG generator ({error})") from None
+    codec = LatentCodec(config.hand_vae, config.object_vae)
+    denoiser = UViTDenoiser(config.denoiser)
+    float32 = {name: value.float() if value.is_floating_point() else value for name, value in tensors.items()}
+    try:
+        for prefix, module in (("hand_vae.", codec.hand_vae), ("object_vae.", codec.object_vae), ("denoiser.", denoiser)):
+            module.load_state_dict({name[len(prefix) :]: value for name, value in float32.items() if name.startswith(prefix)})
+    except RuntimeError as error:
+        first_line = str(error).strip().splitlines()[0]
+        raise CheckpointError(str(directory), f"weights do not fit the config's networks ({first_line})") from None
+    return UGGModel(config, codec.eval(), denoiser.eval(), document)
+
+
+def export_half(source: str | os.PathLike, target: str | os.PathLike, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write ``source``'s generator checkpoint to ``target`` with float tensors in fp16 (the shipped size).
+
+    The config, metrics and digests are kept, ``precision`` says fp16, and
+    ``extra`` keys (e.g. measured metrics of the fp16 model) are merged in.
+    """
+    tensors, document = load_checkpoint(source, GENERATOR_KIND)
+    half = {name: value.half() if value.is_floating_point() else value for name, value in tensors.items()}
+    kept = {key: value for key, value in document.items() if key not in ("schema_version", "weights_sha256")}
+    kept["precision"] = "fp16"
+    kept["exported_from"] = document["weights_sha256"]
+    kept.update(extra or {})
+    return save_checkpoint(target, half, kept)
