@@ -6,7 +6,7 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
-from ugg.gen.codec import LatentCodec
+from ugg.gen.codec import LatentCodec, LatentScales
 from ugg.gen.config import GeneratorConfig
 from ugg.gen.denoiser import UViTDenoiser
 from ugg.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -35,12 +35,13 @@ def load_generator(directory: str | os.PathLike) -> UGGModel:
     the networks raises ``CheckpointError`` naming the folder.
     """
     tensors, document = load_checkpoint(directory, GENERATOR_KIND)
-    data = {key: value for key, value in document["config"].items() if key != "vae_sources"}
+    data = {key: value for key, value in document["config"].items() if key not in ("vae_sources", "latent_scales")}
     try:
         config = GeneratorConfig.from_dict(data)
+        scales = LatentScales(**document["config"].get("latent_scales", {}))
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(str(directory), f"config does not describe a UGG generator ({error})") from None
-    codec = LatentCodec(config.hand_vae, config.object_vae)
+    codec = LatentCodec(config.hand_vae, config.object_vae, scales)
     denoiser = UViTDenoiser(config.denoiser)
     float32 = {name: value.float() if value.is_floating_point() else value for name, value in tensors.items()}
     try:

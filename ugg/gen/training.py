@@ -49,7 +49,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ugg.gen.codec import LatentCodec
+from ugg.gen.codec import LatentCodec, LatentScales
 from ugg.gen.config import GeneratorConfig, preset
 from ugg.gen.denoiser import Modalities, UViTDenoiser
 from ugg.gen.diffusion import diffusion_loss, make_scheduler
@@ -71,6 +71,8 @@ OBJECT_VAE_KIND = "ugg-object-vae"
 LOSS_LOG = "loss.jsonl"
 LOSS_PLOT = "loss.png"
 RESUME = "resume"
+#: Batches that measure the latent scales before the diffusion stage trains.
+CALIBRATION_BATCHES = 16
 
 
 @dataclass(frozen=True)
@@ -200,7 +202,7 @@ class _DiffusionStage(_Stage):
         inverse = torch.as_tensor(inverse.reshape(-1), device=self.device)
         object_global, object_local = self.codec.encode_object(torch.as_tensor(points[first], device=self.device))
         hand = self.codec.encode_hand(self.tensor(batch, "hand_pose"))
-        anchors = normalize_points(self.tensor(batch, "anchors"))
+        anchors = self.codec.encode_anchors(self.tensor(batch, "anchors"))
         return Modalities(object_global[inverse], object_local[inverse], hand, anchors)
 
     def loss(self, model, batch, generator):
@@ -221,7 +223,11 @@ class _DiffusionStage(_Stage):
         }
 
     def model_config(self) -> dict:
-        return {**self.generator_config.to_dict(), "vae_sources": self.vae_sources}
+        return {
+            **self.generator_config.to_dict(),
+            "vae_sources": self.vae_sources,
+            "latent_scales": self.codec.scales._asdict(),
+        }
 
     def final_tensors(self, model):
         return generator_tensors(self.codec, model)
@@ -274,6 +280,12 @@ def train_diffusion(
         module.load_state_dict({key: value.float() if value.is_floating_point() else value for key, value in tensors.items()})
         sources[name] = document["weights_sha256"]
     stage = _DiffusionStage(generator_config, torch.device(config.device), codec, config.clean_probability, sources)
+    # The latent scales come from the first batches of the source, so a resumed run measures the same ones.
+    calibration = [batch for _, batch in zip(range(CALIBRATION_BATCHES), batches(0))]
+    unscaled = [stage.encode(batch) for batch in calibration]
+    codec.scales = LatentScales.measure(
+        Modalities(*(torch.cat(parts) for parts in zip(*unscaled))), generator_config.hand_vae.latent
+    )
     return _train(stage, config, batches, Path(out_dir), report)
 
 
