@@ -65,10 +65,15 @@ class _Killed(Exception):
     pass
 
 
-def _dies_at(batches, kill_step):
+def _dies_at(batches, kill_step, training_call):
+    """A source whose ``training_call``-th iterator (the diffusion stage first reads calibration
+    batches through another) raises at ``kill_step``, as a killed process would stop."""
+    calls = []
+
     def source(first_step):
+        calls.append(first_step)
         for step, batch in enumerate(batches(first_step), start=first_step):
-            if step == kill_step:
+            if len(calls) == training_call and step == kill_step:
                 raise _Killed
             yield batch
 
@@ -88,7 +93,8 @@ def test_killed_run_resumes_to_the_same_bytes(tmp_path, trained, data, stage):
 
     run(tmp_path / "straight", batches)
     with pytest.raises(_Killed):
-        run(tmp_path / "killed", _dies_at(batches, 3))  # after the state of step 2, before step 4's
+        # after the state of step 2, before step 4's
+        run(tmp_path / "killed", _dies_at(batches, 3, training_call=1 if stage == "hand" else 2))
     assert (tmp_path / "killed" / "resume" / "LATEST").read_text() == "step-00000002"
     run(tmp_path / "killed", batches)
     for name in ("model.safetensors", "config.json", LOSS_LOG):

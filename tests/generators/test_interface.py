@@ -59,7 +59,7 @@ def test_unknown_spec_names_every_known_form():
         make_generator("diffusion:latest")
     for form in KNOWN_SPECS:
         assert form in str(error.value)
-    assert set(KNOWN_SPECS) == {"seed", "dexgraspnet:DIR"}
+    assert set(KNOWN_SPECS) == {"seed", "dexgraspnet:DIR", "ugg[:DIR][,KEY=VALUE...]"}
 
 
 @pytest.mark.parametrize("spec", ["dexgraspnet", "dexgraspnet:", "seed:fast"])
