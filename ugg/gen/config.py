@@ -24,6 +24,13 @@ class ScheduleConfig:
     beta_start: float = 0.001
     beta_end: float = 0.02
     beta_schedule: str = "scaled_linear"
+    #: What the denoiser outputs, in diffusers' terms ("epsilon", "v_prediction" or "sample").
+    #: Algorithm 1 predicts ε, but an ε-predictor must carry x_t through to its output exactly
+    #: and amplify x_t − √ᾱ x_0 by 1/√(1−ᾱ) (33× at t = 1); at the tiny preset's width that
+    #: left every timestep at ε error ≈ 0.2 and samples as far from the 8 training grasps of the
+    #: overfit test as those are from each other. Predicting x_0 ("sample") passes it with DDPM and
+    #: DDIM alike (median 0.17 against a 0.72 bound; "v_prediction" 0.41 / 0.85).
+    prediction_type: str = "sample"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -56,7 +63,8 @@ class GeneratorConfig:
             hand_vae=HandVAEConfig(**data["hand_vae"]),
             object_vae=ObjectVAEConfig(**data["object_vae"]),
             denoiser=DenoiserConfig(**data["denoiser"]),
-            schedule=ScheduleConfig(**data["schedule"]),
+            # Checkpoints from before prediction_type existed were trained to predict ε.
+            schedule=ScheduleConfig(**{"prediction_type": "epsilon", **data["schedule"]}),
         )
 
 

@@ -1,7 +1,9 @@
-"""The U-ViT noise predictor of UGG (paper §3.3, appendix B; U-ViT, Bao et al. 2023).
+"""The U-ViT denoiser of UGG (paper §3.3, appendix B; U-ViT, Bao et al. 2023).
 
-One transformer predicts the noise of all three modalities from their noisy
-values and their own timesteps (asynchronous timesteps, paper eq. 3):
+One transformer predicts, for all three modalities, the schedule's
+``prediction_type`` (the clean x_0 by default, or the noise ε of Algorithm 1;
+``ugg.gen.config.ScheduleConfig``) from their noisy values and their own
+timesteps (asynchronous timesteps, paper eq. 3):
 
     tokens = [t_o, t_h, t_c | g_o | M local object tokens | g_h, R, t | N_c anchors]
 
@@ -11,7 +13,7 @@ values and their own timesteps (asynchronous timesteps, paper eq. 3):
 - the object latent x_o = g_o ‖ l_o (``ugg.gen.object_vae``): g_o is one token;
   the N local latents are grouped down to M tokens by farthest-point sampling and
   kNN (``ugg.models.pointcloud.PointTokenizer``, the project's one tokeniser) and
-  the per-point noise comes back up through ``PointUpsampler`` at the output;
+  the per-point prediction comes back up through ``PointUpsampler`` at the output;
 - the hand x_h = g_h ‖ rot6d ‖ t: one token each;
 - each of the N_c contact anchors is a token (a shared embedding: the anchors are a set).
 
@@ -95,7 +97,7 @@ class ObjectTokens(NamedTuple):
 
 
 class UViTDenoiser(nn.Module):
-    """ε_ξ(o_{t_o}, h_{t_h}, c_{t_c}, (t_o, t_h, t_c)) -> the noise of every modality (``Modalities``)."""
+    """ξ(o_{t_o}, h_{t_h}, c_{t_c}, (t_o, t_h, t_c)) -> the prediction (x_0 or ε) of every modality (``Modalities``)."""
 
     def __init__(self, config: DenoiserConfig | None = None):
         from ugg.models.pointcloud import PointTokenizer, PointUpsampler
@@ -150,9 +152,9 @@ class UViTDenoiser(nn.Module):
         object_tokens: ObjectTokens | None = None,
         predict_object: bool = True,
     ) -> Modalities:
-        """Predicted noise of every modality for noisy ``x`` at ``timesteps`` (B, 3) on the 0..T scale.
+        """Prediction (x_0 or ε, as the model was trained) of every modality for noisy ``x`` at ``timesteps`` (B, 3) on the 0..T scale.
 
-        With ``predict_object`` False the per-point object noise is not computed
+        With ``predict_object`` False the per-point object prediction is not computed
         (returned as zeros): a mode that keeps the object fixed never uses it.
         """
         c = self.config

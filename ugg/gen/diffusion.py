@@ -3,7 +3,10 @@ and the sampling procedures (Algorithms 2 and 3, DDPM; DDIM with fewer steps).
 
 The schedule arithmetic is diffusers': ``DDPMScheduler.add_noise`` for
 q(x_t | x_0) and each scheduler's ``step`` for the reverse process. This module
-only decides which modality sits at which timestep.
+only decides which modality sits at which timestep. What the denoiser outputs
+is the schedule's ``prediction_type`` (``ScheduleConfig``: x_0 by default, ε as
+in Algorithm 1, or v); the loss compares it with that target and the
+schedulers' ``step`` converts it.
 
 Timestep scale. The model sees t in 0..T per modality, 0 meaning "clean" (a
 fixed condition, the paper's t = 0) and t >= 1 the noise level of diffusers'
@@ -89,6 +92,27 @@ def add_noise(scheduler, x0: Modalities, timesteps: torch.Tensor, generator: tor
     return noisy, noise
 
 
+def prediction_target(scheduler, x0: Modalities, noise: Modalities, timesteps: torch.Tensor) -> Modalities:
+    """What the denoiser is trained to output under the scheduler's ``prediction_type``: the noise ε,
+    the velocity v = √ᾱ ε − √(1−ᾱ) x_0 (diffusers' ``get_velocity``) or the clean x_0 itself."""
+    kind = scheduler.config.prediction_type
+    if kind == "epsilon":
+        return noise
+    if kind == "sample":
+        return x0
+    if kind != "v_prediction":
+        raise ValueError(f"unknown prediction_type {kind!r}")
+    target = x0
+    for modality in (OBJECT, HAND, ANCHORS):
+        index = (timesteps[:, modality] - 1).clamp(min=0)
+        values = tuple(
+            scheduler.get_velocity(value, eps, index)
+            for value, eps in zip(_modality_tensors(x0, modality), _modality_tensors(noise, modality))
+        )
+        target = _replace(target, modality, values)
+    return target
+
+
 def draw_timesteps(batch: int, timesteps: int, clean_probability: float, generator: torch.Generator | None) -> torch.Tensor:
     """(B, 3) long: each modality's t uniform on 1..T, then 0 (clean) with ``clean_probability``."""
     t = torch.randint(1, timesteps + 1, (batch, 3), generator=generator)
@@ -115,7 +139,8 @@ def diffusion_loss(
     clean_probability: float = 0.25,
     total_timesteps: int | None = None,
 ) -> LossParts:
-    """Algorithm 1's loss ‖ε_ξ(x_t, t) − ε‖² with asynchronous timesteps.
+    """Algorithm 1's loss ‖ε_ξ(x_t, t) − ε‖² with asynchronous timesteps, with the target of the
+    scheduler's ``prediction_type`` in place of ε (``prediction_target``).
 
     Each of the four parts (object global code, object local latents, hand,
     anchors) is a mean over its entries and over the examples where that
@@ -125,10 +150,11 @@ def diffusion_loss(
     batch = x0.hand.shape[0]
     timesteps = draw_timesteps(batch, total_timesteps or model.config.timesteps, clean_probability, generator)
     noisy, noise = add_noise(scheduler, x0, timesteps, generator)
+    target = prediction_target(scheduler, x0, noise, timesteps)
     predicted = model(noisy, timesteps)
     parts = {}
     for name, modality in (("object_global", OBJECT), ("object_local", OBJECT), ("hand", HAND), ("anchors", ANCHORS)):
-        error = (getattr(predicted, name) - getattr(noise, name)).square().flatten(1).mean(dim=1)
+        error = (getattr(predicted, name) - getattr(target, name)).square().flatten(1).mean(dim=1)
         weight = (timesteps[:, modality] > 0).to(error.dtype)
         parts[name] = (error * weight).sum() / weight.sum().clamp(min=1)
     total = sum(parts.values())
