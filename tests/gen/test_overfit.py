@@ -30,15 +30,22 @@ def overfit(tmp_path_factory):
     batches = repeating_batches(obj, poses, anchors, 16)
     root = tmp_path_factory.mktemp("overfit")
     common = dict(preset="tiny", min_learning_rate=1e-4, checkpoint_every=10_000, log_every=50)
-    train_hand_vae(TrainConfig(**common, steps=300, learning_rate=1e-2), batches, root / "hand")
-    train_object_vae(TrainConfig(**common, steps=50, learning_rate=3e-3), batches, root / "object")
-    train_diffusion(
-        TrainConfig(**common, steps=2000, learning_rate=3e-3, clean_probability=0.5),
-        batches,
-        root / "gen",
-        hand_vae_dir=root / "hand",
-        object_vae_dir=root / "object",
-    )
+    # The tiny model's ops are too small to gain from threads; on a shared 2-core machine two
+    # threads ran about 1 diffusion step a second here, one thread about 25.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train_hand_vae(TrainConfig(**common, steps=300, learning_rate=1e-2), batches, root / "hand")
+        train_object_vae(TrainConfig(**common, steps=50, learning_rate=3e-3), batches, root / "object")
+        train_diffusion(
+            TrainConfig(**common, steps=2000, learning_rate=3e-3, clean_probability=0.5),
+            batches,
+            root / "gen",
+            hand_vae_dir=root / "hand",
+            object_vae_dir=root / "object",
+        )
+    finally:
+        torch.set_num_threads(threads)
     return obj, poses, root / "gen"
 
 
