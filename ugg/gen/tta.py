@@ -4,10 +4,10 @@ Generated hands are refined by Adam, 100 steps by default, on
 
     L = ω_pen L_pen + ω_spen L_spen + ω_joint L_joint + ω_cont L_cont,  ω = (10, 0.01, 0.01, 10),
 
-with the seed optimiser's terms where they are the same thing (``ugg.seed.energy``:
-L_pen is DexGraspNet's summed depth of object points inside the hand,
-L_spen the hand's self-penetration, L_joint the radians beyond the MJCF
-limits) and the paper's contact loss L_cont = Σ_i d(c_i, S_h), each generated
+with the hand model's own terms, the ones the seed energy computes faster
+(``ugg.hand.distance``: L_pen is DexGraspNet's summed depth of object points
+inside the hand, ``pen_sum``; L_spen the hand's self-penetration; L_joint the
+radians beyond the MJCF limits) and the paper's contact loss L_cont = Σ_i d(c_i, S_h), each generated
 anchor's unsigned distance to the hand surface (``ugg.hand.anchor_distance``).
 The descent is ``ugg.seed.optimizer.descend`` (Adam, cosine-decayed step), the
 anchors riding along as its fixed second argument. At the end rot6d is made
@@ -23,8 +23,7 @@ import torch
 
 from ugg.conventions import POSE_JOINTS
 from ugg.gen.normalization import normalize_pose, pose_from_normalized
-from ugg.hand.distance import anchor_distance, joint_limit_violation
-from ugg.seed.energy import penetration_depth_sum, self_penetration_sparse
+from ugg.hand.distance import anchor_distance, joint_limit_violation, pen_sum, self_penetration
 from ugg.seed.optimizer import descend
 
 
@@ -58,8 +57,8 @@ class TTATerms(NamedTuple):
 def tta_terms(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor) -> TTATerms:
     """The terms for hands (B, 31), object points (N, 3) and their anchors (B, N_c, 3), metres."""
     return TTATerms(
-        pen=penetration_depth_sum(pose, object_points),
-        spen=self_penetration_sparse(pose),
+        pen=pen_sum(pose, object_points),
+        spen=self_penetration(pose),
         joint=joint_limit_violation(pose[:, POSE_JOINTS]),
         cont=anchor_distance(pose, anchors).sum(dim=-1),
     )
