@@ -23,11 +23,15 @@ def _documents(top: Path) -> list[Path]:
     return [top / "README.md", *sorted((top / "docs").glob("*.md")), top / "benchmarks" / "README.md"]
 
 
+_MACHINE_PATH = re.compile(r"(?<![\w.:/])/(?:work|home|root|mnt)/")
+
+
 def test_readme_and_docs_link_only_to_files_of_the_repository_or_public_pages():
     checked = 0
     for document in _documents(CHECKOUT):
         text = document.read_text()
-        assert "../shared" not in text and "/work/" not in text, document
+        # No sibling data folder and no absolute machine folder (a path from the root of a machine).
+        assert "../shared" not in text and not _MACHINE_PATH.search(text), document
         for target in _LINK.findall(text):
             checked += 1
             if target.startswith(("https://", "http://")) or target.startswith("#"):

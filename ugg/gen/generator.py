@@ -15,7 +15,6 @@ seeded by numpy ``SeedSequence([seed, k])``; every block is computed at full
 
 from __future__ import annotations
 
-import contextlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +29,7 @@ from ugg.gen.model import UGGModel, load_generator
 from ugg.gen.tta import TTAParams, adapt
 from ugg.generators.base import Candidates, Generator
 from ugg.objects.instance import ObjectInstance
+from ugg.torch_threads import torch_threads
 
 #: Where the package's default checkpoint (``--generator ugg``) lives.
 SHIPPED_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "default")
@@ -64,16 +64,6 @@ class UGGParams:
 
     def tta(self) -> TTAParams:
         return TTAParams(steps=self.tta_steps, learning_rate=self.tta_learning_rate)
-
-
-@contextlib.contextmanager
-def _torch_threads(count: int):
-    previous = torch.get_num_threads()
-    torch.set_num_threads(count)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 def _block_generator(seed: int, block: int) -> torch.Generator:
@@ -154,7 +144,7 @@ class UGGGenerator(Generator):
             raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
         size = self.params.batch_size
         poses, anchors = [np.zeros((0, POSE_DIM), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
-        with _torch_threads(self.num_threads):
+        with torch_threads(self.num_threads):
             points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
             for block, start in enumerate(range(0, n, size)):
                 count = min(size, n - start)

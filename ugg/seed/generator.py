@@ -24,8 +24,6 @@ commit 2eb80fb's ``ugg/seed``.
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 import torch
 
@@ -40,16 +38,7 @@ from ugg.seed.initialization import initial_poses
 from ugg.seed.object_surface import ObjectSurface
 from ugg.seed.optimizer import adam_with_restarts
 from ugg.seed.params import SeedParams
-
-
-@contextlib.contextmanager
-def _torch_threads(count: int):
-    previous = torch.get_num_threads()
-    torch.set_num_threads(count)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
+from ugg.torch_threads import torch_threads
 
 
 class SeedGenerator(Generator):
@@ -73,7 +62,7 @@ class SeedGenerator(Generator):
             raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
         params = self.params
         poses, anchors = [np.zeros((0, POSE_DIM), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
-        with _torch_threads(self.num_threads):
+        with torch_threads(self.num_threads):
             points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
             energy = SeedEnergy(ObjectSurface.of(obj), points, contact_candidates(per_link=params.candidates_per_link))
             for batch, start in enumerate(range(0, n, params.batch_size)):
