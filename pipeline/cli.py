@@ -449,6 +449,95 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
     click.echo(json.dumps(result["metrics"], indent=2, default=str))
 
 
+@cli.command("train-gen")
+@root_option
+@click.option("--rounds", default=None, metavar="K1,K2,...", help="Rounds to train from (default: all).")
+@click.option("--preset", type=click.Choice(["tiny", "cpu", "paper"]), default="cpu", show_default=True,
+              help="Network sizes: tiny (tests), cpu (this machine, about an hour), paper (Table 3).")
+@click.option("--steps", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Diffusion steps (the hand VAE trains N/2, the object VAE N/4); default: the preset's.")
+@click.option("--batch-size", type=click.IntRange(min=2), default=32, show_default=True)
+@click.option("--validation-fraction", type=click.FloatRange(0.01, 0.9), default=0.2, show_default=True,
+              help="Share of the objects held out of every stage (split by object, as train-disc splits).")
+@click.option("--held-out", default=None, metavar="ID,ID,...", help="Hold out exactly these object ids instead.")
+@click.option("--init-from", default=None, metavar="DIR", help="Warm-start from this generator checkpoint (same preset).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seeds the split, the batch order and the noise.")
+@click.option("--out", default=None, metavar="DIR", help="Checkpoint folder (default: ROOT/checkpoints/gen/<preset>-<digest>).")
+@click.option("--ray-workers", type=click.IntRange(min=1), default=1, show_default=True, help="Ray Train workers (with --address).")
+@click.option("--version", "version_number", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Train on exactly the files of dataset version N (checked by sha256).")
+@address_option
+@click.pass_obj
+def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps: int | None, batch_size: int,
+              validation_fraction: float, held_out: str | None, init_from: str | None, seed: int, out: str | None,
+              ray_workers: int, version_number: int | None, address: str | None) -> None:
+    """Train the UGG generator (hand VAE, object VAE, diffusion) from ROOT's successful rows.
+
+    Each stage resumes after a kill; a finished run returns at once. The result
+    is a checkpoint folder for `label --generator ugg:DIR`. Locally it runs plain
+    torch on the CPU; with --address (or RAY_ADDRESS) each stage runs on Ray
+    Train's TorchTrainer with the same training function.
+    """
+    import json
+
+    from pipeline.inputs import check_root
+
+    check_root(root, must_exist=True)
+    from orchestration.runtime import cluster_address
+    from orchestration.train_gen import GenTrainRequest
+    from orchestration.train_gen import train_gen as run
+
+    request = GenTrainRequest(root=root, rounds=_parse_rounds(rounds), preset=preset, steps=steps, out=out, seed=seed,
+                              validation_fraction=validation_fraction,
+                              held_out=tuple(part for part in (held_out or "").split(",") if part),
+                              init_from=init_from, batch_size=batch_size, workers=ray_workers,
+                              address=cluster_address(address), version=version_number)
+    session = None
+    if request.address:
+        from orchestration.runtime import start_ray
+
+        session = start_ray(request.address, None)
+    try:
+        with _Progress("train-gen", ctx.quiet) as bar:
+            result = run(request, log=ctx.say, progress=lambda stage, step, total: bar.update(step, total))
+    finally:
+        if session is not None:
+            from orchestration.runtime import stop_ray
+
+            stop_ray(session)
+    ctx.say(f"checkpoint: {result['out']}")
+    click.echo(json.dumps(result["metrics"], indent=2, default=str))
+
+
+@cli.command()
+@click.option("--mode", type=click.Choice(["grasp", "object", "joint"]), default="grasp", show_default=True)
+@click.option("--generator", "generator_spec", default="ugg", show_default=True, metavar="ugg[:DIR][,KEY=VALUE...]")
+@click.option("--root", default=None, metavar="ROOT",
+              help="grasp mode: take the objects from ROOT's catalogue; object mode: hands from its successful rows.")
+@click.option("--objects", "objects_spec", default=None, metavar="SOURCE", help="grasp mode: these objects (builtin[:N], a mesh file or folder).")
+@click.option("--scales", default="0.1", show_default=True, metavar="S1,S2,...", help="grasp mode: object scales in metres.")
+@click.option("--count", type=click.IntRange(min=1), default=16, show_default=True,
+              help="Samples per (object, scale) in grasp mode, in all otherwise.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", required=True, metavar="DIR", help="Folder for grasps.parquet, points/*.ply and generate.json.")
+@click.pass_obj
+def generate(ctx: CliContext, mode: str, generator_spec: str, root: str | None, objects_spec: str | None, scales: str,
+             count: int, seed: int, out: str) -> None:
+    """Sample a UGG generator in grasp, object or joint mode and write the results for inspection."""
+    from pipeline.inputs import check_generator, check_objects, check_root
+
+    if root is not None:
+        check_root(root, must_exist=True)
+    if objects_spec is not None:
+        check_objects(objects_spec, "--objects")
+    check_generator(generator_spec)
+    from orchestration.generate import generate as run
+
+    summary = run(mode, generator_spec, out, root=root, objects=objects_spec, scales=_parse_scales(scales), count=count,
+                  seed=seed, log=ctx.say)
+    ctx.say(f"wrote {summary['rows']} rows to {out}")
+
+
 @cli.group()
 def dataset() -> None:
     """Inspect a dataset root: rounds, rows, success rates, objects, errors."""

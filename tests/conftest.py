@@ -82,6 +82,17 @@ def catalogued_root(builtin8_root, tmp_path) -> Path:
 
 
 @pytest.fixture(scope="session")
+def gen_labelled_root(builtin8_root, tmp_path_factory) -> Path:
+    """Three built-in objects, 8 seed candidates each at one scale, labelled in SAPIEN: with 150 seed
+    iterations most of them hold, so a generator has successful rows to train on."""
+    root = tmp_path_factory.mktemp("gen-labelled") / "root"
+    shutil.copytree(builtin8_root[0], root)
+    run_cli("label", "--root", str(root), "--objects", "builtin:3", "--generator", "seed:iterations=150,batch_size=8",
+            "--scales", "0.1", "--candidates-per-object", "8", "--shards", "2", "--executor", "inline")
+    return root
+
+
+@pytest.fixture(scope="session")
 def small_labelled_root(tmp_path_factory) -> Path:
     """Four small meshes, 3 candidates each at one scale, labelled in SAPIEN with cheap seed settings."""
     import trimesh

@@ -151,9 +151,17 @@ class GraspSource:
         }
 
 
-def split_objects(dataset: Dataset, rounds: Sequence[int] | None, seed: int, fraction: float) -> Split:
-    """The train/validation split of the objects that have rows in ``rounds``."""
+def split_objects(dataset: Dataset, rounds: Sequence[int] | None, seed: int, fraction: float,
+                  held_out: Sequence[str] = ()) -> Split:
+    """The train/validation split of the objects that have rows in ``rounds``.
+
+    ``held_out`` names the validation objects outright (a loop's or an
+    evaluation's held-out list); otherwise a seeded hash picks ``fraction`` of them.
+    """
     objects = sorted(set(dataset.grasps(rounds, ["object_id"]).column("object_id").to_pylist()))
+    if held_out:
+        held = tuple(sorted(set(held_out)))
+        return Split(tuple(o for o in objects if o not in set(held)), held, seed, fraction)
     validation = tuple(o for o in objects if in_validation(o, seed, fraction))
     if objects and not validation and fraction > 0:
         validation = (min(objects, key=lambda o: hashlib.sha256(f"{seed}|{o}".encode()).hexdigest()),)

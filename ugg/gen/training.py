@@ -35,6 +35,7 @@ noise, and only rank 0 writes files.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -73,6 +74,8 @@ LOSS_PLOT = "loss.png"
 RESUME = "resume"
 #: Batches that measure the latent scales before the diffusion stage trains.
 CALIBRATION_BATCHES = 16
+#: Object clouds whose (frozen) latents the diffusion stage keeps.
+OBJECT_LATENT_CACHE = 4096
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,8 @@ class TrainConfig:
     device: str = "cpu"
     data_digests: tuple[tuple[str, str], ...] = ()
     command: str = ""
+    #: Weights hash of the generator checkpoint this run was warm-started from ("" for none).
+    init_from_sha256: str = ""
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.checkpoint_every < 1 or self.log_every < 1:
@@ -188,22 +193,41 @@ class _DiffusionStage(_Stage):
         self.scheduler = make_scheduler(generator_config.schedule)
         self.clean_probability = clean_probability
         self.vae_sources = vae_sources
+        self._latents: dict[bytes, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def build(self) -> nn.Module:
         return UViTDenoiser(self.generator_config.denoiser)
 
+    def object_latents(self, points: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Scaled (g_o, l_o) of each point cloud of a batch.
+
+        The object VAE is frozen here, so a cloud's posterior mean is computed
+        once and kept (a dataset has a few hundred (object, scale) clouds, each
+        32 KiB of latents); each is encoded on its own, so its latent is the
+        same bytes whichever batch first met it, and a resumed run matches.
+        """
+        keys = [hashlib.blake2b(row.tobytes(), digest_size=16).digest() for row in points]
+        for index, key in enumerate(keys):
+            if key not in self._latents:
+                if len(self._latents) >= OBJECT_LATENT_CACHE:
+                    self._latents.pop(next(iter(self._latents)))
+                cloud = torch.as_tensor(points[index : index + 1], device=self.device)
+                with torch.no_grad():
+                    self._latents[key] = self.codec.object_vae.latent(normalize_points(cloud))
+        scales = self.codec.scales
+        object_global = torch.cat([self._latents[key][0] for key in keys]) / scales.object_global
+        object_local = torch.cat([self._latents[key][1] for key in keys]) / scales.object_local
+        return object_global, object_local
+
     def encode(self, batch: Batch):
-        """Clean modalities of a batch; each distinct point cloud goes through the object VAE once
-        (a batch usually holds several grasps of one object at one scale)."""
+        """Clean modalities of a batch."""
         points = np.ascontiguousarray(batch["points"], dtype=np.float32) if "points" in batch else None
         if points is None:
             raise KeyError(f"the {self.kind} stage needs batches with 'points', got {sorted(batch)}")
-        _, first, inverse = np.unique(points.reshape(len(points), -1), axis=0, return_index=True, return_inverse=True)
-        inverse = torch.as_tensor(inverse.reshape(-1), device=self.device)
-        object_global, object_local = self.codec.encode_object(torch.as_tensor(points[first], device=self.device))
+        object_global, object_local = self.object_latents(points)
         hand = self.codec.encode_hand(self.tensor(batch, "hand_pose"))
         anchors = self.codec.encode_anchors(self.tensor(batch, "anchors"))
-        return Modalities(object_global[inverse], object_local[inverse], hand, anchors)
+        return Modalities(object_global, object_local, hand, anchors)
 
     def loss(self, model, batch, generator):
         x0 = self.encode(batch)
@@ -244,16 +268,35 @@ def generator_tensors(codec: LatentCodec, denoiser: nn.Module) -> dict[str, torc
 # ---------------------------------------------------------------------------- public stage functions
 
 
-def train_hand_vae(config: TrainConfig, batches: BatchSource, out_dir: str | os.PathLike, *, report: Reporter | None = None) -> dict:
-    """Train the hand VAE; returns the final metrics (also in ``out_dir/config.json``)."""
+def warm_start_tensors(init_from: str | os.PathLike | None, prefix: str, config: TrainConfig) -> dict[str, torch.Tensor] | None:
+    """The ``prefix`` part (``hand_vae.``, ``object_vae.``, ``denoiser.``) of a generator checkpoint, float32,
+    to start a stage from; ``None`` without one. The checkpoint's weights hash must be ``config.init_from_sha256``."""
+    if init_from is None:
+        return None
+    tensors, document = load_checkpoint(init_from, GENERATOR_KIND)
+    if document["weights_sha256"] != config.init_from_sha256:
+        raise CheckpointError(str(init_from), f"weights hash {document['weights_sha256'][:12]} is not the "
+                                              f"warm start the training config names ({config.init_from_sha256[:12] or 'none'})")
+    if document["config"].get("preset") != config.preset:
+        raise CheckpointError(str(init_from), f"warm start is preset {document['config'].get('preset')!r}, "
+                                              f"this run trains {config.preset!r}")
+    return {name[len(prefix):]: value.float() if value.is_floating_point() else value
+            for name, value in tensors.items() if name.startswith(prefix)}
+
+
+def train_hand_vae(config: TrainConfig, batches: BatchSource, out_dir: str | os.PathLike, *, report: Reporter | None = None,
+                   init_from: str | os.PathLike | None = None) -> dict:
+    """Train the hand VAE (from ``init_from``'s hand VAE when given); returns the final metrics
+    (also in ``out_dir/config.json``)."""
     stage = _HandVAEStage(preset(config.preset), torch.device(config.device))
-    return _train(stage, config, batches, Path(out_dir), report)
+    return _train(stage, config, batches, Path(out_dir), report, warm_start_tensors(init_from, "hand_vae.", config))
 
 
-def train_object_vae(config: TrainConfig, batches: BatchSource, out_dir: str | os.PathLike, *, report: Reporter | None = None) -> dict:
-    """Train the object VAE on object point clouds; returns the final metrics."""
+def train_object_vae(config: TrainConfig, batches: BatchSource, out_dir: str | os.PathLike, *, report: Reporter | None = None,
+                     init_from: str | os.PathLike | None = None) -> dict:
+    """Train the object VAE on object point clouds (from ``init_from``'s when given); returns the final metrics."""
     stage = _ObjectVAEStage(preset(config.preset), torch.device(config.device))
-    return _train(stage, config, batches, Path(out_dir), report)
+    return _train(stage, config, batches, Path(out_dir), report, warm_start_tensors(init_from, "object_vae.", config))
 
 
 def train_diffusion(
@@ -264,9 +307,11 @@ def train_diffusion(
     hand_vae_dir: str | os.PathLike,
     object_vae_dir: str | os.PathLike,
     report: Reporter | None = None,
+    init_from: str | os.PathLike | None = None,
 ) -> dict:
-    """Train the U-ViT on latents of the two trained VAEs (frozen); the final checkpoint in
-    ``out_dir`` is a whole generator (kind ``ugg-generator``) that ``UGGGenerator`` loads."""
+    """Train the U-ViT on latents of the two trained VAEs (frozen), from ``init_from``'s denoiser
+    when given; the final checkpoint in ``out_dir`` is a whole generator (kind ``ugg-generator``)
+    that ``UGGGenerator`` loads."""
     generator_config = preset(config.preset)
     codec = LatentCodec(generator_config.hand_vae, generator_config.object_vae)
     sources = {}
@@ -286,7 +331,7 @@ def train_diffusion(
     codec.scales = LatentScales.measure(
         Modalities(*(torch.cat(parts) for parts in zip(*unscaled))), generator_config.hand_vae.latent
     )
-    return _train(stage, config, batches, Path(out_dir), report)
+    return _train(stage, config, batches, Path(out_dir), report, warm_start_tensors(init_from, "denoiser.", config))
 
 
 # ---------------------------------------------------------------------------- the loop
@@ -298,11 +343,17 @@ def _world() -> tuple[int, int]:
     return 0, 1
 
 
-def _train(stage: _Stage, config: TrainConfig, batches: BatchSource, out_dir: Path, report: Reporter | None) -> dict:
+def _train(stage: _Stage, config: TrainConfig, batches: BatchSource, out_dir: Path, report: Reporter | None,
+           initial: dict[str, torch.Tensor] | None = None) -> dict:
     rank, world = _world()
     chief = rank == 0
     torch.manual_seed(config.seed)  # only module initialisation reads the global RNG; it is re-seeded here
     model = stage.build().to(stage.device)
+    if initial is not None:
+        try:
+            model.load_state_dict(initial)
+        except RuntimeError as error:
+            raise CheckpointError(stage.kind, f"warm-start weights do not fit ({str(error).strip().splitlines()[0]})") from None
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     generator = torch.Generator(device="cpu").manual_seed(config.seed * 1_000_003 + rank)
     step = _resume(out_dir, stage, config, model, optimizer, generator, rank)
@@ -478,7 +529,8 @@ def ray_train_loop_per_worker(loop_config: dict) -> None:
     ``train`` (``TrainConfig.to_dict()``), ``out_dir`` (a folder every worker
     can read; rank 0 writes it), ``make_batches(rank, world_size) ->
     BatchSource`` (picklable), and for the diffusion stage ``hand_vae_dir`` and
-    ``object_vae_dir``. Metrics go to ``ray.train.report`` after each logged
+    ``object_vae_dir``, and optionally ``init_from`` (a generator checkpoint to
+warm-start from). Metrics go to ``ray.train.report`` after each logged
     step, with the resume state as the checkpoint when one was just written.
     """
     import ray.train
@@ -495,10 +547,11 @@ def ray_train_loop_per_worker(loop_config: dict) -> None:
 
     stage = loop_config["stage"]
     out_dir = loop_config["out_dir"]
+    init_from = loop_config.get("init_from")
     if stage == "hand_vae":
-        train_hand_vae(config, batches, out_dir, report=report)
+        train_hand_vae(config, batches, out_dir, report=report, init_from=init_from)
     elif stage == "object_vae":
-        train_object_vae(config, batches, out_dir, report=report)
+        train_object_vae(config, batches, out_dir, report=report, init_from=init_from)
     elif stage == "diffusion":
         train_diffusion(
             config,
@@ -507,6 +560,7 @@ def ray_train_loop_per_worker(loop_config: dict) -> None:
             hand_vae_dir=loop_config["hand_vae_dir"],
             object_vae_dir=loop_config["object_vae_dir"],
             report=report,
+            init_from=init_from,
         )
     else:
         raise ValueError(f"unknown stage {stage!r}; known: hand_vae, object_vae, diffusion")
