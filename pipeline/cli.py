@@ -1,6 +1,6 @@
 """The ``ugg-pipeline`` command line.
 
-Heavy packages (torch, ray, sapien, pybullet, coacd, trimesh, pyarrow) are
+Heavy packages (torch, ray, sapien, pybullet, coacd, trimesh, pyarrow, plotly) are
 imported inside the commands, so ``ugg-pipeline --help`` starts instantly.
 """
 
@@ -658,6 +658,44 @@ def replay(ctx: CliContext, root: str, grasp_id: str, out: str, backend: str | N
         f"wrote {recording.path}: direction {recording.direction}, {recording.steps} steps, "
         f"{'held' if recording.held else 'not held'} (displacement {1000 * recording.displacement_m:.1f} mm)"
     )
+
+
+@cli.command()
+@root_option
+@click.option("--round", "round_index", type=click.IntRange(min=0), required=True, metavar="K", help="The labelled round.")
+@click.option("--out", default=None, type=click.Path(dir_okay=False), metavar="FILE",
+              help="The HTML file to write (default: ROOT/reports/round-KKKK.html).")
+@click.option("--held-out", "held_out", multiple=True, metavar="OBJECT",
+              help="An object id (or catalogued name) held out of training; repeat for more. Listed and marked in the page.")
+@click.option("--disc", "disc_dir", default=None, type=click.Path(file_okay=False, exists=True), metavar="DIR",
+              help="A discriminator checkpoint folder: its metrics, Fig. 8 curves and held-out objects join the page.")
+@click.option("--objects-shown", type=click.IntRange(min=0), default=6, show_default=True,
+              help="Objects with interactive 3D grasp views (each view is one WebGL canvas in the page).")
+@click.option("--grasps-per-object", type=click.IntRange(min=1), default=3, show_default=True)
+@click.pass_obj
+def report(ctx: CliContext, root: str, round_index: int, out: str | None, held_out: tuple[str, ...],
+           disc_dir: str | None, objects_shown: int, grasps_per_object: int) -> None:
+    """Write round K's report for people: one HTML page that opens with no network.
+
+    The page holds the round's numbers (rows, success, success_all6, penetration), success per
+    scale and per object, the held-out objects, and interactive 3D views of sample grasps (object
+    mesh and hand, green where the grasp succeeded, red where it failed).
+    """
+    from pipeline.inputs import check_root
+
+    check_root(root, must_exist=True)
+    from orchestration.report_html import render_round_report
+    from schemas.layout import REPORT_HTML
+    from workers.storage import Root
+
+    if out is None:
+        where = Root.open(root)
+        if not where.is_local:
+            raise click.BadParameter("ROOT is not a local folder: give the file to write", param_hint="--out")
+        out = where.path(REPORT_HTML.format(round=round_index))
+    path = render_round_report(root, round_index, out, held_out_objects=held_out, disc_dir=disc_dir,
+                               max_objects=objects_shown, grasps_per_object=grasps_per_object)
+    ctx.say(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
 
 
 class _StageProgress:

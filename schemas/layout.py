@@ -23,6 +23,8 @@ ERRORS_PART = "errors/{scope}/errors-{digest}.parquet"
 SHARD_ERRORS = "errors/round-{round:04d}/part-{part:04d}-shard-{shard:05d}-of-{shards:05d}.parquet"
 MCAP = "mcap/round-{round:04d}/{grasp_id}.mcap"
 REPORT = "reports/round-{round:04d}.json"
+#: The round's report for people (``ugg-pipeline report``): one self-contained HTML page.
+REPORT_HTML = "reports/round-{round:04d}.html"
 CHECKPOINTS = "checkpoints/{kind}"
 ROUNDS_DIR = "rounds"
 #: Immutable dataset versions (``schemas.dataset_version``), written only by the holder of ``REFRESH_LEASE``.
