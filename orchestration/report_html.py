@@ -654,6 +654,13 @@ def _grasp_views(dataset: Dataset, rounds: Sequence[int] | None, rows: _Rows, he
                   shown)
 
 
+def _compact_indices(faces: np.ndarray) -> np.ndarray:
+    """Triangle indices in the narrowest unsigned type (plotly writes them as typed arrays: uint16 halves the bytes)."""
+    import numpy as np
+
+    return faces.astype(np.uint16 if faces.max(initial=0) < 2**16 else np.uint32)
+
+
 def _grasp_figure(geometry, hands):
     """A plotly figure: the object (mesh or points) and one Mesh3d hand per grasp, the first visible."""
     import numpy as np
@@ -662,7 +669,7 @@ def _grasp_figure(geometry, hands):
     traces = []
     if geometry[0] == "mesh":
         _, vertices, faces = geometry
-        v, f = vertices.astype(np.float32), faces.astype(np.int32)
+        v, f = vertices.astype(np.float32), _compact_indices(faces)
         traces.append(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2], color=OBJECT_COLOUR,
                                 opacity=0.55, flatshading=True, name="object", hoverinfo="skip"))
     else:
@@ -676,7 +683,7 @@ def _grasp_figure(geometry, hands):
                  f"pen {1000 * float(rows.penetration_m[index]):.1f} mm"
                  f"{', all six' if rows.success_all6[index] else ''}")
         labels.append(label)
-        v, f = vertices.astype(np.float32), faces.astype(np.int32)
+        v, f = vertices.astype(np.float32), _compact_indices(faces)
         traces.append(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2],
                                 color=SUCCESS_COLOUR if succeeded else FAILURE_COLOUR, flatshading=True,
                                 name=f"grasp {label}", hovertext=str(rows.grasp_id[index]), hoverinfo="text",
