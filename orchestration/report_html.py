@@ -63,7 +63,7 @@ def render_report(
     out_html: str | os.PathLike,
     title: str,
     tables: Mapping[str, Mapping[str, Any]],
-    dataset_root: str | os.PathLike,
+    dataset_root: str | os.PathLike | None,
     rounds: Sequence[int] | None,
     held_out_objects: Sequence[str] = (),
     disc_dir: str | os.PathLike | None = None,
@@ -79,9 +79,10 @@ def render_report(
     ``tables``: row name -> {metric -> number}, shown as one table (e.g. eval's
     breakdown rows ``raw``/``tta``/``disc``). ``dataset_root`` and ``rounds``
     (``None``: all rounds) give the rows behind the per-scale and per-object
-    success and the 3D views (at most ``max_objects`` objects, held-out ones
+    success and the 3D views: at most ``max_objects`` objects, held-out ones
     first, with ``grasps_per_object`` grasps each, successes and failures
-    mixed, drawn with ``seed``). ``held_out_objects`` (object ids, or names
+    mixed, drawn with ``seed`` (``dataset_root=None``: a page of the tables,
+    per-round plot and discriminator only). ``held_out_objects`` (object ids, or names
     of catalogued objects) are listed at the top and marked wherever objects
     appear. ``disc_dir`` is a discriminator checkpoint folder (its metrics,
     Fig. 8 curves and validation objects are shown); ``per_round`` a list of
@@ -90,11 +91,10 @@ def render_report(
     """
     from workers.dataset import Dataset
 
-    dataset = Dataset.open(str(dataset_root))
+    dataset = None if dataset_root is None else Dataset.open(str(dataset_root))
     chosen_rounds = None if rounds is None else [int(k) for k in rounds]
-    names = _object_names(dataset)
+    names = {} if dataset is None else _object_names(dataset)
     held_out = _resolve_objects(held_out_objects, names)
-    rows = _read_rows(dataset, chosen_rounds)
 
     sections = [
         _facts_section(dataset, chosen_rounds, facts),
@@ -103,12 +103,16 @@ def render_report(
     ]
     if per_round:
         sections.append(_per_round_section(per_round))
-    sections.append(_scale_section(rows))
-    sections.append(_object_section(rows, held_out))
+    if dataset is not None:
+        rows = _read_rows(dataset, chosen_rounds)
+        sections.append(_scale_section(rows))
+        sections.append(_object_section(rows, held_out))
     if disc_dir is not None:
         sections.append(_disc_section(Path(disc_dir), names))
-    views = _grasp_views(dataset, chosen_rounds, rows, held_out, max_objects, grasps_per_object, seed)
-    sections.append(views.html)
+    views = _Views("", 0)
+    if dataset is not None:
+        views = _grasp_views(dataset, chosen_rounds, rows, held_out, max_objects, grasps_per_object, seed)
+        sections.append(views.html)
     page = _page(title, sections, include_plotly=views.figures > 0)
 
     from ugg.models.checkpoint import atomic_write_bytes
@@ -287,8 +291,11 @@ def _section(heading: str, body: str, section_id: str) -> str:
     return f'<section id="{section_id}"><h2>{_e(heading)}</h2>{body}</section>'
 
 
-def _facts_section(dataset: Dataset, rounds: Sequence[int] | None, facts: Mapping[str, Any] | None) -> str:
-    shown = {"dataset root": dataset.root.uri, "rounds": "all" if rounds is None else ", ".join(map(str, rounds)) or "none"}
+def _facts_section(dataset: Dataset | None, rounds: Sequence[int] | None, facts: Mapping[str, Any] | None) -> str:
+    shown = {}
+    if dataset is not None:
+        shown = {"dataset root": dataset.root.uri,
+                 "rounds": "all" if rounds is None else ", ".join(map(str, rounds)) or "none"}
     shown |= dict(facts or {})
     items = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in shown.items())
     return f'<section id="facts"><dl class="facts">{items}</dl></section>'

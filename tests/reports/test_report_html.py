@@ -171,3 +171,12 @@ def test_report_command(small_labelled_root, tmp_path):
     assert missing.returncode == 2
     assert missing.stderr.strip().splitlines()[-1].startswith("error: ") and "round-0007" in missing.stderr
     assert not (tmp_path / "x.html").exists()
+
+
+def test_a_page_without_a_dataset_has_the_numbers_and_the_held_out_list(tmp_path):
+    page = render_report(tmp_path / "no-data.html", "loop summary", {"raw": {"success": 0.5}}, None, None,
+                         held_out_objects=["0123456789abcdef"],
+                         per_round=[{"round": 0, "success": 0.4}, {"round": 1, "success": 0.5}]).read_text()
+    assert "50.0 %" in page and "0123456789abcdef" in page and "(not catalogued)" in page
+    assert len(_inline_pngs(page)) == 1  # the per-round plot
+    assert 'id="per-object"' not in page and "Plotly.newPlot" not in page
