@@ -163,6 +163,7 @@ def render_round_report(
     """The report of one labelled round: its inputs, :func:`round_tables`, plots and 3D views.
 
     ``options`` go to :func:`render_report` (``disc_dir``, ``max_objects``, ``grasps_per_object``, ``seed``)."""
+    from schemas.layout import round_scope
     from workers.dataset import Dataset
 
     dataset = Dataset.open(str(dataset_root))
@@ -176,6 +177,7 @@ def render_round_report(
         "seed": inputs.seed,
         "parts": len(manifest.parts),
         "shards": sum(part.shards for part in manifest.parts),
+        "quarantined (errors/)": dataset.errors(round_scope(round)).num_rows,
     }
     return render_report(
         out_html, f"Round {round}", round_tables(dataset, round, held_out_objects), dataset_root, [round],
@@ -656,7 +658,8 @@ def _grasp_views(dataset: Dataset, rounds: Sequence[int] | None, rows: _Rows, he
              f"its collision geometry at the row's <code>hand_pose</code> (before the squeeze), "
              f'<span style="color:{SUCCESS_COLOUR}">green</span> where the grasp succeeded, '
              f'<span style="color:{FAILURE_COLOUR}">red</span> where it failed; the buttons switch grasps. '
-             f"Drag to turn, scroll to zoom.</p>")
+             f"Drag to turn, scroll to zoom; hover a hand for its <code>grasp_id</code> "
+             f"(<code>ugg-pipeline replay --grasp-id ID</code> re-runs its trial).</p>")
     return _Views(_section("Sample grasps in 3D", intro + f'<div class="views">{"".join(blocks)}</div>', "grasps-3d"),
                   shown)
 
