@@ -441,6 +441,7 @@ def _object_section(rows: _Rows, held_out: frozenset[str]) -> str:
         axes.barh(np.arange(len(objects)), 100 * success[by_success], color=colours)
         axes.set_yticks(np.arange(len(objects)), [f"{names[i]}{' (held out)' if is_held_out[i] else ''}"
                                                   for i in by_success], fontsize=7)
+        axes.set_ylim(-0.7, len(objects) - 0.3)
         axes.set_xlim(0, 100)
         axes.set_xlabel("success (%)")
     else:
