@@ -55,6 +55,10 @@ class GenTrainRequest:
     #: Warm start: a generator checkpoint folder of the same preset.
     init_from: str | None = None
     batch_size: int = 32
+    #: torch threads of a local run. One by default: on a shared 2-core machine two threads made a
+    #: diffusion step 8x slower (16 s against 2 s), each small op waiting at OpenMP's barrier for a
+    #: descheduled thread. Results are reproducible for one thread count.
+    threads: int = 1
     #: Ray Train workers when a cluster address is given.
     workers: int = 1
     address: str | None = None
@@ -196,6 +200,8 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     from ugg.models.checkpoint import load_checkpoint, save_checkpoint
 
     steps = request.stage_steps()
+    if request.threads < 1:
+        raise ValueError(f"--threads must be at least 1, got {request.threads}")
     dataset = Dataset.open(request.root, version=request.version)
     rounds = list(request.rounds) if request.rounds is not None else dataset.rounds()
     if not rounds:
@@ -288,9 +294,12 @@ def _run_stage(stage, config, make_batches, directory: Path, extra: dict, reques
             progress(stage, int(record["step"]), config.steps)
 
     if request.address is None:
+        from ugg.torch_threads import torch_threads
+
         functions = {"hand_vae": training.train_hand_vae, "object_vae": training.train_object_vae,
                      "diffusion": training.train_diffusion}
-        return functions[stage](config, make_batches(0, 1), directory, report=report, **extra)
+        with torch_threads(request.threads):
+            return functions[stage](config, make_batches(0, 1), directory, report=report, **extra)
     return _run_stage_on_ray(stage, config, make_batches, directory, extra, request)
 
 
