@@ -21,7 +21,7 @@ from pathlib import Path
 
 from schemas.layout import CHECKPOINTS
 from workers.dataset import Dataset
-from workers.training_data import GraspSource, split_objects
+from workers.training_data import GraspSource, Split, split_objects
 
 
 @dataclass(frozen=True)
@@ -39,6 +39,10 @@ class DiscTrainRequest:
     address: str | None = None
     #: Train on exactly the files of this dataset version (``versions/vNNNN.json``), checked by sha256.
     version: int | None = None
+    #: Object ids that never train; given, they are the validation objects (``validation_fraction`` unused).
+    held_out: tuple[str, ...] = ()
+    #: Warm start: a discriminator checkpoint folder of the same model sizes (ignored when resuming).
+    init_from: str | None = None
 
 
 def default_out(root: Dataset, name: str) -> str:
@@ -60,7 +64,8 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     missing = sorted(set(rounds) - set(dataset.rounds()))
     if missing:
         raise ValueError(f"--rounds: {dataset.root.uri} has no round {missing[0]} (it has {dataset.rounds()})")
-    split = split_objects(dataset, rounds, request.seed, request.validation_fraction)
+    split = (held_out_split(dataset, rounds, request.held_out, request.seed) if request.held_out
+             else split_objects(dataset, rounds, request.seed, request.validation_fraction))
     if not split.train_objects or not split.validation_objects:
         raise ValueError(f"need objects on both sides of the split, got {len(split.train_objects)} train and "
                          f"{len(split.validation_objects)} validation objects")
@@ -73,7 +78,10 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
             f"objects, {100 * counts['positives'] / total:.1f} % {request.label}; {counts['error_rows']} error rows left out")
 
     digests = _shard_digests(dataset, rounds)
-    data_key = hashlib.sha256(json.dumps([sorted(digests.items()), request.label, split.to_dict()]).encode()).hexdigest()[:12]
+    keyed = [sorted(digests.items()), request.label, split.to_dict()]
+    if request.init_from is not None:  # a warm start is other training: its own default folder
+        keyed.append(json.loads((Path(request.init_from) / "config.json").read_text())["weights_sha256"])
+    data_key = hashlib.sha256(json.dumps(keyed).encode()).hexdigest()[:12]
     out = request.out or default_out(dataset, f"{request.label}-{data_key}")
     batch_size, seed = request.batch_size, request.seed
 
@@ -92,11 +100,20 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     if request.address is None:
         Path(out).mkdir(parents=True, exist_ok=True)
         result = train_discriminator(config, train_batches, validation_batches, out, data_digests=data_digests,
-                                     extra=extra, log=log)
+                                     extra=extra, log=log, init_from=request.init_from)
         metrics = result.metrics
     else:
         metrics = _train_on_ray(config, train_batches, validation_batches, out, data_digests, extra, request)
     return {"out": str(out), "metrics": metrics, "split": split.to_dict(), "class_balance": balance}
+
+
+def held_out_split(dataset: Dataset, rounds: Sequence[int], held_out: Sequence[str], seed: int) -> Split:
+    """The split with ``held_out`` as the validation objects (those of them with rows in ``rounds``)
+    and every other object with rows there as training objects."""
+    objects = sorted(set(dataset.grasps(rounds, ["object_id"]).column("object_id").to_pylist()))
+    held = set(held_out)
+    validation = tuple(o for o in objects if o in held)
+    return Split(tuple(o for o in objects if o not in held), validation, seed, len(validation) / max(len(objects), 1))
 
 
 def _train_on_ray(config, train_batches, validation_batches, out, data_digests, extra, request) -> dict:
@@ -112,7 +129,7 @@ def _train_on_ray(config, train_batches, validation_batches, out, data_digests, 
         train_loop_per_worker,
         train_loop_config={"train_config": config.to_dict(), "train_batches": train_batches,
                            "validation_batches": validation_batches, "out_dir": str(out),
-                           "data_digests": data_digests, "extra": extra},
+                           "data_digests": data_digests, "extra": extra, "init_from": request.init_from},
         scaling_config=ScalingConfig(num_workers=request.workers, use_gpu=use_gpu),
         run_config=RunConfig(name=f"train-disc-{Path(str(out)).name}", storage_path=str(Path(str(out)).parent / "ray-train")),
     )

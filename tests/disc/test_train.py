@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from tests.disc.synthetic import batch_sources, synthetic_rows
 from ugg.disc.metrics import METRICS_FILE, THRESHOLD_PLOT, TOP_N_PLOT
@@ -136,3 +137,26 @@ def test_an_epoch_without_batches_is_logged_not_a_crash(tmp_path):
     )
     assert result.history[0]["train_samples"] == 0 and result.history[0]["train_loss"] is None
     assert "train loss n/a" in lines[-1]
+
+
+def test_a_warm_start_begins_from_the_given_weights_and_refuses_other_sizes(tmp_path):
+    train = synthetic_rows(6, 16, 128, seed=5)
+    validation = synthetic_rows(3, 16, 128, seed=6, first_object=100)
+    train_batches, validation_batches = batch_sources(train, validation, batch_size=16, seed=0)
+    first = train_discriminator({"model": TINY_MODEL, "epochs": 2, "torch_threads": 1}, train_batches,
+                                validation_batches, tmp_path / "first")
+    # A zero learning rate leaves the weights where they started: exactly the first run's, not a fresh init.
+    frozen = {"model": {**TINY_MODEL, "init_seed": 7}, "epochs": 1, "learning_rate": 0.0, "min_learning_rate": 0.0,
+              "torch_threads": 1}
+    warm = train_discriminator(frozen, train_batches, validation_batches, tmp_path / "warm", init_from=tmp_path / "first")
+    cold = train_discriminator(frozen, train_batches, validation_batches, tmp_path / "cold")
+    first_weights, warm_weights, cold_weights = (m.state_dict() for m in (first.model, warm.model, cold.model))
+    assert all(torch.equal(first_weights[name], warm_weights[name]) for name in first_weights)
+    assert not all(torch.equal(first_weights[name], cold_weights[name]) for name in first_weights)
+    _, document = load_discriminator(tmp_path / "warm")
+    assert document["data_digests"]["init_from_weights_sha256"] == json.loads(
+        (tmp_path / "first" / CONFIG_FILE).read_text())["weights_sha256"]
+    wider = {"model": {**TINY_MODEL, "width": 48}, "epochs": 1, "torch_threads": 1}
+    with pytest.raises(CheckpointError) as refused:
+        train_discriminator(wider, train_batches, validation_batches, tmp_path / "wider", init_from=tmp_path / "first")
+    assert "\n" not in str(refused.value) and "width 32 vs 48" in str(refused.value)

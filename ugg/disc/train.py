@@ -52,7 +52,13 @@ import numpy as np
 import torch
 
 from ugg.disc.metrics import discriminator_metrics, write_metrics_report
-from ugg.disc.model import DiscriminatorConfig, PhysicsDiscriminator, discriminator_loss, save_discriminator
+from ugg.disc.model import (
+    DiscriminatorConfig,
+    PhysicsDiscriminator,
+    discriminator_loss,
+    load_discriminator,
+    save_discriminator,
+)
 from ugg.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ugg.models.pointcloud import GroupingCache
 
@@ -185,13 +191,17 @@ def train_discriminator(
     data_digests: Mapping[str, Any] | None = None,
     extra: Mapping[str, Any] | None = None,
     log: Callable[[str], None] | None = None,
+    init_from: str | os.PathLike | None = None,
 ) -> TrainResult:
     """Train (or continue training) a discriminator into ``out_dir``; see the module docstring.
 
     ``data_digests`` (e.g. the training shards' digests and the split) and
     ``extra`` (e.g. the command line) go into every checkpoint's config.json;
     a folder whose train state was made with another config or other data
-    digests is refused rather than continued.
+    digests is refused rather than continued. ``init_from`` (a discriminator
+    checkpoint folder of the same model sizes) warm-starts a run that has no
+    train state yet; its weights hash joins the data digests, so a resume
+    continues only a run warm-started from the same weights.
     """
     return _train(
         TrainConfig.from_value(config),
@@ -202,13 +212,15 @@ def train_discriminator(
         dict(extra or {}),
         log or (lambda message: None),
         ray_context=None,
+        init_from=init_from,
     )
 
 
 def train_loop_per_worker(loop_config: dict[str, Any]) -> None:
     """Ray Train entry point: ``TorchTrainer(train_loop_per_worker, train_loop_config={...})`` with keys
     ``train_config`` (dict), ``train_batches``, ``validation_batches`` (callables as above), ``out_dir``
-    (a folder every worker can reach; only rank 0 writes it) and optionally ``data_digests``, ``extra``."""
+    (a folder every worker can reach; only rank 0 writes it) and optionally ``data_digests``, ``extra``,
+    ``init_from`` (a checkpoint folder every worker can reach)."""
     import ray.train
 
     _train(
@@ -220,6 +232,7 @@ def train_loop_per_worker(loop_config: dict[str, Any]) -> None:
         dict(loop_config.get("extra") or {}),
         print,
         ray_context=ray.train.get_context(),
+        init_from=loop_config.get("init_from"),
     )
 
 
@@ -232,13 +245,14 @@ def _train(
     extra: dict[str, Any],
     log: Callable[[str], None],
     ray_context,
+    init_from: str | os.PathLike | None = None,
 ) -> TrainResult:
     threads_before = torch.get_num_threads()
     if config.torch_threads is not None:
         torch.set_num_threads(config.torch_threads)
     try:
         return _train_with_threads(
-            config, train_batches, validation_batches, out_dir, data_digests, extra, log, ray_context
+            config, train_batches, validation_batches, out_dir, data_digests, extra, log, ray_context, init_from
         )
     finally:
         torch.set_num_threads(threads_before)
@@ -253,11 +267,15 @@ def _train_with_threads(
     extra: dict[str, Any],
     log: Callable[[str], None],
     ray_context,
+    init_from: str | os.PathLike | None = None,
 ) -> TrainResult:
     rank = ray_context.get_world_rank() if ray_context is not None else 0
     world_size = ray_context.get_world_size() if ray_context is not None else 1
     model = PhysicsDiscriminator(config.model_config()).to(config.device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    initial = _initial_weights(init_from, model) if init_from is not None else None
+    if initial is not None:
+        data_digests = {**data_digests, "init_from_weights_sha256": initial[1]}
     identity = {"config": _state_identity(config), "data_digests": data_digests}
 
     state_root = out_dir / STATE_FOLDER
@@ -272,6 +290,9 @@ def _train_with_threads(
         _restore(model, optimizer, tensors, document)
         start_epoch, history, starts = document["epochs_done"], document["history"], document["run_starts"]
         log(f"resuming after epoch {start_epoch} of {config.epochs}")
+    elif initial is not None:
+        model.load_state_dict(initial[0])
+        log(f"warm start from {init_from}")
     # The epoch each call (first run, every resume) began at: the checkpoint's own record of its restarts.
     starts = [*starts, start_epoch]
 
@@ -465,6 +486,18 @@ def _latest_state(state_root: Path, identity: dict[str, Any], ray_context, log) 
 
 def _jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, sort_keys=True))
+
+
+def _initial_weights(init_from: str | os.PathLike, model: PhysicsDiscriminator) -> tuple[dict, str]:
+    """``(state dict, weights sha256)`` of the checkpoint at ``init_from``; a :class:`CheckpointError`
+    in one line when its model sizes are not this run's (the weight initialisation seed may differ)."""
+    source, document = load_discriminator(init_from)
+    mine, theirs = model.config.to_dict(), source.config.to_dict()
+    differing = [f"{key} {theirs[key]} vs {mine[key]}" for key in mine if key != "init_seed" and mine[key] != theirs[key]]
+    if differing:
+        raise CheckpointError(str(init_from), f"cannot warm-start from it: its model config differs from this run's "
+                                              f"({', '.join(differing)})")
+    return source.state_dict(), str(document["weights_sha256"])
 
 
 def _restore(
