@@ -127,6 +127,34 @@ root_option = click.option(
     "--root", required=True, metavar="ROOT", help="Dataset root: a local folder or a pyarrow filesystem URI (s3://...)."
 )
 
+# Labelling options, shared by `label` and `loop` (a loop's rounds are labelled with them).
+shards_option = click.option(
+    "--shards", type=click.IntRange(min=1), default=8, show_default=True,
+    help="Shards for the candidates this run adds (units of work and retry).",
+)
+candidates_option = click.option(
+    "--candidates-per-object", type=click.IntRange(min=1), default=4, show_default=True,
+    help="Candidates per object and scale the round should hold (raising it adds only the new ones).",
+)
+scales_option = click.option(
+    "--scales", default="0.08,0.1", show_default=True, metavar="S1,S2,...", help="Object scales in metres."
+)
+backend_option = click.option("--backend", type=click.Choice(["sapien", "pybullet"]), default="sapien", show_default=True)
+protocol_option = click.option("--protocol", default=None, metavar="ID", help="Trial protocol id (default: the current one).")
+seed_option = click.option("--seed", type=int, default=0, show_default=True)
+
+
+def _check_labelling_inputs(root: str, objects_spec: str, generator: str, backend: str, protocol: str | None,
+                            scales: str) -> tuple[float, ...]:
+    """The checks `label` and `loop` run before anything heavy: one `error:` line for bad input; the parsed scales."""
+    from pipeline.inputs import check_backend, check_generator, check_objects, check_protocol, check_root
+
+    check_root(root, must_exist=False)
+    check_objects(objects_spec, "--objects")
+    check_generator(generator)
+    check_protocol(check_backend(backend), protocol)
+    return _parse_scales(scales)
+
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--quiet", "-q", is_flag=True, help="No progress bars or summaries on stderr (for scripts).")
@@ -270,13 +298,13 @@ def objects_list(root: str, as_json: bool) -> None:
 @root_option
 @click.option("--objects", "objects_spec", default="builtin:8", show_default=True, metavar="SOURCE", help="builtin[:N], a mesh file or folder, or dexgraspnet:DIR.")
 @click.option("--generator", default="seed", show_default=True, metavar="GEN", help="seed[:KEY=VALUE,...] or dexgraspnet:DIR (replay recorded grasps).")
-@click.option("--shards", type=click.IntRange(min=1), default=8, show_default=True, help="Shards for the candidates this run adds (units of work and retry).")
+@shards_option
 @click.option("--round", "round_index", type=click.IntRange(min=0), default=0, show_default=True)
-@click.option("--candidates-per-object", type=click.IntRange(min=1), default=4, show_default=True, help="Candidates per object and scale the round should hold (raising it adds only the new ones).")
-@click.option("--scales", default="0.08,0.1", show_default=True, metavar="S1,S2,...", help="Object scales in metres.")
-@click.option("--backend", type=click.Choice(["sapien", "pybullet"]), default="sapien", show_default=True)
-@click.option("--protocol", default=None, metavar="ID", help="Trial protocol id (default: the current one).")
-@click.option("--seed", type=int, default=0, show_default=True)
+@candidates_option
+@scales_option
+@backend_option
+@protocol_option
+@seed_option
 @click.option("--force", is_flag=True, help="Replace a round that was made from other inputs.")
 @click.option("--disc", default=None, metavar="DIR|default",
               help="Score every candidate with this discriminator checkpoint (the disc_score column).")
@@ -324,14 +352,8 @@ def label(
     """
     import os
 
-    from pipeline.inputs import check_backend, check_generator, check_objects, check_protocol, check_root
-
     # Bad input fails here, in one line, before anything heavy is imported, Ray starts or ROOT is made.
-    check_root(root, must_exist=False)
-    check_objects(objects_spec, "--objects")
-    check_generator(generator)
-    check_protocol(check_backend(backend), protocol)
-    parsed_scales = _parse_scales(scales)
+    parsed_scales = _check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
     if keep is not None and disc is None:
         raise click.BadParameter("needs --disc: candidates are ranked by a discriminator", param_hint="--keep")
     if disc is not None:
@@ -631,6 +653,120 @@ def refresh(
         ctx.say(f"warning: quarantined {line}")
     if outcome.exit_code:
         raise SystemExit(outcome.exit_code)
+
+
+@cli.command()
+@root_option
+@click.option("--objects", "objects_spec", required=True, metavar="SOURCE",
+              help="The loop's objects: builtin[:N], a mesh file or folder, or dexgraspnet:DIR.")
+@click.option("--rounds", "rounds", type=click.IntRange(min=1), required=True, metavar="R",
+              help="Rounds the loop should have run (a rerun with more continues).")
+@click.option("--name", default="default", show_default=True,
+              help="The loop's name: ROOT/loops/NAME/ holds its manifest, checkpoints and reports.")
+@click.option("--preset", type=click.Choice(["tiny", "cpu", "paper"]), default="cpu", show_default=True,
+              help="The generator's size (train-gen's --preset).")
+@click.option("--generator", default="seed", show_default=True, metavar="GEN",
+              help="Round 0's generator; each later round samples with the generator the loop trained last.")
+@candidates_option
+@click.option("--keep", type=click.IntRange(min=1), default=None, metavar="N",
+              help="From round 1: simulate only the top N of each (object, scale)'s candidates, ranked by the "
+                   "discriminator the loop trained last.")
+@click.option("--held-out", "held_out", default=None, metavar="ID,ID,...",
+              help="Objects (ids or names) that never train; they are labelled every round and reported apart.")
+@click.option("--held-out-fraction", type=click.FloatRange(0.0, 0.9, min_open=True), default=None, metavar="F",
+              help="Instead of --held-out: this seeded fraction of the loop's objects (split by a hash of the id).")
+@click.option("--patience", type=click.IntRange(min=1), default=None, metavar="P",
+              help="Stop early once the round's success has not risen for P rounds.")
+@click.option("--gen-steps", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Diffusion steps of each train-gen (default: the preset's).")
+@click.option("--disc-epochs", type=click.IntRange(min=1), default=20, show_default=True,
+              help="Epochs of each train-disc.")
+@click.option("--sampling", default="", metavar="KEY=VALUE,...",
+              help="Sampling overrides for the trained generators, as in ugg:DIR,KEY=VALUE (e.g. steps=20,tta_steps=50).")
+@scales_option
+@backend_option
+@protocol_option
+@seed_option
+@shards_option
+@click.option("--force", is_flag=True, help="Start over a loop of this name that was made from other inputs.")
+@workers_option
+@address_option
+@executor_option
+@click.pass_obj
+def loop(
+    ctx: CliContext,
+    root: str,
+    objects_spec: str,
+    rounds: int,
+    name: str,
+    preset: str,
+    generator: str,
+    candidates_per_object: int,
+    keep: int | None,
+    held_out: str | None,
+    held_out_fraction: float | None,
+    patience: int | None,
+    gen_steps: int | None,
+    disc_epochs: int,
+    sampling: str,
+    scales: str,
+    backend: str,
+    protocol: str | None,
+    seed: int,
+    shards: int,
+    force: bool,
+    workers: int | None,
+    address: str | None,
+    executor: str,
+) -> None:
+    """Generate, label, train the discriminator and the generator, round after round.
+
+    Round 0 samples with --generator; round k > 0 with the generator trained
+    after round k-1 (and, with --keep, ranked by that round's discriminator);
+    both trainers warm-start from the previous round and learn from every row
+    the loop has labelled. Every stage is recorded in ROOT/loops/NAME/_loop.json:
+    a killed loop resumes at the stage it was in, a finished one does nothing.
+    """
+    import os
+
+    from pipeline.inputs import bad
+
+    parsed_scales = _check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
+    if held_out and held_out_fraction is not None:
+        raise bad("--held-out", "give --held-out or --held-out-fraction, not both")
+    tokens = tuple(t.strip() for t in (held_out or "").split(",") if t.strip())
+    if keep is not None and keep > candidates_per_object:
+        raise bad("--keep", f"{keep} is more than --candidates-per-object {candidates_per_object}")
+    from orchestration.loop import LoopRequest, check_loop_name, run_loop
+    from orchestration.runtime import cluster_address
+
+    try:
+        check_loop_name(name)
+    except ValueError as exc:
+        raise bad("--name", str(exc)) from None
+    request = LoopRequest(
+        root=root, objects=objects_spec, rounds=rounds, name=name, preset=preset, generator=generator,
+        candidates_per_object=candidates_per_object, keep=keep, held_out=tokens, held_out_fraction=held_out_fraction,
+        patience=patience, scales=parsed_scales, backend=backend, protocol=protocol, seed=seed, shards=shards,
+        gen_steps=gen_steps, disc_epochs=disc_epochs, sampling=sampling, force=force,
+        address=cluster_address(address),
+    )
+    if "://" in root or os.path.isdir(root):
+        from schemas.layout import LOOP_LEASE
+        from workers.lease import Lease
+        from workers.storage import Root
+
+        Lease(Root.open(root), LOOP_LEASE.format(name=name), what=f"loop {name}").check_free()  # before Ray starts
+    runner, session = _runner(executor, address, workers, ctx, announce=False)
+    try:
+        with _StageProgress(ctx.quiet) as progress:
+            outcome = run_loop(request, runner=runner, log=ctx.say, on_event=progress.event)
+    finally:
+        if session is not None:
+            from orchestration.runtime import stop_ray
+
+            stop_ray(session)
+    click.echo(outcome.line, err=True)
 
 
 @cli.command()

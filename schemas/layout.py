@@ -33,6 +33,15 @@ REFRESH_LEASE = "_refresh.lease.json"
 #: Shards merged by ``dataset compact``, named by the digest of their bytes.
 COMPACT_SHARD = "rounds/round-{round:04d}/compact-{digest}.parquet"
 
+#: A generate → label → train loop (``ugg-pipeline loop --name NAME``): its manifest, its driver's lease,
+#: and per dataset round its checkpoints (``kind`` disc or gen) and reports.
+LOOP_DIR = "loops/{name}"
+LOOP_MANIFEST = "loops/{name}/_loop.json"
+LOOP_LEASE = "loops/{name}/_lease.json"
+LOOP_CHECKPOINT = "loops/{name}/round-{round:04d}/{kind}"
+LOOP_ROUND_REPORT = "loops/{name}/round-{round:04d}/report.html"
+LOOP_REPORT = "loops/{name}/report.html"
+
 #: Error scope of the catalogue (``objects add``), beside the per-round scopes.
 CATALOGUE_ERROR_SCOPE = "objects"
 

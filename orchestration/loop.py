@@ -1,0 +1,545 @@
+"""``ugg-pipeline loop``: generate → label → train-disc → train-gen, round after round, resumably.
+
+Loop round k labels into dataset round ``first_round + k`` (the first free
+round when the loop began, recorded in the loop manifest) and runs four
+stages, each recorded in ``loops/<name>/_loop.json``
+(``schemas.loop_manifest``):
+
+``label``
+    the round engine (``orchestration.rounds.run_round``): round 0 samples
+    with the loop's ``generator`` (the seed optimiser by default), round k > 0
+    with generator k − 1 (``ugg:DIR`` of the previous train-gen output) and,
+    with ``keep``, keeps the top ``keep`` of each (object, scale)'s candidates
+    by discriminator k − 1 (``--disc DIR --keep n``).
+``train-disc``
+    ``orchestration.train_disc`` on every row of the loop's rounds so far,
+    warm-started from discriminator k − 1.
+``train-gen``
+    ``orchestration.train_gen`` on the successful, error-free rows of the
+    loop's rounds so far, warm-started from generator k − 1.
+``report``
+    the round's numbers as JSON and, where the HTML reports are available
+    (:data:`HTML_REPORTS`), the round's page and the loop's page.
+
+Held-out objects (a given list of ids or names, or a seeded fraction chosen
+with ``workers.training_data.split_objects``'s hash) are fixed once round 0
+has catalogued the loop's objects, recorded in the manifest, labelled every
+round (so success on them is measured) and passed to both trainers as
+``held_out``, so they never train.
+
+Resume: each stage is itself resumable (the round engine skips written
+shards; the trainers continue from their last train state), so a killed
+driver reruns the stage it was in and skips every stage marked ``done``
+whose checkpoint is still there with its recorded weights hash. A finished
+loop's rerun does nothing and says so; a rerun with other inputs is refused
+in one line unless ``force``, which starts the loop over into the same
+dataset rounds. With ``patience`` P the loop stops once the round success
+(every labelled, error-free row of the round) has not risen above its best
+for P rounds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from schemas.layout import LOOP_CHECKPOINT, LOOP_DIR, LOOP_LEASE, LOOP_MANIFEST, LOOP_REPORT, LOOP_ROUND_REPORT
+from schemas.loop_manifest import LOOP_STAGES, LoopManifest, LoopRound, StageRecord, digest_of
+from workers.storage import Root
+
+#: Whether the report stage renders HTML (``orchestration.report_html``) beside the JSON summary:
+#: the one switch for the HTML reports.
+HTML_REPORTS = False
+
+#: Round summaries written by the report stage, beside the HTML page.
+ROUND_SUMMARY = "loops/{name}/round-{round:04d}/summary.json"
+
+#: Discriminator metrics copied into the loop manifest (the rest stay in the checkpoint's config.json).
+_DISC_METRICS = ("rows", "positive_rate", "roc_auc", "accuracy", "expected_calibration_error")
+
+
+class LoopConflict(ValueError):
+    """The loop exists with other inputs."""
+
+
+@dataclass(frozen=True)
+class LoopRequest:
+    """What ``ugg-pipeline loop`` asks for. ``rounds``, ``shards``, ``workers``, ``address`` and ``force``
+    say how far and how; everything else (:meth:`inputs`) fixes what the loop makes."""
+
+    root: str
+    objects: str
+    rounds: int
+    name: str = "default"
+    preset: str = "cpu"
+    generator: str = "seed"
+    candidates_per_object: int = 4
+    keep: int | None = None
+    #: Object ids or names that never train; or, when empty, a seeded ``held_out_fraction`` of the objects.
+    held_out: tuple[str, ...] = ()
+    held_out_fraction: float | None = None
+    patience: int | None = None
+    scales: tuple[float, ...] = (0.08, 0.10)
+    backend: str = "sapien"
+    protocol: str | None = None
+    seed: int = 0
+    shards: int = 8
+    #: Diffusion steps of each train-gen (the VAEs' scale with it); ``None``: the preset's.
+    gen_steps: int | None = None
+    disc_epochs: int = 20
+    #: Overrides for sampling the trained generators, as in ``ugg:DIR,KEY=VALUE,...`` (e.g. ``steps=20,tta_steps=50``).
+    sampling: str = ""
+    force: bool = False
+    #: Ray Train workers of the trainers when ``address`` names a cluster.
+    train_workers: int = 1
+    address: str | None = None
+
+    def inputs(self) -> dict[str, Any]:
+        """What fixes the loop's rounds and checkpoints, as JSON-native data."""
+        return {
+            "objects": self.objects, "generator": self.generator, "preset": self.preset,
+            "candidates_per_object": self.candidates_per_object, "keep": self.keep,
+            "held_out": list(self.held_out), "held_out_fraction": self.held_out_fraction,
+            "patience": self.patience, "scales": [float(s) for s in self.scales], "backend": self.backend,
+            "protocol": self.protocol, "seed": self.seed, "gen_steps": self.gen_steps,
+            "disc_epochs": self.disc_epochs, "sampling": self.sampling,
+        }
+
+
+@dataclass
+class LoopOutcome:
+    """What a call did: the manifest as it ended, how many stages ran, and the line that says so."""
+
+    manifest: LoopManifest
+    stages_run: int
+    line: str
+
+    @property
+    def nothing_to_do(self) -> bool:
+        return self.stages_run == 0
+
+
+def _now() -> str:
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def read_loop_manifest(root: Root, name: str) -> LoopManifest | None:
+    path = LOOP_MANIFEST.format(name=name)
+    if not root.exists(path):
+        return None
+    return LoopManifest.from_json(root.read_bytes(path).decode(), source=root.path(path))
+
+
+def write_loop_manifest(root: Root, manifest: LoopManifest) -> LoopManifest:
+    manifest = dataclasses.replace(manifest, updated_at=_now())
+    manifest.check()
+    root.write_bytes_atomic(LOOP_MANIFEST.format(name=manifest.name), manifest.to_json().encode())
+    return manifest
+
+
+def check_loop_name(name: str) -> None:
+    """A loop name is one folder name: letters, digits, ``-``, ``_``, ``.`` (not starting with a dot)."""
+    import re
+
+    if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", name):
+        raise ValueError(f"--name {name!r}: use letters, digits, '-', '_' and '.' (one folder name)")
+
+
+def check_sampling(sampling: str) -> None:
+    """``sampling`` parses as the trained generators' overrides (``ugg:DIR,KEY=VALUE``), checked without a checkpoint."""
+    if not sampling:
+        return
+    from ugg.gen.generator import UGGParams
+
+    fields = {f.name: f.type for f in dataclasses.fields(UGGParams) if f.name != "checkpoint"}
+    parse = {"int": int, "float": float, "str": str}
+    values: dict[str, Any] = {}
+    for item in sampling.split(","):
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"--sampling {sampling!r}: expected KEY=VALUE,... with KEY one of {', '.join(sorted(fields))}")
+        try:
+            values[key] = parse[str(fields[key])](text)
+        except ValueError:
+            raise ValueError(f"--sampling: {key} needs a {fields[key]}, got {text!r}") from None
+    try:
+        UGGParams(checkpoint="-", **values)
+    except ValueError as exc:
+        raise ValueError(f"--sampling {sampling!r}: {exc}") from None
+
+
+def run_loop(
+    request: LoopRequest,
+    *,
+    runner,
+    log: Callable[[str], None] = print,
+    on_event: Callable[[str, dict], None] = lambda kind, info: None,
+) -> LoopOutcome:
+    """Run (or resume) the loop of ``request`` up to ``request.rounds`` rounds; see the module docstring.
+
+    Raises ``LoopConflict`` for other inputs without ``force`` and ``LeaseHeld`` while another driver runs it."""
+    from workers.lease import Lease
+
+    check_loop_name(request.name)
+    check_sampling(request.sampling)
+    if request.keep is not None and request.keep > request.candidates_per_object:
+        raise ValueError(f"--keep {request.keep} is more than --candidates-per-object {request.candidates_per_object}")
+    root = Root.open(request.root)
+    with Lease(root, LOOP_LEASE.format(name=request.name), what=f"loop {request.name}"):
+        return _Loop(request, root, runner, log, on_event).run()
+
+
+class _Loop:
+    def __init__(self, request: LoopRequest, root: Root, runner, log, on_event) -> None:
+        self.request, self.root, self.runner, self.log, self.on_event = request, root, runner, log, on_event
+        self.name = request.name
+        self.stages_run = 0
+
+    # --- the manifest ---------------------------------------------------------------
+    def _open_manifest(self) -> LoopManifest:
+        from workers.dataset import Dataset
+
+        inputs = self.request.inputs()
+        digest = digest_of(inputs)
+        manifest = read_loop_manifest(self.root, self.name)
+        if manifest is not None and manifest.inputs_digest != digest:
+            changed = sorted(k for k in set(inputs) | set(manifest.inputs) if inputs.get(k) != manifest.inputs.get(k))
+            if not self.request.force:
+                raise LoopConflict(f"loop {self.name!r} in {self.root.uri} was made from other inputs (differs in: "
+                                   f"{', '.join(changed)}); use another --name, or --force to start it over")
+            self.log(f"loop {self.name}: --force: starting over into dataset rounds {manifest.first_round}.. "
+                     f"(differs in: {', '.join(changed)})")
+            self._remove_checkpoints(manifest)
+            manifest = LoopManifest(self.name, inputs, digest, manifest.first_round, created_at=_now(),
+                                    replace_rounds=True)
+            return write_loop_manifest(self.root, manifest)
+        if manifest is None:
+            existing = Dataset(self.root).rounds()
+            first = max(existing) + 1 if existing else 0
+            manifest = LoopManifest(self.name, inputs, digest, first, created_at=_now())
+            return write_loop_manifest(self.root, manifest)
+        return manifest
+
+    def _remove_checkpoints(self, manifest: LoopManifest) -> None:
+        import shutil
+
+        for loop_round in manifest.rounds:
+            for kind in ("disc", "gen"):
+                folder = Path(self._path(LOOP_CHECKPOINT.format(name=self.name, round=loop_round.round, kind=kind)))
+                if folder.exists():
+                    shutil.rmtree(folder)
+
+    def _path(self, relative: str) -> str:
+        return self.root.path(relative)
+
+    def _save(self, manifest: LoopManifest) -> LoopManifest:
+        self.manifest = write_loop_manifest(self.root, manifest)
+        return self.manifest
+
+    # --- the driver -----------------------------------------------------------------
+    def run(self) -> LoopOutcome:
+        self.manifest = self._open_manifest()
+        wanted = self.request.rounds
+        if self.manifest.status == "stopped":
+            return self._outcome(f"loop {self.name} stopped early: {self.manifest.stop_reason}; nothing to do")
+        done = sum(1 for r in self.manifest.rounds if r.done)
+        if done >= wanted and self._outputs_present(wanted):
+            return self._outcome(f"loop {self.name}: all {wanted} rounds done (dataset rounds "
+                                 f"{self.manifest.first_round}..{self.manifest.first_round + wanted - 1}); nothing to do")
+        self._save(dataclasses.replace(self.manifest, status="running"))
+        for index in range(wanted):
+            for stage in LOOP_STAGES:
+                self._stage(index, stage)
+            reason = self._stop_reason(index)
+            if reason is not None:
+                self._save(dataclasses.replace(self.manifest, status="stopped", stop_reason=reason))
+                return self._outcome(f"loop {self.name} stopped early after round {index}: {reason}")
+        if len(self.manifest.rounds) == wanted:
+            self._save(dataclasses.replace(self.manifest, status="complete"))
+        return self._outcome(f"loop {self.name}: {wanted} rounds done; {self.stages_run} stages run this time")
+
+    def _outcome(self, line: str) -> LoopOutcome:
+        return LoopOutcome(self.manifest, self.stages_run, line)
+
+    def _outputs_present(self, rounds: int) -> bool:
+        return all(self._verified(self.manifest.rounds[i].stage(s)) for i in range(rounds) for s in LOOP_STAGES)
+
+    def _verified(self, record: StageRecord) -> bool:
+        """A ``done`` stage whose outputs are still there: a checkpoint with its recorded weights hash."""
+        if record.status != "done":
+            return False
+        folder = record.outputs.get("dir")
+        if folder is None:
+            return True
+        config = Path(self._path(folder)) / "config.json"
+        try:
+            recorded = json.loads(config.read_text())["weights_sha256"]
+        except (OSError, ValueError, KeyError):
+            return False
+        return recorded == record.outputs.get("weights_sha256") and (config.parent / "model.safetensors").is_file()
+
+    def _stage(self, index: int, stage: str) -> None:
+        loop_round = self.manifest.round_of(index)
+        record = loop_round.stage(stage)
+        total = self.request.rounds
+        where = f"loop {self.name} round {index + 1}/{total} (dataset round {loop_round.round}) {stage}"
+        if self._verified(record):
+            return
+        if record.status == "done":
+            self.log(f"{where}: its checkpoint is gone or changed; running it again")
+        run = getattr(self, "_" + stage.replace("-", "_"))
+        inputs = self._stage_inputs(loop_round, stage)
+        resumed = record.status == "running"
+        record = dataclasses.replace(record, status="running", inputs_digest=digest_of(inputs), started_at=_now(),
+                                     finished_at=None)
+        self._save(self.manifest.with_round(loop_round.with_stage(record)))
+        self.log(f"{where}: {'resuming' if resumed else 'starting'}")
+        started = time.perf_counter()
+        outputs = run(loop_round)
+        seconds = time.perf_counter() - started
+        record = dataclasses.replace(record, status="done", outputs=outputs, finished_at=_now(),
+                                     seconds=record.seconds + seconds)
+        self._save(self.manifest.with_round(self.manifest.round_of(index).with_stage(record)))
+        self.stages_run += 1
+        self.log(f"{where}: done in {seconds:.1f} s{_describe(stage, outputs)}")
+
+    # --- what each stage is made from --------------------------------------------------
+    def _loop_rounds(self, loop_round: LoopRound) -> list[int]:
+        return list(range(self.manifest.first_round, loop_round.round + 1))
+
+    def _stage_inputs(self, loop_round: LoopRound, stage: str) -> dict[str, Any]:
+        """The digestible inputs of a stage: the loop's inputs, the round, and what earlier stages made."""
+        previous = self.manifest.round_of(loop_round.index - 1) if loop_round.index > 0 else None
+        inputs: dict[str, Any] = {"loop": self.manifest.inputs_digest, "round": loop_round.round, "stage": stage}
+        if stage == "label" and previous is not None:
+            inputs["generator"] = previous.stage("train-gen").outputs.get("weights_sha256")
+            inputs["disc"] = previous.stage("train-disc").outputs.get("weights_sha256")
+        elif stage in ("train-disc", "train-gen"):
+            inputs["held_out"] = list(self.manifest.held_out_objects or ())
+            inputs["rows"] = [self.manifest.round_of(i).stage("label").outputs.get("round_inputs_digest")
+                              for i in range(loop_round.index + 1)]
+            if previous is not None:
+                inputs["init_from"] = previous.stage(stage).outputs.get("weights_sha256")
+        elif stage == "report":
+            inputs["stages"] = [loop_round.stage(s).outputs for s in LOOP_STAGES[:-1]]
+        return inputs
+
+    def _checkpoint(self, round_index: int, kind: str) -> str:
+        return LOOP_CHECKPOINT.format(name=self.name, round=round_index, kind=kind)
+
+    def _previous(self, loop_round: LoopRound, kind: str) -> str | None:
+        """The local folder of the previous round's checkpoint of ``kind`` (``disc`` or ``gen``)."""
+        if loop_round.index == 0:
+            return None
+        return self._path(self._checkpoint(loop_round.round - 1, kind))
+
+    # --- the stages -------------------------------------------------------------------
+    def _label(self, loop_round: LoopRound) -> dict[str, Any]:
+        from orchestration.rounds import RoundConflict, RoundRequest, round_inputs, run_round
+
+        request = self.request
+        generator = request.generator
+        disc = keep = None
+        if loop_round.index > 0:
+            generator = "ugg:" + self._previous(loop_round, "gen") + (f",{request.sampling}" if request.sampling else "")
+            if request.keep is not None:
+                disc, keep = self._previous(loop_round, "disc"), request.keep
+        round_request = RoundRequest(
+            root=self.root.uri, objects=request.objects, generator=generator, shards=request.shards,
+            round=loop_round.round, candidates_per_object=request.candidates_per_object, scales=request.scales,
+            backend=request.backend, protocol=request.protocol, seed=request.seed, disc=disc, keep=keep,
+        )
+        try:
+            summary = run_round(round_request, runner=self.runner, on_event=self.on_event)
+        except RoundConflict:
+            if not self.manifest.replace_rounds:
+                raise
+            # A loop started over with --force replaces the rounds its earlier inputs made.
+            summary = run_round(dataclasses.replace(round_request, force=True), runner=self.runner,
+                                on_event=self.on_event)
+        if summary.status != "complete":
+            raise RuntimeError(f"round {loop_round.round} is not complete ({'; '.join(summary.quarantined[:3])}); "
+                               f"rerun the loop to retry its shards")
+        if self.manifest.held_out_objects is None:
+            held_out = self._resolve_held_out(loop_round.round)
+            self._save(dataclasses.replace(self.manifest, held_out_objects=held_out))
+            self.log(f"loop {self.name}: {len(held_out)} held-out objects: {', '.join(held_out) or 'none'}")
+        inputs, *_ = round_inputs(generator, request.backend, request.protocol, request.seed, disc, keep)
+        return {"round": loop_round.round, "generator": inputs.generator,
+                "generator_sha256": inputs.checkpoint_sha256,
+                "disc_sha256": None if inputs.scorer is None else inputs.scorer.get("weights_sha256"),
+                "keep": keep, "round_inputs_digest": inputs.digest(),
+                **self._success(loop_round.round)}
+
+    def _resolve_held_out(self, round_index: int) -> tuple[str, ...]:
+        """The held-out object ids, from the objects round 0 drew: the given ids or names, else a seeded fraction."""
+        from workers.dataset import Dataset
+        from workers.training_data import split_objects
+
+        dataset = Dataset(self.root)
+        names: dict[str, str] = {}
+        for part in dataset.manifest(round_index).parts:
+            for draw in part.draws:
+                names[draw.object_id] = draw.object_name
+        request = self.request
+        if request.held_out:
+            held: set[str] = set()
+            for token in request.held_out:
+                matches = [oid for oid, name in names.items() if token in (oid, name)]
+                if not matches:
+                    raise ValueError(f"--held-out: {token!r} is none of the loop's objects "
+                                     f"(names: {', '.join(sorted(set(names.values())))})")
+                held.update(matches)
+        elif request.held_out_fraction:
+            held = set(split_objects(dataset, [round_index], request.seed, request.held_out_fraction).validation_objects)
+        else:
+            return ()
+        if held >= set(names):
+            raise ValueError("--held-out: every object of the loop would be held out; none would train")
+        return tuple(sorted(held))
+
+    def _success(self, round_index: int) -> dict[str, Any]:
+        """Success on the round's error-free rows: all of them, the held-out objects' and the training objects'."""
+        import numpy as np
+        import pyarrow.compute as pc
+
+        from workers.dataset import Dataset
+
+        table = Dataset(self.root).grasps([round_index], ["object_id", "success", "success_all6"],
+                                          pc.field("status") == "ok")
+        ids = np.asarray(table.column("object_id").to_pylist(), dtype=object)
+        success = np.asarray(table.column("success").to_pylist(), dtype=bool)
+        all6 = np.asarray(table.column("success_all6").to_pylist(), dtype=bool)
+        held = np.isin(ids, list(self.manifest.held_out_objects or ()))
+
+        def side(mask) -> dict[str, Any]:
+            rows = int(mask.sum())
+            return {"rows": rows, "success": float(success[mask].mean()) if rows else None,
+                    "success_all6": float(all6[mask].mean()) if rows else None}
+
+        everything = side(np.ones(len(ids), dtype=bool))
+        return {**everything, "held_out": side(held), "train": side(~held)}
+
+    def _train_disc(self, loop_round: LoopRound) -> dict[str, Any]:
+        from orchestration.train_disc import DiscTrainRequest, train_disc
+
+        request = self.request
+        out = self._checkpoint(loop_round.round, "disc")
+        result = train_disc(DiscTrainRequest(
+            root=self.root.uri, rounds=tuple(self._loop_rounds(loop_round)), label="success",
+            epochs=request.disc_epochs, out=self._path(out), seed=request.seed,
+            held_out=tuple(self.manifest.held_out_objects or ()), init_from=self._previous(loop_round, "disc"),
+            workers=request.train_workers, address=request.address,
+        ), log=self._indented)
+        document = json.loads((Path(result["out"]) / "config.json").read_text())
+        return {"dir": out, "weights_sha256": document["weights_sha256"],
+                "metrics": {k: document["metrics"].get(k) for k in _DISC_METRICS},
+                "validation_objects": result["split"]["validation_objects"]}
+
+    def _train_gen(self, loop_round: LoopRound) -> dict[str, Any]:
+        try:
+            from orchestration.train_gen import GenTrainRequest, train_gen
+        except ImportError:
+            raise RuntimeError("the train-gen stage needs orchestration.train_gen, which this version lacks") from None
+
+        request = self.request
+        out = self._checkpoint(loop_round.round, "gen")
+        result = train_gen(GenTrainRequest(
+            root=self.root.uri, rounds=tuple(self._loop_rounds(loop_round)), preset=request.preset,
+            steps=request.gen_steps, out=self._path(out), seed=request.seed,
+            held_out=tuple(self.manifest.held_out_objects or ()), init_from=self._previous(loop_round, "gen"),
+            workers=request.train_workers, address=request.address,
+        ), log=self._indented)
+        document = json.loads((Path(result["out"]) / "config.json").read_text())
+        return {"dir": out, "weights_sha256": document["weights_sha256"]}
+
+    def _report(self, loop_round: LoopRound) -> dict[str, Any]:
+        per_round = self.per_round(upto=loop_round.index)
+        summary_path = ROUND_SUMMARY.format(name=self.name, round=loop_round.round)
+        summary = {"loop": self.name, "held_out_objects": list(self.manifest.held_out_objects or ()),
+                   "round": per_round[-1], "rounds": per_round}
+        self.root.write_bytes_atomic(summary_path, (json.dumps(summary, indent=1, sort_keys=True) + "\n").encode())
+        outputs: dict[str, Any] = {"summary": summary_path}
+        if HTML_REPORTS:
+            outputs |= self._html(loop_round, per_round)
+        return outputs
+
+    def _html(self, loop_round: LoopRound, per_round: list[dict]) -> dict[str, Any]:
+        from orchestration.report_html import render_report, render_round_report
+
+        held_out = tuple(self.manifest.held_out_objects or ())
+        round_page = LOOP_ROUND_REPORT.format(name=self.name, round=loop_round.round)
+        render_round_report(self.root.uri, loop_round.round, self._path(round_page), held_out_objects=held_out)
+        loop_page = LOOP_REPORT.format(name=self.name)
+        render_report(self._path(loop_page), f"loop {self.name}", {}, self.root.uri, self._loop_rounds(loop_round),
+                      held_out_objects=held_out, disc_dir=self._path(self._checkpoint(loop_round.round, "disc")),
+                      per_round=per_round)
+        return {"round_html": round_page, "loop_html": loop_page}
+
+    def per_round(self, upto: int | None = None) -> list[dict[str, Any]]:
+        """One row per loop round so far: success (all, held-out, train objects), the discriminator's
+        validation AUC, the checkpoints' hashes and the seconds each stage took."""
+        rows = []
+        for loop_round in self.manifest.rounds[: None if upto is None else upto + 1]:
+            label = loop_round.stage("label").outputs
+            disc = loop_round.stage("train-disc").outputs
+            rows.append({
+                "index": loop_round.index, "round": loop_round.round, "generator": label.get("generator"),
+                "rows": label.get("rows"), "success": label.get("success"),
+                "success_all6": label.get("success_all6"),
+                "success_held_out": (label.get("held_out") or {}).get("success"),
+                "success_train": (label.get("train") or {}).get("success"),
+                "disc_roc_auc": (disc.get("metrics") or {}).get("roc_auc"),
+                "disc_sha256": disc.get("weights_sha256"),
+                "gen_sha256": loop_round.stage("train-gen").outputs.get("weights_sha256"),
+                "seconds": {s.stage: round(s.seconds, 1) for s in loop_round.stages},
+            })
+        return rows
+
+    def _stop_reason(self, index: int) -> str | None:
+        rates = [r.stage("label").outputs.get("success") for r in self.manifest.rounds[: index + 1]]
+        return early_stop_reason(rates, self.request.patience)
+
+    def _indented(self, message: str) -> None:
+        self.log(f"  {message}")
+
+
+def early_stop_reason(success_by_round: list[float | None], patience: int | None) -> str | None:
+    """Why to stop after the last of ``success_by_round``: no round since the best one (the first to
+    reach the highest success; a round with no rows counts as 0) has risen above it for ``patience`` rounds."""
+    if patience is None or not success_by_round:
+        return None
+    rates = [rate or 0.0 for rate in success_by_round]
+    best = max(range(len(rates)), key=lambda i: (rates[i], -i))
+    last = len(rates) - 1
+    if last - best < patience:
+        return None
+    return (f"success has not risen for {patience} round{'s' if patience > 1 else ''} (best {100 * rates[best]:.1f} % "
+            f"in round {best}; round {last}: {100 * rates[last]:.1f} %)")
+
+
+def _describe(stage: str, outputs: dict[str, Any]) -> str:
+    """The one-line gist of a stage's outputs for the progress line."""
+    def pct(value) -> str:
+        return "-" if value is None else f"{100 * value:.1f} %"
+
+    if stage == "label":
+        return (f": {outputs['rows']} rows, success {pct(outputs['success'])} (held-out "
+                f"{pct(outputs['held_out']['success'])}, train {pct(outputs['train']['success'])})")
+    if stage == "train-disc":
+        auc = outputs["metrics"].get("roc_auc")
+        return f": validation AUC {'-' if auc is None else f'{auc:.3f}'}, weights {outputs['weights_sha256'][:12]}"
+    if stage == "train-gen":
+        return f": weights {outputs['weights_sha256'][:12]}"
+    return f": {outputs.get('loop_html') or outputs['summary']}"
+
+
+def loop_dir(root: Root, name: str) -> str:
+    """The local folder of a loop's manifest, checkpoints and reports."""
+    return root.path(LOOP_DIR.format(name=name))
