@@ -92,6 +92,8 @@ class LoopRequest:
     shards: int = 8
     #: Diffusion steps of each train-gen (the VAEs' scale with it); ``None``: the preset's.
     gen_steps: int | None = None
+    #: Batch size of each train-gen (it needs at least one batch of successful rows to train).
+    gen_batch_size: int = 32
     disc_epochs: int = 20
     #: Overrides for sampling the trained generators, as in ``ugg:DIR,KEY=VALUE,...`` (e.g. ``steps=20,tta_steps=50``).
     sampling: str = ""
@@ -108,7 +110,7 @@ class LoopRequest:
             "held_out": list(self.held_out), "held_out_fraction": self.held_out_fraction,
             "patience": self.patience, "scales": [float(s) for s in self.scales], "backend": self.backend,
             "protocol": self.protocol, "seed": self.seed, "gen_steps": self.gen_steps,
-            "disc_epochs": self.disc_epochs, "sampling": self.sampling,
+            "gen_batch_size": self.gen_batch_size, "disc_epochs": self.disc_epochs, "sampling": self.sampling,
         }
 
 
@@ -372,9 +374,9 @@ class _Loop:
             self.log(f"loop {self.name}: {len(held_out)} held-out objects: {', '.join(held_out) or 'none'}")
         inputs, *_ = round_inputs(generator, request.backend, request.protocol, request.seed, disc, keep)
         return {"round": loop_round.round, "generator": inputs.generator,
-                "generator_sha256": inputs.checkpoint_sha256,
+                "generator_sha256": inputs.checkpoint_sha256 or inputs.generator_params.get("checkpoint"),
                 "disc_sha256": None if inputs.scorer is None else inputs.scorer.get("weights_sha256"),
-                "keep": keep, "round_inputs_digest": inputs.digest(),
+                "keep": keep, "round_inputs_digest": _portable_digest(inputs),
                 **self._success(loop_round.round)}
 
     def _resolve_held_out(self, round_index: int) -> tuple[str, ...]:
@@ -452,7 +454,7 @@ class _Loop:
         out = self._checkpoint(loop_round.round, "gen")
         result = train_gen(GenTrainRequest(
             root=self.root.uri, rounds=tuple(self._loop_rounds(loop_round)), preset=request.preset,
-            steps=request.gen_steps, out=self._path(out), seed=request.seed,
+            steps=request.gen_steps, out=self._path(out), seed=request.seed, batch_size=request.gen_batch_size,
             held_out=tuple(self.manifest.held_out_objects or ()), init_from=self._previous(loop_round, "gen"),
             workers=request.train_workers, address=request.address,
         ), log=self._indented)
@@ -508,6 +510,15 @@ class _Loop:
 
     def _indented(self, message: str) -> None:
         self.log(f"  {message}")
+
+
+def _portable_digest(inputs) -> str:
+    """The digest of a round's inputs without where its discriminator lies (the round engine records the
+    folder beside its weights hash): the same loop in another root has the same digests."""
+    data = dataclasses.asdict(inputs)
+    if data.get("scorer"):
+        data["scorer"] = {key: value for key, value in data["scorer"].items() if key != "disc"}
+    return digest_of(data)
 
 
 def early_stop_reason(success_by_round: list[float | None], patience: int | None) -> str | None:

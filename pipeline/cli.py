@@ -679,6 +679,8 @@ def refresh(
               help="Stop early once the round's success has not risen for P rounds.")
 @click.option("--gen-steps", type=click.IntRange(min=1), default=None, metavar="N",
               help="Diffusion steps of each train-gen (default: the preset's).")
+@click.option("--gen-batch-size", type=click.IntRange(min=1), default=32, show_default=True,
+              help="Batch size of each train-gen (it needs at least one batch of successful rows).")
 @click.option("--disc-epochs", type=click.IntRange(min=1), default=20, show_default=True,
               help="Epochs of each train-disc.")
 @click.option("--sampling", default="", metavar="KEY=VALUE,...",
@@ -707,6 +709,7 @@ def loop(
     held_out_fraction: float | None,
     patience: int | None,
     gen_steps: int | None,
+    gen_batch_size: int,
     disc_epochs: int,
     sampling: str,
     scales: str,
@@ -748,7 +751,7 @@ def loop(
         root=root, objects=objects_spec, rounds=rounds, name=name, preset=preset, generator=generator,
         candidates_per_object=candidates_per_object, keep=keep, held_out=tokens, held_out_fraction=held_out_fraction,
         patience=patience, scales=parsed_scales, backend=backend, protocol=protocol, seed=seed, shards=shards,
-        gen_steps=gen_steps, disc_epochs=disc_epochs, sampling=sampling, force=force,
+        gen_steps=gen_steps, gen_batch_size=gen_batch_size, disc_epochs=disc_epochs, sampling=sampling, force=force,
         address=cluster_address(address),
     )
     if "://" in root or os.path.isdir(root):

@@ -2,7 +2,7 @@
 
 Three small primitive meshes (one of them held out), one scale, the seed
 optimiser cut to 30 iterations for round 0, the ``tiny`` generator preset with
-a few training steps and cheap sampling for round 1, two discriminator epochs:
+two training steps and cheap sampling for round 1, one discriminator epoch:
 two rounds of every stage. One loop runs through; a second, on a copy of the
 same catalogue, is killed with SIGKILL (its whole process group) while it is
 in round 1 and rerun: it must end with the same loop manifest (timing fields
@@ -36,8 +36,8 @@ HELD_OUT = "ball"
 def _loop_args(root: Path, meshes: Path, rounds: int = 2) -> list[str]:
     return ["loop", "--root", str(root), "--objects", str(meshes), "--rounds", str(rounds), "--preset", "tiny",
             "--generator", "seed:iterations=30,batch_size=2", "--scales", "0.1", "--candidates-per-object", "4",
-            "--keep", "2", "--shards", "3", "--disc-epochs", "2", "--gen-steps", "4",
-            "--sampling", "steps=4,tta_steps=4", "--held-out", HELD_OUT, "--executor", "inline"]
+            "--keep", "2", "--shards", "3", "--disc-epochs", "1", "--gen-steps", "2", "--gen-batch-size", "2",
+            "--sampling", "steps=4,tta_steps=4,batch_size=4", "--held-out", HELD_OUT, "--executor", "inline"]
 
 
 @pytest.fixture(scope="module")
@@ -101,14 +101,16 @@ def test_two_rounds_run_to_the_end_each_from_the_last_checkpoints_and_a_rerun_do
     # The held-out object is labelled every round but never trains.
     [held] = manifest.held_out_objects
     assert label0["held_out"]["rows"] == 4 and label1["held_out"]["rows"] == 2
-    for disc in (disc0, disc1):
-        split = _config(root, disc["dir"])["data_digests"]["split"]
+    for checkpoint in (disc0, disc1, gen0, gen1):
+        split = _config(root, checkpoint["dir"])["data_digests"]["split"]
         assert split["validation_objects"] == [held] and held not in split["train_objects"]
 
     # Round 1's trainers warm-started from round 0's checkpoints and learnt from both rounds.
     disc1_config = _config(root, disc1["dir"])
     assert disc1_config["data_digests"]["init_from_weights_sha256"] == disc0["weights_sha256"]
     assert disc1_config["data_digests"]["rounds"] == [0, 1]
+    assert _config(root, gen1["dir"])["training"]["init_from_sha256"] == gen0["weights_sha256"]
+    assert _config(root, gen1["dir"])["data_digests"]["rounds"] == [0, 1]
     assert gen1["weights_sha256"] != gen0["weights_sha256"]
     summary = json.loads((root / second.stage("report").outputs["summary"]).read_text())
     assert [r["round"] for r in summary["rounds"]] == [0, 1] and summary["held_out_objects"] == [held]
