@@ -150,7 +150,22 @@ def check_loop_name(name: str) -> None:
     import re
 
     if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", name):
-        raise ValueError(f"--name {name!r}: use letters, digits, '-', '_' and '.' (one folder name)")
+        raise ValueError(f"loop name {name!r}: use letters, digits, '-', '_' and '.' (one folder name)")
+
+
+def check_held_out(objects: str, held_out: tuple[str, ...]) -> None:
+    """Each ``--held-out`` token names one of the loop's sources or has the form of an object id (ids are
+    known only once the objects are catalogued, so those are checked after round 0's label)."""
+    import re
+
+    from ugg.conventions import OBJECT_ID_HEX
+    from ugg.objects.sources import resolve_objects
+
+    names = {source.name for source in resolve_objects(objects)}
+    for token in held_out:
+        if token not in names and not re.fullmatch(f"[0-9a-f]{{{OBJECT_ID_HEX}}}", token):
+            raise ValueError(f"{token!r} is neither an object id nor the name of one of the loop's objects "
+                             f"({', '.join(sorted(names)[:8])}{', ...' if len(names) > 8 else ''})")
 
 
 def check_sampling(sampling: str) -> None:
@@ -165,15 +180,15 @@ def check_sampling(sampling: str) -> None:
     for item in sampling.split(","):
         key, sep, text = item.partition("=")
         if not sep or key not in fields:
-            raise ValueError(f"--sampling {sampling!r}: expected KEY=VALUE,... with KEY one of {', '.join(sorted(fields))}")
+            raise ValueError(f"{sampling!r}: expected KEY=VALUE,... with KEY one of {', '.join(sorted(fields))}")
         try:
             values[key] = parse[str(fields[key])](text)
         except ValueError:
-            raise ValueError(f"--sampling: {key} needs a {fields[key]}, got {text!r}") from None
+            raise ValueError(f"{key} needs a {fields[key]}, got {text!r}") from None
     try:
         UGGParams(checkpoint="-", **values)
     except ValueError as exc:
-        raise ValueError(f"--sampling {sampling!r}: {exc}") from None
+        raise ValueError(f"{sampling!r}: {exc}") from None
 
 
 def run_loop(

@@ -740,13 +740,14 @@ def loop(
     tokens = tuple(t.strip() for t in (held_out or "").split(",") if t.strip())
     if keep is not None and keep > candidates_per_object:
         raise bad("--keep", f"{keep} is more than --candidates-per-object {candidates_per_object}")
-    from orchestration.loop import LoopRequest, check_loop_name, run_loop
+    from orchestration.loop import LoopRequest, check_held_out, check_loop_name, run_loop
     from orchestration.runtime import cluster_address
 
-    try:
-        check_loop_name(name)
-    except ValueError as exc:
-        raise bad("--name", str(exc)) from None
+    for option, check in (("--name", lambda: check_loop_name(name)), ("--held-out", lambda: check_held_out(objects_spec, tokens))):
+        try:
+            check()
+        except ValueError as exc:
+            raise bad(option, str(exc)) from None
     request = LoopRequest(
         root=root, objects=objects_spec, rounds=rounds, name=name, preset=preset, generator=generator,
         candidates_per_object=candidates_per_object, keep=keep, held_out=tokens, held_out_fraction=held_out_fraction,
@@ -754,6 +755,13 @@ def loop(
         gen_steps=gen_steps, gen_batch_size=gen_batch_size, disc_epochs=disc_epochs, sampling=sampling, force=force,
         address=cluster_address(address),
     )
+    if sampling:  # imports torch, so after the cheap checks
+        from orchestration.loop import check_sampling
+
+        try:
+            check_sampling(sampling)
+        except ValueError as exc:
+            raise bad("--sampling", str(exc)) from None
     if "://" in root or os.path.isdir(root):
         from schemas.layout import LOOP_LEASE
         from workers.lease import Lease
