@@ -267,7 +267,7 @@ class _Loop:
             return self._outcome(f"loop {self.name} stopped early: {self.manifest.stop_reason}; nothing to do")
         done = sum(1 for r in self.manifest.rounds if r.done)
         if done >= wanted and self._outputs_present(wanted):
-            return self._outcome(f"loop {self.name}: all {wanted} rounds done (dataset rounds "
+            return self._outcome(f"loop {self.name}: all {_count(wanted, 'round')} done (dataset rounds "
                                  f"{self.manifest.first_round}..{self.manifest.first_round + wanted - 1}); nothing to do")
         self._save(dataclasses.replace(self.manifest, status="running"))
         for index in range(wanted):
@@ -277,9 +277,10 @@ class _Loop:
             if reason is not None:
                 self._save(dataclasses.replace(self.manifest, status="stopped", stop_reason=reason))
                 return self._outcome(f"loop {self.name} stopped early after round {index}: {reason}")
-        if len(self.manifest.rounds) == wanted:
+        if all(r.done for r in self.manifest.rounds):
             self._save(dataclasses.replace(self.manifest, status="complete"))
-        return self._outcome(f"loop {self.name}: {wanted} rounds done; {self.stages_run} stages run this time")
+        return self._outcome(f"loop {self.name}: {_count(wanted, 'round')} done; {_count(self.stages_run, 'stage')} "
+                             f"run this time")
 
     def _outcome(self, line: str) -> LoopOutcome:
         return LoopOutcome(self.manifest, self.stages_run, line)
@@ -488,26 +489,33 @@ class _Loop:
         return outputs
 
     def _html(self, loop_round: LoopRound, per_round: list[dict]) -> dict[str, Any]:
+        """The round's page (its rows, its discriminator's Fig. 8) and the loop's page (every round so far)."""
         from orchestration.report_html import render_report, render_round_report
 
         held_out = tuple(self.manifest.held_out_objects or ())
+        disc_dir = self._path(self._checkpoint(loop_round.round, "disc"))
         round_page = LOOP_ROUND_REPORT.format(name=self.name, round=loop_round.round)
-        render_round_report(self.root.uri, loop_round.round, self._path(round_page), held_out_objects=held_out)
+        render_round_report(self.root.uri, loop_round.round, self._path(round_page), held_out_objects=held_out,
+                            disc_dir=disc_dir, seed=self.request.seed)
         loop_page = LOOP_REPORT.format(name=self.name)
-        render_report(self._path(loop_page), f"loop {self.name}", {}, self.root.uri, self._loop_rounds(loop_round),
-                      held_out_objects=held_out, disc_dir=self._path(self._checkpoint(loop_round.round, "disc")),
-                      per_round=per_round)
+        facts = {"loop": self.name, "objects": self.request.objects, "rounds": f"{loop_round.index + 1} of "
+                 f"{self.request.rounds}", "preset": self.request.preset, "round 0 generator": self.request.generator,
+                 "keep": self.request.keep if self.request.keep is not None else "all"}
+        plotted = [{key: value for key, value in row.items() if not isinstance(value, str)} for row in per_round]
+        render_report(self._path(loop_page), f"Loop {self.name}", {}, self.root.uri, self._loop_rounds(loop_round),
+                      held_out_objects=held_out, disc_dir=disc_dir, per_round=plotted, facts=facts,
+                      seed=self.request.seed)
         return {"round_html": round_page, "loop_html": loop_page}
 
     def per_round(self, upto: int | None = None) -> list[dict[str, Any]]:
-        """One row per loop round so far: success (all, held-out, train objects), the discriminator's
-        validation AUC, the checkpoints' hashes and the seconds each stage took."""
+        """One flat row per loop round so far: success (all, held-out and training objects), the
+        discriminator's validation AUC, the checkpoints' hashes and the seconds of each stage."""
         rows = []
         for loop_round in self.manifest.rounds[: None if upto is None else upto + 1]:
             label = loop_round.stage("label").outputs
             disc = loop_round.stage("train-disc").outputs
             rows.append({
-                "index": loop_round.index, "round": loop_round.round, "generator": label.get("generator"),
+                "round": loop_round.round, "loop_round": loop_round.index, "generator": label.get("generator"),
                 "rows": label.get("rows"), "success": label.get("success"),
                 "success_all6": label.get("success_all6"),
                 "success_held_out": (label.get("held_out") or {}).get("success"),
@@ -515,7 +523,7 @@ class _Loop:
                 "disc_roc_auc": (disc.get("metrics") or {}).get("roc_auc"),
                 "disc_sha256": disc.get("weights_sha256"),
                 "gen_sha256": loop_round.stage("train-gen").outputs.get("weights_sha256"),
-                "seconds": {s.stage: round(s.seconds, 1) for s in loop_round.stages},
+                **{f"{s.stage}_s": round(s.seconds, 1) for s in loop_round.stages if s.status == "done"},
             })
         return rows
 
@@ -525,6 +533,10 @@ class _Loop:
 
     def _indented(self, message: str) -> None:
         self.log(f"  {message}")
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def _portable_digest(inputs) -> str:
