@@ -150,7 +150,7 @@ def test_sigkill_in_round_1_then_rerun_ends_with_the_uninterrupted_manifest_and_
 
     try:
         deadline = time.monotonic() + 600
-        while (stage := in_round_1()) is None:
+        while in_round_1() is None:
             assert driver.poll() is None, f"the loop ended before it could be killed: {driver.stderr.read()}"
             assert time.monotonic() < deadline, "round 1 never started"
             time.sleep(0.05)
@@ -161,11 +161,15 @@ def test_sigkill_in_round_1_then_rerun_ends_with_the_uninterrupted_manifest_and_
         driver.wait(30)
     assert driver.returncode == -signal.SIGKILL
     killed = _manifest(root)
-    assert killed.status == "running" and killed.rounds[1].stage(stage).status == "running"
+    # The stage it was in when killed (the one polled may have finished in the instant before the kill;
+    # in the moment between one stage's end and the next one's start, none is running).
+    running = [s.stage for s in killed.rounds[1].stages if s.status == "running"]
+    assert killed.status == "running" and not killed.rounds[1].done and len(running) <= 1
     kept = {path: p.read_bytes() for path, p in _shards(root).items()}
 
     resumed = run_cli(*_loop_args(root, meshes))
-    assert f"{stage}: resuming" in resumed.stderr
+    assert all(f"{stage}: resuming" in resumed.stderr for stage in running)
+    assert "round 1/2 (dataset round 0) label: done" not in resumed.stderr  # round 0 was not run again
     assert _manifest(root).without_timing() == _manifest(reference).without_timing()
     shards, expected = _shards(root), _shards(reference)
     assert sorted(shards) == sorted(expected)
