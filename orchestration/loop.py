@@ -70,8 +70,8 @@ class LoopConflict(ValueError):
 
 @dataclass(frozen=True)
 class LoopRequest:
-    """What ``ugg-pipeline loop`` asks for. ``rounds``, ``shards``, ``workers``, ``address`` and ``force``
-    say how far and how; everything else (:meth:`inputs`) fixes what the loop makes."""
+    """What ``ugg-pipeline loop`` asks for. ``rounds`` and ``patience`` say how far, ``shards``,
+    ``train_workers``, ``address`` and ``force`` how; everything else (:meth:`inputs`) fixes what the loop makes."""
 
     root: str
     objects: str
@@ -107,8 +107,7 @@ class LoopRequest:
         return {
             "objects": self.objects, "generator": self.generator, "preset": self.preset,
             "candidates_per_object": self.candidates_per_object, "keep": self.keep,
-            "held_out": list(self.held_out), "held_out_fraction": self.held_out_fraction,
-            "patience": self.patience, "scales": [float(s) for s in self.scales], "backend": self.backend,
+            "held_out": list(self.held_out), "held_out_fraction": self.held_out_fraction, "scales": [float(s) for s in self.scales], "backend": self.backend,
             "protocol": self.protocol, "seed": self.seed, "gen_steps": self.gen_steps,
             "gen_batch_size": self.gen_batch_size, "disc_epochs": self.disc_epochs, "sampling": self.sampling,
         }
@@ -263,30 +262,31 @@ class _Loop:
     def run(self) -> LoopOutcome:
         self.manifest = self._open_manifest()
         wanted = self.request.rounds
-        if self.manifest.status == "stopped":
-            return self._outcome(f"loop {self.name} stopped early: {self.manifest.stop_reason}; nothing to do")
-        done = sum(1 for r in self.manifest.rounds if r.done)
-        if done >= wanted and self._outputs_present(wanted):
-            return self._outcome(f"loop {self.name}: all {_count(wanted, 'round')} done (dataset rounds "
-                                 f"{self.manifest.first_round}..{self.manifest.first_round + wanted - 1}); nothing to do")
-        self._save(dataclasses.replace(self.manifest, status="running"))
         for index in range(wanted):
             for stage in LOOP_STAGES:
                 self._stage(index, stage)
             reason = self._stop_reason(index)
             if reason is not None:
-                self._save(dataclasses.replace(self.manifest, status="stopped", stop_reason=reason))
-                return self._outcome(f"loop {self.name} stopped early after round {index}: {reason}")
+                self._set_status("stopped", reason)
+                where = self.manifest.rounds[index].round
+                return self._outcome(f"loop {self.name} stopped early after dataset round {where}: {reason}"
+                                     + ("; nothing to do" if not self.stages_run else ""))
         if all(r.done for r in self.manifest.rounds):
-            self._save(dataclasses.replace(self.manifest, status="complete"))
+            self._set_status("complete", None)
+        first = self.manifest.first_round
+        if not self.stages_run:
+            return self._outcome(f"loop {self.name}: all {_count(wanted, 'round')} done (dataset rounds "
+                                 f"{first}..{first + wanted - 1}); nothing to do")
         return self._outcome(f"loop {self.name}: {_count(wanted, 'round')} done; {_count(self.stages_run, 'stage')} "
                              f"run this time")
 
+    def _set_status(self, status: str, stop_reason: str | None) -> None:
+        """Record the loop's status, writing the manifest only when it changes (a rerun that does nothing writes nothing)."""
+        if (self.manifest.status, self.manifest.stop_reason) != (status, stop_reason):
+            self._save(dataclasses.replace(self.manifest, status=status, stop_reason=stop_reason))
+
     def _outcome(self, line: str) -> LoopOutcome:
         return LoopOutcome(self.manifest, self.stages_run, line)
-
-    def _outputs_present(self, rounds: int) -> bool:
-        return all(self._verified(self.manifest.rounds[i].stage(s)) for i in range(rounds) for s in LOOP_STAGES)
 
     def _verified(self, record: StageRecord) -> bool:
         """A ``done`` stage whose outputs are still there: a checkpoint with its recorded weights hash."""
@@ -316,7 +316,8 @@ class _Loop:
         resumed = record.status == "running"
         record = dataclasses.replace(record, status="running", inputs_digest=digest_of(inputs), started_at=_now(),
                                      finished_at=None)
-        self._save(self.manifest.with_round(loop_round.with_stage(record)))
+        manifest = self.manifest.with_round(loop_round.with_stage(record))
+        self._save(dataclasses.replace(manifest, status="running", stop_reason=None))
         self.log(f"{where}: {'resuming' if resumed else 'starting'}")
         started = time.perf_counter()
         outputs = run(loop_round)
@@ -528,8 +529,9 @@ class _Loop:
         return rows
 
     def _stop_reason(self, index: int) -> str | None:
-        rates = [r.stage("label").outputs.get("success") for r in self.manifest.rounds[: index + 1]]
-        return early_stop_reason(rates, self.request.patience)
+        rounds = self.manifest.rounds[: index + 1]
+        return early_stop_reason([r.stage("label").outputs.get("success") for r in rounds], self.request.patience,
+                                 [r.round for r in rounds])
 
     def _indented(self, message: str) -> None:
         self.log(f"  {message}")
@@ -548,18 +550,21 @@ def _portable_digest(inputs) -> str:
     return digest_of(data)
 
 
-def early_stop_reason(success_by_round: list[float | None], patience: int | None) -> str | None:
+def early_stop_reason(success_by_round: list[float | None], patience: int | None,
+                      rounds: list[int] | None = None) -> str | None:
     """Why to stop after the last of ``success_by_round``: no round since the best one (the first to
-    reach the highest success; a round with no rows counts as 0) has risen above it for ``patience`` rounds."""
+    reach the highest success; a round with no rows counts as 0) has risen above it for ``patience`` rounds.
+    ``rounds`` are the rounds' numbers for the message (default 0, 1, ...)."""
     if patience is None or not success_by_round:
         return None
     rates = [rate or 0.0 for rate in success_by_round]
+    labels = list(rounds) if rounds is not None else list(range(len(rates)))
     best = max(range(len(rates)), key=lambda i: (rates[i], -i))
     last = len(rates) - 1
     if last - best < patience:
         return None
-    return (f"success has not risen for {patience} round{'s' if patience > 1 else ''} (best {100 * rates[best]:.1f} % "
-            f"in round {best}; round {last}: {100 * rates[last]:.1f} %)")
+    return (f"success has not risen for {_count(patience, 'round')} (best {100 * rates[best]:.1f} % in round "
+            f"{labels[best]}; round {labels[last]}: {100 * rates[last]:.1f} %)")
 
 
 def _describe(stage: str, outputs: dict[str, Any]) -> str:

@@ -187,3 +187,21 @@ def test_a_rerun_with_other_inputs_is_refused_in_one_line(finished_loop, catalog
     assert refused.returncode == 2
     [line] = refused.stderr.strip().splitlines()
     assert line.startswith("error: loop 'default'") and "candidates_per_object" in line and "--force" in line
+
+
+def test_patience_stops_the_loop_once_success_has_not_risen(finished_loop, catalogue, tmp_path):
+    root = tmp_path / "root"
+    shutil.copytree(finished_loop[0], root)
+    first, second = (r.stage("label").outputs["success"] for r in _manifest(root).rounds)
+    assert second <= first, "this test needs round 1 no better than round 0 (tiny generator, two training steps)"
+    # Asked for a third round with patience 1: round 1 did not rise above round 0, so the loop stops
+    # before round 2 (and, its first two rounds being done, runs no stage).
+    args = _loop_args(root, catalogue[0], rounds=3)
+    stopped = run_cli(*args, "--patience", "1")
+    assert "stopped early after dataset round 1: success has not risen for 1 round" in stopped.stderr
+    assert "nothing to do" in stopped.stderr and "starting" not in stopped.stderr
+    manifest = _manifest(root)
+    assert manifest.status == "stopped" and len(manifest.rounds) == 2 and "in round 0" in manifest.stop_reason
+    assert not (root / "rounds" / "round-0002").exists()
+    # The stopping rule is not an input: without it the same loop goes on to its third round.
+    assert _manifest(root).inputs == _manifest(finished_loop[0]).inputs

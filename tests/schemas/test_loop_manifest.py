@@ -58,5 +58,6 @@ def test_early_stop_after_patience_rounds_without_a_new_best():
     assert early_stop_reason([0.2, 0.3, 0.3], 2) is None
     reason = early_stop_reason([0.2, 0.3, 0.3, 0.25], 2)
     assert reason.startswith("success has not risen for 2 rounds") and "in round 1" in reason
-    assert early_stop_reason([0.5, 0.1], 1) is not None and early_stop_reason([0.5, 0.1], None) is None
+    assert "in round 7; round 8: 10.0 %" in early_stop_reason([0.5, 0.1], 1, [7, 8])
+    assert early_stop_reason([0.5, 0.1], None) is None
     assert early_stop_reason([None, 0.0], 1) is not None  # a round with no rows does not count as a rise
