@@ -203,5 +203,5 @@ def test_patience_stops_the_loop_once_success_has_not_risen(finished_loop, catal
     manifest = _manifest(root)
     assert manifest.status == "stopped" and len(manifest.rounds) == 2 and "in round 0" in manifest.stop_reason
     assert not (root / "rounds" / "round-0002").exists()
-    # The stopping rule is not an input: without it the same loop goes on to its third round.
+    # The stopping rule is not an input: the rerun was not refused, and the recorded inputs are unchanged.
     assert _manifest(root).inputs == _manifest(finished_loop[0]).inputs
