@@ -21,7 +21,7 @@ from pathlib import Path
 
 from schemas.layout import CHECKPOINTS
 from workers.dataset import Dataset
-from workers.training_data import GraspSource, Split, split_objects
+from workers.training_data import GraspSource, split_objects
 
 
 @dataclass(frozen=True)
@@ -64,8 +64,7 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     missing = sorted(set(rounds) - set(dataset.rounds()))
     if missing:
         raise ValueError(f"--rounds: {dataset.root.uri} has no round {missing[0]} (it has {dataset.rounds()})")
-    split = (held_out_split(dataset, rounds, request.held_out, request.seed) if request.held_out
-             else split_objects(dataset, rounds, request.seed, request.validation_fraction))
+    split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects or not split.validation_objects:
         raise ValueError(f"need objects on both sides of the split, got {len(split.train_objects)} train and "
                          f"{len(split.validation_objects)} validation objects")
@@ -105,15 +104,6 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     else:
         metrics = _train_on_ray(config, train_batches, validation_batches, out, data_digests, extra, request)
     return {"out": str(out), "metrics": metrics, "split": split.to_dict(), "class_balance": balance}
-
-
-def held_out_split(dataset: Dataset, rounds: Sequence[int], held_out: Sequence[str], seed: int) -> Split:
-    """The split with ``held_out`` as the validation objects (those of them with rows in ``rounds``)
-    and every other object with rows there as training objects."""
-    objects = sorted(set(dataset.grasps(rounds, ["object_id"]).column("object_id").to_pylist()))
-    held = set(held_out)
-    validation = tuple(o for o in objects if o in held)
-    return Split(tuple(o for o in objects if o not in held), validation, seed, len(validation) / max(len(objects), 1))
 
 
 def _train_on_ray(config, train_batches, validation_batches, out, data_digests, extra, request) -> dict:
