@@ -18,8 +18,9 @@ stages, each recorded in ``loops/<name>/_loop.json``
     ``orchestration.train_gen`` on the successful, error-free rows of the
     loop's rounds so far, warm-started from generator k − 1.
 ``report``
-    the round's numbers as JSON and, where the HTML reports are available
-    (:data:`HTML_REPORTS`), the round's page and the loop's page.
+    the round's numbers as JSON, the round's HTML page (its rows, its
+    discriminator's Fig. 8, 3D views) and the loop's page (every round so
+    far, held-out objects marked), by ``orchestration.report_html``.
 
 Held-out objects (a given list of ids or names, or a seeded fraction chosen
 with ``workers.training_data.split_objects``'s hash) are fixed once round 0
@@ -52,10 +53,6 @@ from typing import Any
 from schemas.layout import LOOP_CHECKPOINT, LOOP_DIR, LOOP_LEASE, LOOP_MANIFEST, LOOP_REPORT, LOOP_ROUND_REPORT
 from schemas.loop_manifest import LOOP_STAGES, LoopManifest, LoopRound, StageRecord, digest_of
 from workers.storage import Root
-
-#: Whether the report stage renders HTML (``orchestration.report_html``) beside the JSON summary:
-#: the one switch for the HTML reports.
-HTML_REPORTS = False
 
 #: Round summaries written by the report stage, beside the HTML page.
 ROUND_SUMMARY = "loops/{name}/round-{round:04d}/summary.json"
@@ -484,10 +481,7 @@ class _Loop:
         summary = {"loop": self.name, "held_out_objects": list(self.manifest.held_out_objects or ()),
                    "round": per_round[-1], "rounds": per_round}
         self.root.write_bytes_atomic(summary_path, (json.dumps(summary, indent=1, sort_keys=True) + "\n").encode())
-        outputs: dict[str, Any] = {"summary": summary_path}
-        if HTML_REPORTS:
-            outputs |= self._html(loop_round, per_round)
-        return outputs
+        return {"summary": summary_path, **self._html(loop_round, per_round)}
 
     def _html(self, loop_round: LoopRound, per_round: list[dict]) -> dict[str, Any]:
         """The round's page (its rows, its discriminator's Fig. 8) and the loop's page (every round so far)."""

@@ -112,8 +112,14 @@ def test_two_rounds_run_to_the_end_each_from_the_last_checkpoints_and_a_rerun_do
     assert _config(root, gen1["dir"])["training"]["init_from_sha256"] == gen0["weights_sha256"]
     assert _config(root, gen1["dir"])["data_digests"]["rounds"] == [0, 1]
     assert gen1["weights_sha256"] != gen0["weights_sha256"]
-    summary = json.loads((root / second.stage("report").outputs["summary"]).read_text())
+    report = second.stage("report").outputs
+    summary = json.loads((root / report["summary"]).read_text())
     assert [r["round"] for r in summary["rounds"]] == [0, 1] and summary["held_out_objects"] == [held]
+    assert summary["round"]["success_held_out"] == label1["held_out"]["success"]
+    # The loop's page shows every round so far and names the held-out object.
+    page = (root / report["loop_html"]).read_text()
+    assert "Per round" in page and "Held-out objects" in page and held in page
+    assert (root / report["round_html"]).stat().st_size > 0 and report["round_html"].endswith("round-0001/report.html")
 
     # A rerun of the finished loop does nothing: no stage runs, no file changes.
     before = {path: p.read_bytes() for path, p in _shards(root).items()}
