@@ -88,6 +88,7 @@ def test_two_rounds_run_to_the_end_each_from_the_last_checkpoints_and_a_rerun_do
     assert all(s.status == "done" for r in manifest.rounds for s in r.stages)
     for stage in LOOP_STAGES:
         assert f"round 2/2 (dataset round 1) {stage}: done" in result.stderr
+    assert "Traceback" not in result.stderr and "Warning" not in result.stderr, result.stderr
     first, second = manifest.rounds
     label0, label1 = first.stage("label").outputs, second.stage("label").outputs
     disc0, gen0 = first.stage("train-disc").outputs, first.stage("train-gen").outputs

@@ -28,14 +28,16 @@ def score(
     own device; the result is a numpy array. A row's probability does not
     depend on the batch it is scored in.
     """
-    hand_poses = torch.as_tensor(np.asarray(hand_poses, dtype=np.float32))
-    points = torch.as_tensor(np.asarray(points, dtype=np.float32))
+    # Copies: the catalogue's clouds arrive as read-only Arrow buffers, which torch warns about (and
+    # `label --disc` printed that warning); a cloud is 24 KiB, poses are smaller still.
+    hand_poses = torch.as_tensor(np.array(hand_poses, dtype=np.float32))
+    points = torch.as_tensor(np.array(points, dtype=np.float32))
     count = hand_poses.shape[0]
     shared_cloud = points.ndim == 2
     if not shared_cloud and points.shape[0] != count:
         raise ValueError(f"{points.shape[0]} point clouds for {count} hand poses")
     if anchors is not None:
-        anchors = torch.as_tensor(np.asarray(anchors, dtype=np.float32))
+        anchors = torch.as_tensor(np.array(anchors, dtype=np.float32))
         anchor_mask = (
             torch.ones(count, dtype=torch.bool)
             if anchor_mask is None
