@@ -459,10 +459,7 @@ class _Loop:
                 "validation_objects": result["split"]["validation_objects"]}
 
     def _train_gen(self, loop_round: LoopRound) -> dict[str, Any]:
-        try:
-            from orchestration.train_gen import GenTrainRequest, train_gen
-        except ImportError:
-            raise RuntimeError("the train-gen stage needs orchestration.train_gen, which this version lacks") from None
+        from orchestration.train_gen import GenTrainRequest, train_gen
 
         request = self.request
         out = self._checkpoint(loop_round.round, "gen")
