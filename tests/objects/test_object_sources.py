@@ -134,3 +134,9 @@ def test_dexgraspnet_sample(dexgraspnet_meshdata):
     codes = sorted(p.name for p in dexgraspnet_meshdata.iterdir() if p.is_dir())
     assert [s.name for s in sources] == codes
     assert all(Path(s.path).is_file() for s in sources)
+
+
+def test_builtin_names_pick_a_subset_in_catalogue_order():
+    assert [s.name for s in resolve_objects("builtin:bunny,duck")] == ["duck", "bunny"]
+    with pytest.raises(ValueError, match="unknown: nosuchmesh"):
+        resolve_objects("builtin:duck,nosuchmesh")

@@ -33,7 +33,7 @@ BUILTIN_NAMED: tuple[tuple[str, str], ...] = (
 _RANDOM_URDF_FOLDER = re.compile(r"^\d{3}$")
 
 ACCEPTED_FORMS = (
-    "'builtin' (every pybullet_data mesh), 'builtin:N' (the first N of them), "
+    "'builtin' (every pybullet_data mesh), 'builtin:N' (the first N of them), 'builtin:NAME,NAME' (those by name), "
     "a path to a mesh file or a folder of meshes "
     f"({' '.join(MESH_EXTENSIONS)}, searched recursively), "
     "or 'dexgraspnet:DIR' (DIR is DexGraspNet's meshdata folder)"
@@ -113,7 +113,14 @@ def _resolve_builtin(text: str) -> list[MeshSource]:
         return sources
     count_text = text[len("builtin:") :]
     if not count_text.isdigit():
-        raise ValueError(f"{text!r}: expected 'builtin:N' with N a whole number; accepted: {ACCEPTED_FORMS}")
+        # builtin:NAME,NAME,...: a chosen subset (e.g. an evaluation's held-out objects), in catalogue order.
+        names = [name.strip() for name in count_text.split(",") if name.strip()]
+        known = {source.name for source in sources}
+        unknown = [name for name in names if name not in known]
+        if not names or unknown:
+            raise ValueError(f"{text!r}: expected 'builtin:N' (a whole number) or 'builtin:NAME,...' of built-in names"
+                             f"{'; unknown: ' + ', '.join(unknown[:5]) if unknown else ''}; accepted: {ACCEPTED_FORMS}")
+        return [source for source in sources if source.name in set(names)]
     count = int(count_text)
     if not 1 <= count <= len(sources):
         raise ValueError(f"{text!r}: N must be between 1 and {len(sources)} (the builtin meshes available)")
