@@ -36,18 +36,14 @@ import numpy as np
 from ugg.conventions import POSE_JOINTS, SCALES
 from ugg.objects.instance import ObjectInstance
 
-#: DESIGN §7: bins per joint range of the joint-angle entropy.
-ENTROPY_BINS = 100
-
 
 def joint_angle_entropy(joints: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[float, float]:
-    """Mean and std over joints of the entropy (nats) of each joint's histogram over its range."""
-    entropies = []
-    for column, low, high in zip(np.asarray(joints).T, lower, upper):
-        counts, _ = np.histogram(np.clip(column, low, high), bins=ENTROPY_BINS, range=(low, high))
-        probability = counts[counts > 0] / counts.sum()
-        entropies.append(float(-(probability * np.log(probability)).sum()))
-    return float(np.mean(entropies)), float(np.std(entropies))
+    """Mean and std over joints of the entropy (nats) of each joint's histogram over its range
+    (``ugg.metrics.entropy``, the one definition: DESIGN §7)."""
+    from ugg.metrics.entropy import joint_angle_entropy as entropy
+
+    result = entropy(joints, lower, upper)
+    return result.mean_nats, result.std_nats
 
 
 def catalogue(spec: str, scales: list[float], root_uri: str) -> list[str]:
