@@ -386,6 +386,103 @@ def label(
             ctx.say(f"round {summary.round} already holds every requested candidate: nothing to do")
 
 
+@cli.command("eval")
+@root_option
+@click.option("--generator", required=True, metavar="GEN",
+              help="seed[:KEY=VALUE,...], ugg[:DIR][,KEY=VALUE...] or dexgraspnet:DIR (a replay is scored like any generator).")
+@click.option("--objects", "objects_spec", required=True, metavar="SOURCE", help="builtin[:N], a mesh file or folder, or dexgraspnet:DIR.")
+@click.option("--disc", default=None, metavar="DIR|default",
+              help="Score the candidates with this discriminator and add the 'disc' row: its top --keep of each (object, scale).")
+@click.option("--keep", type=click.IntRange(min=1), default=None, metavar="N",
+              help="With --disc: candidates the disc row keeps per (object, scale) (default: 3/4 of M, the paper's 30 of 40).")
+@click.option("--candidates-per-object", type=click.IntRange(min=1), default=40, show_default=True, metavar="M",
+              help="Candidates per object and scale.")
+@click.option("--scales", default="0.08,0.1", show_default=True, metavar="S1,S2,...", help="Object scales in metres.")
+@click.option("--backend", type=click.Choice(["sapien", "pybullet"]), default="sapien", show_default=True)
+@click.option("--protocol", default=None, metavar="ID", help="Trial protocol id (default: the current one).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--name", default=None, metavar="NAME",
+              help="The evaluation's folder ROOT/evals/NAME and report ROOT/reports/eval-NAME (default: generator id + digest).")
+@click.option("--shards", type=click.IntRange(min=1), default=8, show_default=True, help="Shards per labelled round.")
+@click.option("--json", "json_file", default=None, type=click.Path(dir_okay=False), metavar="FILE",
+              help="Also write eval.json's content to FILE.")
+@workers_option
+@address_option
+@executor_option
+@click.pass_obj
+def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, disc: str | None, keep: int | None,
+                 candidates_per_object: int, scales: str, backend: str, protocol: str | None, seed: int, name: str | None,
+                 shards: int, json_file: str | None, workers: int | None, address: str | None, executor: str) -> None:
+    """The paper's Table 1 for GEN on SOURCE: success, success_all6, Q1, max penetration, joint-angle entropy,
+    with the breakdown rows raw, + TTA and + discriminator top-n.
+
+    Candidates are labelled in a dataset of the evaluation's own (ROOT/evals/NAME, never mixed with
+    training rounds); a rerun labels nothing new. Writes ROOT/reports/eval-NAME/eval.{json,md,png}.
+    """
+    import os
+
+    from pipeline.inputs import bad, check_backend, check_generator, check_objects, check_protocol, check_root
+
+    check_root(root, must_exist=False)
+    check_objects(objects_spec, "--objects")
+    check_generator(generator)
+    check_protocol(check_backend(backend), protocol)
+    parsed_scales = _parse_scales(scales)
+    if keep is not None and disc is None:
+        raise click.BadParameter("needs --disc: candidates are ranked by a discriminator", param_hint="--keep")
+    if keep is not None and keep > candidates_per_object:
+        raise click.BadParameter(f"keeps {keep} of {candidates_per_object} candidates: at most --candidates-per-object",
+                                 param_hint="--keep")
+    if disc is not None:
+        from workers.scorers import describe_scorer
+
+        try:
+            describe_scorer(disc, keep)
+        except ValueError as exc:
+            raise bad("--disc", str(exc)) from None
+    from orchestration.evaluate import EvalRequest, eval_name, eval_root_uri, plan_rows, report_paths, run_eval
+
+    request = EvalRequest(root=root, generator=generator, objects=objects_spec, disc=disc, keep=keep,
+                          candidates_per_object=candidates_per_object, scales=parsed_scales, backend=backend,
+                          protocol=protocol, seed=seed, name=name, shards=shards)
+    rows = plan_rows(request)
+    try:
+        evaluation = eval_name(request, rows)
+    except ValueError as exc:
+        raise bad("--name", str(exc)) from None
+    if "://" in root or os.path.isdir(root):
+        from orchestration.rounds import round_lease
+        from workers.storage import Root
+
+        eval_root = Root.open(eval_root_uri(Root.open(root).uri, evaluation))
+        for row in rows:
+            round_lease(eval_root, row.round).check_free()  # refuse before Ray starts
+    runner, session = _runner(executor, address, workers, ctx, announce=False)
+    try:
+        with _StageProgress(ctx.quiet) as progress:
+            document = run_eval(request, runner=runner, on_event=progress.event, log=ctx.say)
+    finally:
+        if session is not None:
+            from orchestration.runtime import stop_ray
+
+            stop_ray(session)
+    import json
+
+    if json_file:
+        from pathlib import Path
+
+        target = Path(json_file)
+        temporary = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+        temporary.write_text(json.dumps(document, indent=2) + "\n")
+        temporary.replace(target)
+    paths = report_paths(root, document["name"])
+    if not ctx.quiet:
+        from orchestration.evaluate import markdown_table
+
+        click.echo(markdown_table(document), err=True)
+    ctx.say(f"report: {paths['json']} (and eval.md, eval.png)")
+
+
 def _parse_rounds(text: str | None) -> tuple[int, ...] | None:
     if not text:
         return None
