@@ -119,12 +119,17 @@ def plan_rows(request: EvalRequest) -> list[BreakdownRow]:
     return [BreakdownRow("raw", raw, 0), BreakdownRow("tta", request.generator, 1, request.disc)]
 
 
+def check_name(name: str) -> str:
+    """``name`` if it can name a folder (``ValueError`` otherwise)."""
+    if not _NAME.match(name):
+        raise ValueError(f"{name!r}: use letters, digits, '.', '_' and '-' (up to 100, not first '.', '_' or '-')")
+    return name
+
+
 def eval_name(request: EvalRequest, rows: list[BreakdownRow]) -> str:
     """``--name``, checked, or ``<generator id>-<digest of generators, scorer, backend, protocol, seed>``."""
     if request.name is not None:
-        if not _NAME.match(request.name):
-            raise ValueError(f"--name {request.name!r}: use letters, digits, '.', '_' and '-' (up to 100)")
-        return request.name
+        return check_name(request.name)
     from orchestration.rounds import round_inputs
 
     digests = []

@@ -440,16 +440,26 @@ def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, 
             describe_scorer(disc, keep)
         except ValueError as exc:
             raise bad("--disc", str(exc)) from None
-    from orchestration.evaluate import EvalRequest, eval_name, eval_root_uri, plan_rows, report_paths, run_eval
+    from orchestration.evaluate import (
+        EvalRequest,
+        check_name,
+        eval_name,
+        eval_root_uri,
+        plan_rows,
+        report_paths,
+        run_eval,
+    )
 
+    if name is not None:
+        try:
+            check_name(name)
+        except ValueError as exc:
+            raise bad("--name", str(exc)) from None
     request = EvalRequest(root=root, generator=generator, objects=objects_spec, disc=disc, keep=keep,
                           candidates_per_object=candidates_per_object, scales=parsed_scales, backend=backend,
                           protocol=protocol, seed=seed, name=name, shards=shards)
     rows = plan_rows(request)
-    try:
-        evaluation = eval_name(request, rows)
-    except ValueError as exc:
-        raise bad("--name", str(exc)) from None
+    evaluation = eval_name(request, rows)
     if "://" in root or os.path.isdir(root):
         from orchestration.rounds import round_lease
         from workers.storage import Root
