@@ -397,6 +397,8 @@ def _document(request, rows, name, eval_root, tables, details, keep, sources) ->
     objects = {oid: {"object_id": oid, "name": nm, "source": src}
                for oid, src, nm in zip(*(catalogue.column(c).to_pylist() for c in ("object_id", "source", "name")))
                if src in uris}
+    # Held out = trained on by no checkpoint of the evaluation; unknown (None) when one does not record its objects.
+    known = gen_trained is not None and disc_trained is not None
     trained = set().union(*(t for t in (gen_trained, disc_trained) if t))
     last = tables[rows[-1].name] if "disc" not in tables else tables["disc"]
     return {
@@ -414,7 +416,7 @@ def _document(request, rows, name, eval_root, tables, details, keep, sources) ->
         "protocol": request.protocol,
         "seed": request.seed,
         "q1_params": request.q1.__dict__,
-        "held_out_objects": sorted(oid for oid in objects if oid not in trained),
+        "held_out_objects": sorted(oid for oid in objects if oid not in trained) if known else None,
         "training_objects_recorded": {"generator": gen_trained is not None, "disc": disc_trained is not None}
         if request.disc is not None else {"generator": gen_trained is not None},
         "per_object": {k: v["per_object"] for k, v in details.items()},
@@ -432,7 +434,7 @@ def markdown_table(document: dict) -> str:
     lines = [
         f"Evaluation `{document['name']}`: generator `{document['generator']['spec']}`"
         + (f", discriminator `{document['disc']['spec']}` keeps {document['disc']['keep']}" if document["disc"] else "")
-        + f"; {len(document['objects'])} objects ({len(document['held_out_objects'])} held out), scales "
+        + f"; {len(document['objects'])} objects ({_held_out_text(document['held_out_objects'])}), scales "
         + ", ".join(f"{s:g}" for s in document["scales"]) + f", {document['candidates_per_object']} candidates each.",
         "",
         "| row | candidates | success | success_all6 | Q1 | pen (mm) | H mean (nats) | H std (nats) | H mean (bits) |",
@@ -445,6 +447,10 @@ def markdown_table(document: dict) -> str:
         lines.append(f"| {row} | {t['candidates']} | {100 * t['success']:.1f} % | {100 * t['success_all6']:.1f} % | "
                      f"{t['q1']:.3f} | {t['pen_mm']:.2f} | {t['h_mean']:.3f} | {t['h_std']:.3f} | {t['h_mean_bits']:.3f} |")
     return "\n".join(lines) + "\n"
+
+
+def _held_out_text(held_out: list[str] | None) -> str:
+    return "held out: unknown, a checkpoint does not record its objects" if held_out is None else f"{len(held_out)} held out"
 
 
 def bar_chart(document: dict) -> bytes:
