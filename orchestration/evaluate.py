@@ -406,7 +406,9 @@ def _document(request, rows, name, eval_root, tables, details, keep, sources) ->
         "name": name,
         "breakdown": tables,
         "generator": {"spec": request.generator, "id": identity.id, "params": json.loads(identity.params_json),
-                      "checkpoint_sha256": identity.checkpoint_sha256, "checkpoint": gen_location},
+                      # ugg-v1 records its weights hash in its params (``checkpoint``), not in the identity's field.
+                      "checkpoint_sha256": identity.checkpoint_sha256 or json.loads(identity.params_json).get("checkpoint"),
+                      "checkpoint": gen_location},
         "disc": disc_identity,
         "objects": sorted(objects.values(), key=lambda o: (o["name"], o["object_id"])),
         "objects_spec": request.objects,

@@ -14,18 +14,30 @@ from tests.conftest import run_cli
 
 GENERATOR = "seed:iterations=30,batch_size=4"
 CANDIDATES, KEEP = 4, 2
-ARGS = ["--generator", GENERATOR, "--objects", "builtin:2", "--scales", "0.1", "--candidates-per-object", str(CANDIDATES),
+ARGS = ["--generator", GENERATOR, "--objects", "{meshes}", "--scales", "0.1", "--candidates-per-object", str(CANDIDATES),
         "--disc", "default", "--keep", str(KEEP), "--shards", "2", "--executor", "inline", "--name", "small"]
 
 
 @pytest.fixture(scope="module")
 def evaluated(tmp_path_factory):
-    """ROOT with builtin:2 catalogued at 0.1 (its CoACD parts are then copied, not recomputed), evaluated once."""
-    root = tmp_path_factory.mktemp("eval") / "root"
-    run_cli("objects", "add", "builtin:2", "--root", str(root), "--scales", "0.1", "--executor", "inline")
-    out = root.parent / "table.json"
-    first = run_cli("eval", "--root", str(root), *ARGS, "--json", str(out))
+    """ROOT with a box and a can catalogued at 0.1 (simple meshes: CoACD takes seconds and never times
+    out, so their parts are cached and copied into the evaluation, not recomputed), evaluated once."""
+    import trimesh
+
+    base = tmp_path_factory.mktemp("eval")
+    meshes = base / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box(extents=(1.0, 0.7, 0.5)).export(meshes / "box.obj")
+    trimesh.creation.cylinder(radius=0.4, height=1.0).export(meshes / "can.obj")
+    root = base / "root"
+    run_cli("objects", "add", str(meshes), "--root", str(root), "--scales", "0.1", "--executor", "inline")
+    out = base / "table.json"
+    first = run_cli("eval", "--root", str(root), *_args(meshes), "--json", str(out))
     return root, first, json.loads(out.read_text())
+
+
+def _args(meshes) -> list[str]:
+    return [a.format(meshes=meshes) for a in ARGS]
 
 
 def test_eval_json_has_the_table_the_breakdown_and_what_was_evaluated(evaluated):
@@ -43,8 +55,8 @@ def test_eval_json_has_the_table_the_breakdown_and_what_was_evaluated(evaluated)
     assert document["dataset"] == str(root / "evals" / "small")
     assert document["generator"]["spec"] == GENERATOR and document["generator"]["checkpoint_sha256"] is None
     assert document["disc"]["keep"] == KEEP and len(document["disc"]["weights_sha256"]) == 64
-    assert [o["name"] for o in document["objects"]] == ["bunny", "duck"]
-    assert set(document["per_object"]["raw"]) == {"bunny", "duck"} and set(document["per_scale"]["raw"]) == {"0.1"}
+    assert [o["name"] for o in document["objects"]] == ["box", "can"]
+    assert set(document["per_object"]["raw"]) == {"box", "can"} and set(document["per_scale"]["raw"]) == {"0.1"}
     assert "copied from ROOT" in first.stderr
     # The evaluation's rounds are its own: ROOT holds no round, only the catalogue and the report.
     assert not (root / "rounds").exists()
@@ -90,7 +102,7 @@ def test_the_numbers_are_those_of_the_evaluations_shards(evaluated):
 def test_a_rerun_labels_nothing_and_writes_the_same_report(evaluated):
     root, _, document = evaluated
     shards = {p: p.read_bytes() for p in (root / "evals" / "small" / "rounds").rglob("*.parquet")}
-    again = run_cli("eval", "--root", str(root), *ARGS)
+    again = run_cli("eval", "--root", str(root), *_args(root.parent / "meshes"))
     assert "nothing new" in again.stderr
     assert {p: p.read_bytes() for p in (root / "evals" / "small" / "rounds").rglob("*.parquet")} == shards
     assert json.loads((root / "reports" / "eval-small" / "eval.json").read_text()) == document
@@ -126,3 +138,45 @@ def test_bad_input_is_one_error_line_and_exit_2(args, named, tmp_path: Path):
     assert result.returncode == 2, result.stderr
     assert len(lines) == 1 and lines[0].startswith("error: ") and named in lines[0], result.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def tiny_ugg(tmp_path_factory):
+    """A UGG checkpoint trained for 4 steps per stage (the networks' contract, not their quality)."""
+    import dataclasses
+
+    from tests.gen.fixtures import box_with_grasps, repeating_batches
+    from ugg.gen.training import TrainConfig, train_diffusion, train_hand_vae, train_object_vae
+
+    obj, poses, anchors = box_with_grasps(8)
+    obj = dataclasses.replace(obj, points=obj.points[:256].copy(), normals=obj.normals[:256].copy())
+    batches = repeating_batches(obj, poses, anchors, 4)
+    fast = dict(preset="tiny", learning_rate=1e-3, min_learning_rate=1e-5, log_every=1, steps=4, checkpoint_every=2)
+    root = tmp_path_factory.mktemp("tiny-ugg")
+    train_hand_vae(TrainConfig(**fast), batches, root / "hand")
+    train_object_vae(TrainConfig(**fast), batches, root / "object")
+    train_diffusion(TrainConfig(**fast), batches, root / "gen", hand_vae_dir=root / "hand", object_vae_dir=root / "object")
+    return root / "gen"
+
+
+def test_a_generator_with_test_time_adaptation_gets_raw_and_tta_rounds(evaluated, tiny_ugg):
+    from orchestration.evaluate import EvalRequest, run_eval
+    from orchestration.runner import InlineRunner
+    from workers.dataset import Dataset
+
+    root, _, _ = evaluated
+    spec = f"ugg:{tiny_ugg},steps=2,tta_steps=2,batch_size=2"
+    request = EvalRequest(root=str(root), generator=spec, objects=str(root.parent / "meshes" / "box.obj"),
+                          candidates_per_object=2, scales=(0.1,),
+                          name="tiny-ugg", shards=1)
+    document = run_eval(request, runner=InlineRunner())
+    assert set(document["breakdown"]) == {"raw", "tta"} and document["rounds"] == {"raw": 0, "tta": 1}
+    assert document["breakdown"]["tta"]["candidates"] == document["breakdown"]["raw"]["candidates"] == 2
+    dataset = Dataset.open(str(root / "evals" / "tiny-ugg"))
+    steps = [{json.loads(p)["tta_steps"] for p in dataset.grasps([k], ["generator_params"]).column("generator_params").to_pylist()}
+             for k in (0, 1)]
+    assert steps == [{0}, {2}]
+    config = json.loads((tiny_ugg / "config.json").read_text())
+    assert document["generator"]["checkpoint_sha256"] == config["weights_sha256"]
+    # The tiny checkpoint records no training objects: which objects are held out is unknown, not "all".
+    assert document["held_out_objects"] is None and document["training_objects_recorded"] == {"generator": False}
