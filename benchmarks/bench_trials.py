@@ -18,8 +18,10 @@ machine does not count):
 - for backends whose early stop can be checked against the full protocol
   (``--full-check``), the fraction of ``dir_held``, ``success`` and
   ``success_all6`` labels equal to those of the full protocol (early stop off);
-- the agreement between the backends: the fraction of equal labels on the
-  grasps and on the same grasps pushed 1-3 cm off (``calibration.pushed_off``).
+- the agreement between every two backends: the fraction of equal labels on
+  the grasps and on the same grasps pushed 1-3 cm off (``calibration.pushed_off``),
+  and each backend's rate over the first one's, per repeat and their median
+  (the repeats interleave the backends, so each ratio is of runs side by side).
 
 Prints a Markdown table of medians over the repeats and the labels' success
 rates; ``--json`` writes all numbers.
@@ -199,6 +201,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--backends", nargs="+", default=["sapien-gravity-v2", "pybullet-gravity-v2"])
     parser.add_argument("--every", type=int, default=1, help="label every n-th grasp of the sample")
+    parser.add_argument("--start", type=int, default=0,
+                        help="skip the first START grasps of each (object, scale) before taking every n-th")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--full-check", nargs="*", default=["sapien-gravity-v1", "sapien-gravity-v2"],
                         help="backends whose early-stop labels are compared with the full protocol")
@@ -206,26 +210,29 @@ def main(argv=None) -> int:
     parser.add_argument("--variant", action="append", default=[],
                         help="NAME=PROTOCOL_ID[:FIELD=VALUE,...] (with --sweep; repeatable)")
     parser.add_argument("--no-controls", dest="controls", action="store_false",
-                        help="with --sweep: label the grasps only, not the pushed-off and 10 cm controls")
+                        help="label the grasps only, not the pushed-off and 10 cm controls")
     parser.add_argument("--json", type=Path, help="write every measurement here")
     args = parser.parse_args(argv)
 
     torch.set_num_threads(1)  # a trial worker owns one core
-    sets = load_dexgraspnet_sample(DEXGRASPNET_SAMPLE)
+    sets = [dataclasses.replace(s, poses=s.poses[args.start:]) for s in load_dexgraspnet_sample(DEXGRASPNET_SAMPLE)]
     if args.sweep:
         results = sweep(args, sets)
         if args.json:
             args.json.write_text(json.dumps(results))
         return 0
     results, labels_of = {}, {}
-    for name in args.backends:
-        runs = []
-        for _ in range(args.repeats):
+    runs_of: dict[str, list[dict]] = {name: [] for name in args.backends}
+    # Repeats interleave the backends (in turn reversed order), so a change of machine load spreads over
+    # all of them and before/after pairs of one engine are measured side by side.
+    for repeat in range(args.repeats):
+        order = args.backends if repeat % 2 == 0 else args.backends[::-1]
+        for name in order:
             backend = make_backend(name)
             assert backend.slots == 1, "the step count assumes one trial in flight"
             labels, n, total, clock = _label_all(backend, sets, args.every)
             backend.close()
-            runs.append({
+            runs_of[name].append({
                 "trials_per_s_core": n / total,
                 "engine_steps_per_s": clock["steps"] / max(clock["engine_s"], 1e-9),
                 "engine_share": clock["engine_s"] / total,
@@ -233,55 +240,76 @@ def main(argv=None) -> int:
                 "steps_per_trial": clock["steps"] / n,
                 "cpu_s": total,
             })
+            if name in labels_of:
+                # Determinism across runs of one process: every repeat gives the same label bytes.
+                for column in ("dir_held", "dir_displacement_m", "dir_rotation_deg", "success", "success_all6"):
+                    if not np.array_equal(_cat(labels, column), _cat(labels_of[name], column), equal_nan=True):
+                        raise SystemExit(f"{name}: {column} differs between repeats")
+            labels_of[name] = labels
+            print(f"{name} repeat {repeat}: {runs_of[name][-1]['trials_per_s_core']:.3f} trials/s/core",
+                  file=sys.stderr, flush=True)
+    for name in args.backends:
+        runs = runs_of[name]
         result = {key: statistics.median(run[key] for run in runs) for key in runs[0]}
-        result.update(candidates=n, runs=runs, rates=_rates(labels))
+        result.update(candidates=n, runs=runs, rates=_rates(labels_of[name]))
         if name in args.full_check:
-            full = make_backend(name, dataclasses.replace(backend.protocol, early_stop=False))
+            protocol = make_backend(name).protocol
+            full = make_backend(name, dataclasses.replace(protocol, early_stop=False))
             full_labels, _, full_total, _ = _label_all(full, sets, args.every)
             full.close()
-            result["full_protocol"] = {"trials_per_s_core": n / full_total, "agreement": _agreement(labels, full_labels)}
+            result["full_protocol"] = {"trials_per_s_core": n / full_total,
+                                       "agreement": _agreement(labels_of[name], full_labels)}
         results[name] = result
-        labels_of[name] = labels
         print(f"{name}: {json.dumps({k: v for k, v in result.items() if k != 'runs'})}", file=sys.stderr, flush=True)
 
-    print("| backend | candidates | trials/s/core | engine steps/s | engine share | prepare share | "
+    print("| backend | candidates | trials/s/core (runs) | engine steps/s | engine share | prepare share | "
           "physics steps/candidate | success | success_all6 | labels = full protocol |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for name, r in results.items():
+    for name in args.backends:
+        r = results[name]
         full = r.get("full_protocol")
         agreement = (f"held {full['agreement']['dir_held']:.4f}, success {full['agreement']['success']:.4f}, "
                      f"all6 {full['agreement']['success_all6']:.4f} (full: {full['trials_per_s_core']:.2f}/s)"
                      if full else "n/a")
-        print(f"| {name} | {r['candidates']} | {r['trials_per_s_core']:.2f} | {r['engine_steps_per_s']:.0f} | "
+        each = ", ".join(f"{run['trials_per_s_core']:.2f}" for run in r["runs"])
+        print(f"| {name} | {r['candidates']} | {r['trials_per_s_core']:.2f} ({each}) | {r['engine_steps_per_s']:.0f} | "
               f"{r['engine_share']:.0%} | {r['prepare_share']:.0%} | {r['steps_per_trial']:.0f} | "
               f"{r['rates']['success']:.1%} | {r['rates']['success_all6']:.1%} | {agreement} |")
-    if len(args.backends) == 2:
-        from workers.trials.calibration import moved_back
+    if len(args.backends) >= 2:
+        # Rate ratios to the first backend, per repeat (measured side by side), then their median.
+        first = args.backends[0]
+        for name in args.backends[1:]:
+            ratios = [b["trials_per_s_core"] / a["trials_per_s_core"] for a, b in zip(runs_of[first], runs_of[name])]
+            results[name]["rate_ratio_to_first"] = {"median": statistics.median(ratios), "runs": ratios}
+            print(f"- rate {name} / {first}: median {statistics.median(ratios):.3f} "
+                  f"({', '.join(f'{x:.3f}' for x in ratios)})")
+    if len(args.backends) >= 2:
+        pairs = [(a, b) for i, a in enumerate(args.backends) for b in args.backends[i + 1:]]
+        results["agreement"] = {f"{a} vs {b}": {"grasps": _agreement(labels_of[a], labels_of[b])} for a, b in pairs}
+        if args.controls:
+            from workers.trials.calibration import moved_back
 
-        first, second = args.backends
-        pushed_sets = [dataclasses.replace(s, poses=pushed_off(s.poses[::args.every], seed))
-                       for seed, s in enumerate(sets)]
-        back_sets = [dataclasses.replace(s, poses=moved_back(s.poses[::args.every], 0.10)) for s in sets]
-        pushed, back = {}, {}
-        for name in args.backends:
-            backend = make_backend(name)
-            pushed[name] = [backend.run(s.obj, s.poses) for s in pushed_sets]
-            back[name] = [backend.run(s.obj, s.poses) for s in back_sets]
-            backend.close()
-        results["agreement"] = {
-            "grasps": _agreement(labels_of[first], labels_of[second]),
-            "pushed_off": _agreement(pushed[first], pushed[second]),
-            "pushed_off_rates": {name: _rates(pushed[name]) for name in args.backends},
-            "moved_back_10cm_rates": {name: _rates(back[name]) for name in args.backends},
-        }
-        print(f"\nagreement {first} vs {second} (fraction of equal labels):")
-        for part in ("grasps", "pushed_off"):
-            a = results["agreement"][part]
-            print(f"- {part}: success {a['success']:.3f}, success_all6 {a['success_all6']:.3f}, "
-                  f"dir_held {a['dir_held']:.3f}")
-        for name, rates in results["agreement"]["pushed_off_rates"].items():
+            pushed_sets = [dataclasses.replace(s, poses=pushed_off(s.poses[::args.every], seed))
+                           for seed, s in enumerate(sets)]
+            back_sets = [dataclasses.replace(s, poses=moved_back(s.poses[::args.every], 0.10)) for s in sets]
+            pushed, back = {}, {}
+            for name in args.backends:
+                backend = make_backend(name)
+                pushed[name] = [backend.run(s.obj, s.poses) for s in pushed_sets]
+                back[name] = [backend.run(s.obj, s.poses) for s in back_sets]
+                backend.close()
+            for a, b in pairs:
+                results["agreement"][f"{a} vs {b}"]["pushed_off"] = _agreement(pushed[a], pushed[b])
+            results["pushed_off_rates"] = {name: _rates(pushed[name]) for name in args.backends}
+            results["moved_back_10cm_rates"] = {name: _rates(back[name]) for name in args.backends}
+        for pair, parts in results["agreement"].items():
+            print(f"\nagreement {pair} (fraction of equal labels):")
+            for part, a in parts.items():
+                print(f"- {part}: success {a['success']:.3f}, success_all6 {a['success_all6']:.3f}, "
+                      f"dir_held {a['dir_held']:.3f}")
+        for name, rates in results.get("pushed_off_rates", {}).items():
             print(f"- pushed off, {name}: success {rates['success']:.1%}, success_all6 {rates['success_all6']:.1%}")
-        for name, rates in results["agreement"]["moved_back_10cm_rates"].items():
+        for name, rates in results.get("moved_back_10cm_rates", {}).items():
             print(f"- moved back 10 cm, {name}: success {rates['success']:.1%}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

@@ -1,8 +1,11 @@
-"""PyBullet backends of the gravity trial: ``pybullet-gravity-v2`` (protocol ``gravity-6dir-v2``) and ``-v1``.
+"""PyBullet backends of the gravity trial: ``pybullet-gravity-v2.1`` and ``-v2`` (protocol ``gravity-6dir-v2``), ``-v1``.
 
 The same protocol as SAPIEN, mapped onto Bullet's multibody solver; the
 engine-specific choices, fixed by the backend id, are in :data:`ENGINE_SETTINGS`
-(v1) and :data:`ENGINE_SETTINGS_V2` and explained where they are applied.
+(v1), :data:`ENGINE_SETTINGS_V2` and :data:`ENGINE_SETTINGS_V2_1` and explained
+where they are applied. ``-v2.1`` is ``-v2`` plus a sleep rule (:data:`REST_RULE`):
+Bullet's multibodies do not sleep within a trial, so without it every held
+direction runs all its steps.
 
 What Bullet cannot express of v2: the MJCF's joint armature (a multibody joint
 has no rotor inertia; the finger links keep their bare MJCF inertias) and its
@@ -70,6 +73,23 @@ ENGINE_SETTINGS: dict = {
 #: clip (it has no joint armature, and its iteration count is its own).
 ENGINE_SETTINGS_V2: dict = dict(ENGINE_SETTINGS)
 
+#: When a ``pybullet-gravity-v2.1`` slot counts as asleep, PhysX's rule in Bullet's terms: a slot
+#: whose object and finger joints stayed slow at every look for the wake-counter time (PhysX's
+#: default, 0.4 s) is reported at rest, so the trial ends there with its current state (as a
+#: sleeping PhysX island would stay). Bullet's own multibody sleep needs 2 s of quiet, longer than
+#: a trial. The thresholds are measured (benchmarks/README.md, PyBullet): finger joints jitter
+#: under the stiff motors at up to 1 rad/s in held grasps; on every 5th sample grasp these values
+#: changed no dir_held label against running every direction to the end, and cut the steps by a third.
+REST_RULE: dict = {
+    "object_speed_m_s": 0.005,
+    "object_angular_speed_rad_s": 0.3,
+    "joint_speed_rad_s": 1.0,
+    "quiet_s": 0.4,
+}
+
+#: Engine settings of ``pybullet-gravity-v2.1``: v2's and the sleep rule.
+ENGINE_SETTINGS_V2_1: dict = {**ENGINE_SETTINGS_V2, "rest_rule": REST_RULE}
+
 
 #: PyBullet keeps a collision shape once a body has used it (removeCollisionShape refuses), so
 #: a client is replaced after this many objects to bound the memory of a long-lived worker.
@@ -108,6 +128,23 @@ class PybulletGravityBackend(TrialBackend):
 
     def _make_engine(self) -> SlotEngine:
         return PybulletEngine(self.protocol, self.slots, self.engine_settings)
+
+
+class PybulletGravityBackendV2_1(PybulletGravityBackend):
+    """``pybullet-gravity-v2.1``, the current PyBullet backend: ``-v2`` plus the sleep rule :data:`REST_RULE`.
+
+    Same engine, same protocol (``gravity-6dir-v2``); a direction whose slot
+    stays quiet for 0.4 s ends early with its state then, as a sleeping PhysX
+    island does in ``sapien-gravity-v2``. Its labels differ from ``-v2``'s only
+    where a grasp quiet for 0.4 s would have moved later (measured:
+    benchmarks/README.md), and its recorded displacements and rotations of
+    such directions are those at the stop.
+
+    Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`.
+    """
+
+    name = "pybullet-gravity-v2.1"
+    engine_settings = ENGINE_SETTINGS_V2_1
 
 
 class PybulletGravityBackendV1(PybulletGravityBackend):
@@ -168,6 +205,10 @@ class PybulletEngine(SlotEngine):
         self._object_shape: list[int | None] = [None] * n
         self._force = [np.zeros(3)] * n
         self._active = [False] * n
+        # Per slot: physics steps since the trial's start, and the step of the first look of the
+        # current run of quiet looks (None: the last look was not quiet).
+        self._steps_done = [0] * n
+        self._quiet_since: list[int | None] = [None] * n
         self._objects_in_clients = 0
 
     def _disconnect(self) -> None:
@@ -306,6 +347,8 @@ class PybulletEngine(SlotEngine):
         )
         self._force[slot] = self._mass * self.protocol.gravity_m_s2 * np.array(DIRECTIONS[start.direction])
         self._active[slot] = True
+        self._steps_done[slot] = 0
+        self._quiet_since[slot] = None
 
     def step(self, count: int) -> None:
         p = self._p
@@ -318,20 +361,43 @@ class PybulletEngine(SlotEngine):
                 centre = p.getBasePositionAndOrientation(body, physicsClientId=client)[0]
                 p.applyExternalForce(body, -1, force, centre, p.WORLD_FRAME, physicsClientId=client)
                 p.stepSimulation(physicsClientId=client)
+            self._steps_done[slot] += count
 
     def read(self, slots: Sequence[int]) -> SlotState:
         p = self._p
         k = len(slots)
         position, quaternion, velocity = np.empty((k, 3)), np.empty((k, 4)), np.empty((k, 3))
-        contact = np.zeros(k, bool)
+        contact, at_rest = np.zeros(k, bool), np.zeros(k, bool)
+        rule = self.settings.get("rest_rule")
         for row, slot in enumerate(slots):
             client, body = self._clients[slot], self._objects[slot]
             position[row], quaternion[row] = self._link_frame(client, body, -1, self._object_inertial)
-            velocity[row] = p.getBaseVelocity(body, physicsClientId=client)[0]
+            linear, angular = p.getBaseVelocity(body, physicsClientId=client)
+            velocity[row] = linear
             points = p.getContactPoints(self._hands[slot][0], body, physicsClientId=client)
             contact[row] = any(point[8] <= self.protocol.contact_distance_m for point in points)
-        # Bullet's multibodies do not sleep within a trial's length: never at rest.
-        return SlotState(position, quaternion, velocity, contact, np.zeros(k, bool))
+            # Without a rule (v1, v2) never at rest: Bullet's multibodies do not sleep within a trial.
+            at_rest[row] = rule is not None and self._asleep(slot, rule, linear, angular)
+        return SlotState(position, quaternion, velocity, contact, at_rest)
+
+    def _asleep(self, slot: int, rule: dict, linear, angular) -> bool:
+        """Whether the slot has been quiet (:data:`REST_RULE`) at every look for the rule's quiet time."""
+        client = self._clients[slot]
+        hand, joints = self._hands[slot]
+        quiet = (
+            math.hypot(*linear) < rule["object_speed_m_s"]
+            and math.hypot(*angular) < rule["object_angular_speed_rad_s"]
+            and all(abs(state[1]) < rule["joint_speed_rad_s"]
+                    for state in self._p.getJointStates(hand, joints, physicsClientId=client))
+        )
+        if not quiet:
+            self._quiet_since[slot] = None
+            return False
+        if self._quiet_since[slot] is None:
+            self._quiet_since[slot] = self._steps_done[slot]
+        # In whole steps, so the rule does not hang on float rounding of the step length.
+        quiet_steps = round(rule["quiet_s"] / self.protocol.physics_dt_s)
+        return self._steps_done[slot] - self._quiet_since[slot] >= quiet_steps
 
     def _link_frame(self, client: int, body: int, link: int, inertial) -> tuple[np.ndarray, np.ndarray]:
         """(position, w-first quaternion) of a link frame; PyBullet reports a base by its inertial

@@ -3,8 +3,10 @@
 An id names a backend *and* its engine settings *and* the protocol version it
 runs: a change that can move labels gets a new id, so the ``backend`` column of
 a row says exactly what labelled it. ``*-gravity-v1`` run ``gravity-6dir-v1``,
-``*-gravity-v2`` run ``gravity-6dir-v2``. Short names (``"sapien"``) resolve to
-the current version of that engine, or to the version of a given protocol.
+``*-gravity-v2`` run ``gravity-6dir-v2``, and so does ``pybullet-gravity-v2.1``
+(the same engine with a sleep rule: an engine change of the same protocol gets
+a minor version). Short names (``"sapien"``) resolve to the current version of
+that engine, or to that engine's current backend of a given protocol.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ BACKENDS: dict[str, str] = {
     "pybullet-gravity-v1": "workers.trials.pybullet_backend:PybulletGravityBackendV1",
     "sapien-gravity-v2": "workers.trials.sapien_backend:SapienGravityBackend",
     "pybullet-gravity-v2": "workers.trials.pybullet_backend:PybulletGravityBackend",
+    "pybullet-gravity-v2.1": "workers.trials.pybullet_backend:PybulletGravityBackendV2_1",
 }
 
 #: The protocol id each backend id runs.
@@ -27,12 +30,14 @@ BACKEND_PROTOCOLS: dict[str, str] = {
     "pybullet-gravity-v1": "gravity-6dir-v1",
     "sapien-gravity-v2": "gravity-6dir-v2",
     "pybullet-gravity-v2": "gravity-6dir-v2",
+    "pybullet-gravity-v2.1": "gravity-6dir-v2",
 }
 
-#: Engine short name → protocol id → backend id.
+#: Engine short name → protocol id → the backend id a short name resolves to: the engine's newest
+#: backend of that protocol (older ones of the same protocol stay selectable by their ids).
 ENGINES: dict[str, dict[str, str]] = {
-    engine: {BACKEND_PROTOCOLS[name]: name for name in BACKENDS if name.startswith(f"{engine}-")}
-    for engine in ("sapien", "pybullet")
+    "sapien": {"gravity-6dir-v1": "sapien-gravity-v1", "gravity-6dir-v2": "sapien-gravity-v2"},
+    "pybullet": {"gravity-6dir-v1": "pybullet-gravity-v1", "gravity-6dir-v2": "pybullet-gravity-v2.1"},
 }
 
 #: Short names → the current id of that engine (the one running the default protocol).

@@ -7,7 +7,7 @@ from tests.workers.trials.conftest import moved_back
 from workers.trials import GravityProtocol, make_backend
 from workers.trials.calibration import instance_from_parts
 
-BACKENDS = ("sapien-gravity-v2", "pybullet-gravity-v2")
+BACKENDS = ("sapien-gravity-v2", "pybullet-gravity-v2", "pybullet-gravity-v2.1")
 THRESHOLD_M = GravityProtocol().penetration_threshold_m
 
 

@@ -12,7 +12,7 @@ from workers.trials import make_backend
 from workers.trials.calibration import moved_back, pushed_off
 
 EVERY = 8  # 66 of the 494 grasps
-SAPIEN, PYBULLET = "sapien-gravity-v2", "pybullet-gravity-v2"
+SAPIEN, PYBULLET = "sapien-gravity-v2", "pybullet-gravity-v2.1"
 LABELS = ("dir_contact", "dir_held", "dir_displacement_m", "dir_rotation_deg", "max_penetration_m", "pen_sum_m",
           "squeezed_qpos", "success", "success_all6", "status")
 

@@ -110,8 +110,12 @@ def test_protocol_is_frozen():
 
 
 def test_registry_has_versioned_ids_and_resolves_short_names():
-    assert set(BACKENDS) == {f"{engine}-gravity-v{version}" for engine in ("sapien", "pybullet") for version in (1, 2)}
-    assert ALIASES == {"sapien": "sapien-gravity-v2", "pybullet": "pybullet-gravity-v2"}
+    assert set(BACKENDS) == {
+        *(f"{engine}-gravity-v{version}" for engine in ("sapien", "pybullet") for version in (1, 2)),
+        "pybullet-gravity-v2.1",  # -v2 with a sleep rule: the same protocol, a new engine revision
+    }
+    assert ALIASES == {"sapien": "sapien-gravity-v2", "pybullet": "pybullet-gravity-v2.1"}
+    assert BACKEND_PROTOCOLS["pybullet-gravity-v2.1"] == BACKEND_PROTOCOLS["pybullet-gravity-v2"] == "gravity-6dir-v2"
     assert DEFAULT_BACKEND == "sapien-gravity-v2"
     assert resolve_backend("pybullet-gravity-v1") == "pybullet-gravity-v1"
     with pytest.raises(KeyError, match="known: sapien-gravity-v1"):
@@ -128,7 +132,8 @@ def test_registry_has_versioned_ids_and_resolves_short_names():
 def test_short_names_follow_the_protocol_and_ids_refuse_another_version():
     v1 = GravityProtocolV1(steps=10)
     assert resolve_backend("sapien", "gravity-6dir-v1") == "sapien-gravity-v1"
-    assert resolve_backend("pybullet", "gravity-6dir-v2") == "pybullet-gravity-v2"
+    assert resolve_backend("pybullet", "gravity-6dir-v2") == "pybullet-gravity-v2.1"
+    assert resolve_backend("pybullet-gravity-v2", "gravity-6dir-v2") == "pybullet-gravity-v2"  # still selectable
     # Replaying a v1 row with a short engine name runs that engine's v1 backend.
     assert make_backend("pybullet", v1).name == "pybullet-gravity-v1"
     with pytest.raises(ValueError, match="runs 'gravity-6dir-v2', not 'gravity-6dir-v1'"):
