@@ -73,17 +73,19 @@ ENGINE_SETTINGS: dict = {
 #: clip (it has no joint armature, and its iteration count is its own).
 ENGINE_SETTINGS_V2: dict = dict(ENGINE_SETTINGS)
 
-#: When a ``pybullet-gravity-v2.1`` slot counts as asleep, PhysX's rule in Bullet's terms: a slot
-#: whose object and finger joints stayed slow at every look for the wake-counter time (PhysX's
-#: default, 0.4 s) is reported at rest, so the trial ends there with its current state (as a
-#: sleeping PhysX island would stay). Bullet's own multibody sleep needs 2 s of quiet, longer than
-#: a trial. The thresholds are measured (benchmarks/README.md, PyBullet): finger joints jitter
-#: under the stiff motors at up to 1 rad/s in held grasps; on every 5th sample grasp these values
-#: changed no dir_held label against running every direction to the end, and cut the steps by a third.
+#: When a ``pybullet-gravity-v2.1`` slot counts as asleep, PhysX's rule in Bullet's terms: once the
+#: object has stayed within ``drift_m`` and ``drift_deg`` of where it is now, touching the hand, at
+#: every look of the last ``quiet_s`` (PhysX's default wake-counter time), the slot is reported at
+#: rest and the trial ends there with its current state (as a sleeping PhysX island would stay).
+#: Bullet's own multibody sleep needs 2 s of low velocities, longer than a trial, and velocities
+#: are the wrong test here: under the stiff motors the finger joints jitter at up to 1 rad/s and
+#: the object at several mm/s in grasps that hold, so the rule looks at where the object goes, not
+#: how fast it shakes. Measured (benchmarks/README.md, PyBullet): on every 5th sample grasp,
+#: 0.5 mm over 0.4 s changed no ``dir_held`` against running every direction to its end and left
+#: 54 % of the looks, where a velocity rule (5 mm/s, 0.3 rad/s, joints 1 rad/s) left 67 %.
 REST_RULE: dict = {
-    "object_speed_m_s": 0.005,
-    "object_angular_speed_rad_s": 0.3,
-    "joint_speed_rad_s": 1.0,
+    "drift_m": 0.0005,
+    "drift_deg": 1.0,
     "quiet_s": 0.4,
 }
 
@@ -205,10 +207,10 @@ class PybulletEngine(SlotEngine):
         self._object_shape: list[int | None] = [None] * n
         self._force = [np.zeros(3)] * n
         self._active = [False] * n
-        # Per slot: physics steps since the trial's start, and the step of the first look of the
-        # current run of quiet looks (None: the last look was not quiet).
+        # Per slot: physics steps since the trial's start, and its looks so far (step, object position,
+        # quaternion, contact) for the sleep rule.
         self._steps_done = [0] * n
-        self._quiet_since: list[int | None] = [None] * n
+        self._looks: list[list[tuple[int, np.ndarray, np.ndarray, bool]]] = [[] for _ in range(n)]
         self._objects_in_clients = 0
 
     def _disconnect(self) -> None:
@@ -348,7 +350,7 @@ class PybulletEngine(SlotEngine):
         self._force[slot] = self._mass * self.protocol.gravity_m_s2 * np.array(DIRECTIONS[start.direction])
         self._active[slot] = True
         self._steps_done[slot] = 0
-        self._quiet_since[slot] = None
+        self._looks[slot] = []
 
     def step(self, count: int) -> None:
         p = self._p
@@ -372,32 +374,31 @@ class PybulletEngine(SlotEngine):
         for row, slot in enumerate(slots):
             client, body = self._clients[slot], self._objects[slot]
             position[row], quaternion[row] = self._link_frame(client, body, -1, self._object_inertial)
-            linear, angular = p.getBaseVelocity(body, physicsClientId=client)
-            velocity[row] = linear
+            velocity[row] = p.getBaseVelocity(body, physicsClientId=client)[0]
             points = p.getContactPoints(self._hands[slot][0], body, physicsClientId=client)
             contact[row] = any(point[8] <= self.protocol.contact_distance_m for point in points)
             # Without a rule (v1, v2) never at rest: Bullet's multibodies do not sleep within a trial.
-            at_rest[row] = rule is not None and self._asleep(slot, rule, linear, angular)
+            if rule is not None:
+                at_rest[row] = self._asleep(slot, rule, position[row], quaternion[row], bool(contact[row]))
         return SlotState(position, quaternion, velocity, contact, at_rest)
 
-    def _asleep(self, slot: int, rule: dict, linear, angular) -> bool:
-        """Whether the slot has been quiet (:data:`REST_RULE`) at every look for the rule's quiet time."""
-        client = self._clients[slot]
-        hand, joints = self._hands[slot]
-        quiet = (
-            math.hypot(*linear) < rule["object_speed_m_s"]
-            and math.hypot(*angular) < rule["object_angular_speed_rad_s"]
-            and all(abs(state[1]) < rule["joint_speed_rad_s"]
-                    for state in self._p.getJointStates(hand, joints, physicsClientId=client))
-        )
-        if not quiet:
-            self._quiet_since[slot] = None
-            return False
-        if self._quiet_since[slot] is None:
-            self._quiet_since[slot] = self._steps_done[slot]
+    def _asleep(self, slot: int, rule: dict, position: np.ndarray, quaternion: np.ndarray, contact: bool) -> bool:
+        """Record this look; whether every look of the last ``quiet_s`` (:data:`REST_RULE`) touched the
+        hand with the object within the rule's drift of its pose now."""
+        now = self._steps_done[slot]
+        looks = self._looks[slot]
+        looks.append((now, position.copy(), quaternion.copy(), contact))
         # In whole steps, so the rule does not hang on float rounding of the step length.
         quiet_steps = round(rule["quiet_s"] / self.protocol.physics_dt_s)
-        return self._steps_done[slot] - self._quiet_since[slot] >= quiet_steps
+        cos_half_drift = math.cos(math.radians(rule["drift_deg"]) / 2.0)
+        for step, then_position, then_quaternion, then_contact in reversed(looks):
+            still = (then_contact and float(np.linalg.norm(then_position - position)) < rule["drift_m"]
+                     and abs(float(then_quaternion @ quaternion)) > cos_half_drift)
+            if not still:
+                return False
+            if now - step >= quiet_steps:
+                return True
+        return False
 
     def _link_frame(self, client: int, body: int, link: int, inertial) -> tuple[np.ndarray, np.ndarray]:
         """(position, w-first quaternion) of a link frame; PyBullet reports a base by its inertial
