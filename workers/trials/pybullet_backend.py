@@ -78,11 +78,13 @@ ENGINE_SETTINGS_V2: dict = dict(ENGINE_SETTINGS)
 #: every look of the last ``quiet_s`` (PhysX's default wake-counter time), the slot is reported at
 #: rest and the trial ends there with its current state (as a sleeping PhysX island would stay).
 #: Bullet's own multibody sleep needs 2 s of low velocities, longer than a trial, and velocities
-#: are the wrong test here: under the stiff motors the finger joints jitter at up to 1 rad/s and
-#: the object at several mm/s in grasps that hold, so the rule looks at where the object goes, not
-#: how fast it shakes. Measured (benchmarks/README.md, PyBullet): on every 5th sample grasp,
-#: 0.5 mm over 0.4 s changed no ``dir_held`` against running every direction to its end and left
-#: 54 % of the looks, where a velocity rule (5 mm/s, 0.3 rad/s, joints 1 rad/s) left 67 %.
+#: are the wrong test here: under the stiff motors grasps that hold jitter (at the end of a tenth
+#: of the held directions a finger joint turns faster than 1.4 rad/s and the object moves faster
+#: than 7 mm/s), so the rule looks at where the object goes, not how fast it shakes. Measured
+#: (benchmarks/README.md, PyBullet): on every 5th sample grasp, 0.5 mm over 0.4 s changed no
+#: ``dir_held`` against running every direction to its end and left 54 % of the looks, where a
+#: velocity rule (5 mm/s, 0.3 rad/s, joints 1 rad/s) left 67 %; on every 4th, 1 of 750 directions
+#: changed (held at rest, lost later in the full run).
 REST_RULE: dict = {
     "drift_m": 0.0005,
     "drift_deg": 1.0,
