@@ -1,8 +1,11 @@
-"""PyBullet backends of the gravity trial: ``pybullet-gravity-v2`` (protocol ``gravity-6dir-v2``) and ``-v1``.
+"""PyBullet backends of the gravity trial: ``pybullet-gravity-v2.1`` and ``-v2`` (protocol ``gravity-6dir-v2``), ``-v1``.
 
 The same protocol as SAPIEN, mapped onto Bullet's multibody solver; the
 engine-specific choices, fixed by the backend id, are in :data:`ENGINE_SETTINGS`
-(v1) and :data:`ENGINE_SETTINGS_V2` and explained where they are applied.
+(v1), :data:`ENGINE_SETTINGS_V2` and :data:`ENGINE_SETTINGS_V2_1` and explained
+where they are applied. ``-v2.1`` is ``-v2`` plus a sleep rule (:data:`REST_RULE`):
+Bullet's multibodies do not sleep within a trial, so without it every held
+direction runs all its steps.
 
 What Bullet cannot express of v2: the MJCF's joint armature (a multibody joint
 has no rotor inertia; the finger links keep their bare MJCF inertias) and its
@@ -70,6 +73,27 @@ ENGINE_SETTINGS: dict = {
 #: clip (it has no joint armature, and its iteration count is its own).
 ENGINE_SETTINGS_V2: dict = dict(ENGINE_SETTINGS)
 
+#: When a ``pybullet-gravity-v2.1`` slot counts as asleep, PhysX's rule in Bullet's terms: once the
+#: object has stayed within ``drift_m`` and ``drift_deg`` of where it is now, touching the hand, at
+#: every look of the last ``quiet_s`` (PhysX's default wake-counter time), the slot is reported at
+#: rest and the trial ends there with its current state (as a sleeping PhysX island would stay).
+#: Bullet's own multibody sleep needs 2 s of low velocities, longer than a trial, and velocities
+#: are the wrong test here: under the stiff motors grasps that hold jitter (at the end of a tenth
+#: of the held directions a finger joint turns faster than 1.4 rad/s and the object moves faster
+#: than 7 mm/s), so the rule looks at where the object goes, not how fast it shakes. Measured
+#: (benchmarks/README.md, PyBullet): on every 5th sample grasp, 0.5 mm over 0.4 s changed no
+#: ``dir_held`` against running every direction to its end and left 54 % of the looks, where a
+#: velocity rule (5 mm/s, 0.3 rad/s, joints 1 rad/s) left 67 %; on every 4th, 1 of 750 directions
+#: changed (held at rest, lost later in the full run).
+REST_RULE: dict = {
+    "drift_m": 0.0005,
+    "drift_deg": 1.0,
+    "quiet_s": 0.4,
+}
+
+#: Engine settings of ``pybullet-gravity-v2.1``: v2's and the sleep rule.
+ENGINE_SETTINGS_V2_1: dict = {**ENGINE_SETTINGS_V2, "rest_rule": REST_RULE}
+
 
 #: PyBullet keeps a collision shape once a body has used it (removeCollisionShape refuses), so
 #: a client is replaced after this many objects to bound the memory of a long-lived worker.
@@ -108,6 +132,23 @@ class PybulletGravityBackend(TrialBackend):
 
     def _make_engine(self) -> SlotEngine:
         return PybulletEngine(self.protocol, self.slots, self.engine_settings)
+
+
+class PybulletGravityBackendV2_1(PybulletGravityBackend):
+    """``pybullet-gravity-v2.1``, the current PyBullet backend: ``-v2`` plus the sleep rule :data:`REST_RULE`.
+
+    Same engine, same protocol (``gravity-6dir-v2``); a direction whose slot
+    stays quiet for 0.4 s ends early with its state then, as a sleeping PhysX
+    island does in ``sapien-gravity-v2``. Its labels differ from ``-v2``'s only
+    where a grasp quiet for 0.4 s would have moved later (measured:
+    benchmarks/README.md), and its recorded displacements and rotations of
+    such directions are those at the stop.
+
+    Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`.
+    """
+
+    name = "pybullet-gravity-v2.1"
+    engine_settings = ENGINE_SETTINGS_V2_1
 
 
 class PybulletGravityBackendV1(PybulletGravityBackend):
@@ -168,6 +209,10 @@ class PybulletEngine(SlotEngine):
         self._object_shape: list[int | None] = [None] * n
         self._force = [np.zeros(3)] * n
         self._active = [False] * n
+        # Per slot: physics steps since the trial's start, and its looks so far (step, object position,
+        # quaternion, contact) for the sleep rule.
+        self._steps_done = [0] * n
+        self._looks: list[list[tuple[int, np.ndarray, np.ndarray, bool]]] = [[] for _ in range(n)]
         self._objects_in_clients = 0
 
     def _disconnect(self) -> None:
@@ -306,6 +351,8 @@ class PybulletEngine(SlotEngine):
         )
         self._force[slot] = self._mass * self.protocol.gravity_m_s2 * np.array(DIRECTIONS[start.direction])
         self._active[slot] = True
+        self._steps_done[slot] = 0
+        self._looks[slot] = []
 
     def step(self, count: int) -> None:
         p = self._p
@@ -318,20 +365,42 @@ class PybulletEngine(SlotEngine):
                 centre = p.getBasePositionAndOrientation(body, physicsClientId=client)[0]
                 p.applyExternalForce(body, -1, force, centre, p.WORLD_FRAME, physicsClientId=client)
                 p.stepSimulation(physicsClientId=client)
+            self._steps_done[slot] += count
 
     def read(self, slots: Sequence[int]) -> SlotState:
         p = self._p
         k = len(slots)
         position, quaternion, velocity = np.empty((k, 3)), np.empty((k, 4)), np.empty((k, 3))
-        contact = np.zeros(k, bool)
+        contact, at_rest = np.zeros(k, bool), np.zeros(k, bool)
+        rule = self.settings.get("rest_rule")
         for row, slot in enumerate(slots):
             client, body = self._clients[slot], self._objects[slot]
             position[row], quaternion[row] = self._link_frame(client, body, -1, self._object_inertial)
             velocity[row] = p.getBaseVelocity(body, physicsClientId=client)[0]
             points = p.getContactPoints(self._hands[slot][0], body, physicsClientId=client)
             contact[row] = any(point[8] <= self.protocol.contact_distance_m for point in points)
-        # Bullet's multibodies do not sleep within a trial's length: never at rest.
-        return SlotState(position, quaternion, velocity, contact, np.zeros(k, bool))
+            # Without a rule (v1, v2) never at rest: Bullet's multibodies do not sleep within a trial.
+            if rule is not None:
+                at_rest[row] = self._asleep(slot, rule, position[row], quaternion[row], bool(contact[row]))
+        return SlotState(position, quaternion, velocity, contact, at_rest)
+
+    def _asleep(self, slot: int, rule: dict, position: np.ndarray, quaternion: np.ndarray, contact: bool) -> bool:
+        """Record this look; whether every look of the last ``quiet_s`` (:data:`REST_RULE`) touched the
+        hand with the object within the rule's drift of its pose now."""
+        now = self._steps_done[slot]
+        looks = self._looks[slot]
+        looks.append((now, position.copy(), quaternion.copy(), contact))
+        # In whole steps, so the rule does not hang on float rounding of the step length.
+        quiet_steps = round(rule["quiet_s"] / self.protocol.physics_dt_s)
+        cos_half_drift = math.cos(math.radians(rule["drift_deg"]) / 2.0)
+        for step, then_position, then_quaternion, then_contact in reversed(looks):
+            still = (then_contact and float(np.linalg.norm(then_position - position)) < rule["drift_m"]
+                     and abs(float(then_quaternion @ quaternion)) > cos_half_drift)
+            if not still:
+                return False
+            if now - step >= quiet_steps:
+                return True
+        return False
 
     def _link_frame(self, client: int, body: int, link: int, inertial) -> tuple[np.ndarray, np.ndarray]:
         """(position, w-first quaternion) of a link frame; PyBullet reports a base by its inertial
