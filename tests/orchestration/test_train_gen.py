@@ -19,20 +19,25 @@ from workers.dataset import Dataset
 
 pytestmark = pytest.mark.slow
 
-TRAIN = ["--preset", "tiny", "--steps", "24", "--batch-size", "2", "--validation-fraction", "0.3", "--seed", "1"]
+TRAIN = ["--preset", "tiny", "--steps", "24", "--batch-size", "2", "--seed", "1"]
+
+
+def _objects(root) -> list[str]:
+    return sorted(set(Dataset.open(root).grasps(None, ["object_id"]).column("object_id").to_pylist()))
 
 
 @pytest.fixture(scope="module")
 def trained(gen_labelled_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("gen") / "gen"
-    result = run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(out), *TRAIN)
-    return out, result
+    args = [*TRAIN, "--held-out", _objects(gen_labelled_root)[0]]
+    result = run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(out), *args)
+    return out, result, args
 
 
 def test_train_gen_writes_a_generator_with_its_data_split_and_stage_logs(gen_labelled_root, trained):
     from ugg.gen.model import load_generator
 
-    out, result = trained
+    out, result, _ = trained
     assert "successful rows" in result.stderr and "held out" in result.stderr
     model = load_generator(out)
     document = model.document
@@ -40,7 +45,9 @@ def test_train_gen_writes_a_generator_with_its_data_split_and_stage_logs(gen_lab
     expected = {r.path: r.sha256 for _, _, r in Dataset.open(gen_labelled_root).manifest(0).shard_records()}
     assert digests["shards"] == expected
     split = digests["split"]
-    assert split["validation_objects"] and set(split["train_objects"]).isdisjoint(split["validation_objects"])
+    held_out = _objects(gen_labelled_root)[0]
+    assert split["validation_objects"] == [held_out] and held_out not in split["train_objects"]
+    assert split["train_objects"]
     assert document["command"] == "ugg-pipeline train-gen" and document["config"]["preset"] == "tiny"
     chamfer = document["metrics"]["object_vae"]["chamfer"]
     assert chamfer["held_out_clouds"] >= 1 and chamfer["held_out_m"] > 0
@@ -51,26 +58,18 @@ def test_train_gen_writes_a_generator_with_its_data_split_and_stage_logs(gen_lab
 
 
 def test_a_finished_train_gen_rerun_keeps_every_stage(gen_labelled_root, trained):
-    out, _ = trained
+    out, _, args = trained
     before = (out / "model.safetensors").read_bytes()
-    again = run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(out), *TRAIN)
+    again = run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(out), *args)
     assert again.stderr.count("kept") == 3
     assert (out / "model.safetensors").read_bytes() == before
 
 
-def test_held_out_objects_never_train(gen_labelled_root, tmp_path):
-    objects = sorted(set(Dataset.open(gen_labelled_root).grasps(None, ["object_id"]).column("object_id").to_pylist()))
-    out = tmp_path / "gen"
-    run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(out), *TRAIN[:6], "--held-out", objects[0])
-    split = json.loads((out / "config.json").read_text())["data_digests"]["split"]
-    assert split["validation_objects"] == [objects[0]] and objects[0] not in split["train_objects"]
-
-
 def test_a_killed_train_gen_resumes_to_the_uninterrupted_weights(gen_labelled_root, trained, tmp_path):
-    whole, _ = trained
+    whole, _, args = trained
     killed = tmp_path / "killed"
-    args = [sys.executable, "-m", "pipeline.cli", "train-gen", "--root", str(gen_labelled_root), "--out", str(killed), *TRAIN]
-    process = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    command = [sys.executable, "-m", "pipeline.cli", "train-gen", "--root", str(gen_labelled_root), "--out", str(killed), *args]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         deadline = time.monotonic() + 600
         while not (killed / "stages" / "diffusion" / "resume" / "LATEST").exists():
@@ -80,7 +79,7 @@ def test_a_killed_train_gen_resumes_to_the_uninterrupted_weights(gen_labelled_ro
     finally:
         process.wait(30)
     assert not (killed / "model.safetensors").exists()
-    resumed = run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(killed), *TRAIN)
+    resumed = run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(killed), *args)
     assert resumed.stderr.count("kept") == 2
     assert (killed / "model.safetensors").read_bytes() == (whole / "model.safetensors").read_bytes()
 
@@ -101,7 +100,7 @@ def test_rows_without_anchors_get_them_from_the_hand_surface_seeded_by_grasp_id(
 
 
 def test_label_samples_from_the_trained_generator_and_generate_writes_each_mode(gen_labelled_root, trained, tmp_path):
-    out, _ = trained
+    out, _, _ = trained
     spec = f"ugg:{out},steps=4,tta_steps=2,batch_size=2"
     root = tmp_path / "root"
     run_cli("label", "--root", str(root), "--objects", "builtin:1", "--generator", spec, "--scales", "0.1",

@@ -91,6 +91,8 @@ class UGGGenerator(Generator):
         self.model: UGGModel = load_generator(directory)
         self.directory = str(directory)
         self.params = UGGParams(checkpoint=self.model.weights_sha256, **overrides)
+        # The manifest's and grasp id's record of which weights drew the candidates.
+        self.checkpoint_sha256 = self.model.weights_sha256
         self.num_threads = num_threads
 
     # -------------------------------------------------------------- the three modes, in metres
