@@ -205,9 +205,13 @@ def run_eval(
     tables, details = compute_tables(eval_root, request, rows, sources, keep, log)
     document = _document(request, rows, name, eval_root, tables, details, keep, sources)
     write_reports(root, name, document)
-    # The HTML report: the integrator wires ``orchestration.report_html.render_report`` here (one place), e.g.
-    # render_report(root.path(f"{REPORT_DIR.format(name=name)}/eval.html"), f"eval {name}", tables,
-    #               eval_root.uri, {r.name: r.round for r in rows}, document["held_out_objects"], request.disc)
+    from orchestration.report_html import render_report
+    from workers.scorers import disc_location
+
+    page = render_report(root.path(f"{REPORT_DIR.format(name=name)}/eval.html"), f"eval {name}", tables, eval_root.uri,
+                         [r.round for r in rows], held_out_objects=document["held_out_objects"] or (),
+                         disc_dir=disc_location(request.disc) if request.disc else None)
+    log(f"eval {name}: report {page}")
     return document
 
 
@@ -387,11 +391,11 @@ def _document(request, rows, name, eval_root, tables, details, keep, sources) ->
     gen_trained = training_objects(_config_of(gen_location)) if gen_location else set()
     disc_identity, disc_trained = None, set()
     if request.disc is not None:
-        from workers.scorers import _location, describe_scorer
+        from workers.scorers import describe_scorer, disc_location
 
         scorer = describe_scorer(request.disc, None)
         disc_identity = {"spec": request.disc, "weights_sha256": scorer.weights_sha256, "keep": keep}
-        disc_trained = training_objects(_config_of(_location(request.disc)))
+        disc_trained = training_objects(_config_of(disc_location(request.disc)))
     catalogue = Dataset(eval_root).catalogue(["object_id", "source", "name"])
     uris = {s.uri for s in sources}
     objects = {oid: {"object_id": oid, "name": nm, "source": src}

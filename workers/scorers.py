@@ -19,7 +19,8 @@ from workers.labelling import ScorerIdentity
 DEFAULT_DISC = Path(__file__).resolve().parents[1] / "ugg" / "checkpoints" / "disc-default"
 
 
-def _location(spec: str) -> str:
+def disc_location(spec: str) -> str:
+    """The checkpoint folder a ``--disc`` spec names (``default``: the shipped one)."""
     if spec == "default":
         if not (DEFAULT_DISC / "config.json").is_file():
             raise ValueError("--disc default: no discriminator is shipped with this version; pass a checkpoint folder")
@@ -46,7 +47,7 @@ def describe_scorer(spec: str, keep: int | None) -> ScorerIdentity:
     """The identity of ``spec`` from its config.json alone (no weights loaded); ``ValueError`` if it is not a discriminator."""
     from ugg.disc.model import CHECKPOINT_KIND
 
-    location = _location(spec)
+    location = disc_location(spec)
     try:
         document = json.loads(_read(location, "config.json"))
     except json.JSONDecodeError as exc:
@@ -62,7 +63,7 @@ def load_scorer(identity: ScorerIdentity):
     """The discriminator model of ``identity``; refuses weights whose hash is not the recorded one."""
     from ugg.disc.model import discriminator_from_checkpoint_files
 
-    location = _location(identity.spec)
+    location = disc_location(identity.spec)
     model, document = discriminator_from_checkpoint_files(
         _read(location, "model.safetensors"), _read(location, "config.json"), location
     )
