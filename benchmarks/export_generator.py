@@ -8,7 +8,7 @@ differences of translation (mm), joint angles (rad) and contact anchors (mm)
 in the export's ``config.json`` under ``fp16_check``. ``--metrics FILE``
 (e.g. an ``eval.json``) is merged in under ``measured``.
 
-    PYTHONPATH=. python benchmarks/export_generator.py --source DIR --target ugg/gen/checkpoints/default --root ROOT
+    PYTHONPATH=. python benchmarks/export_generator.py --source DIR --target ugg/checkpoints/gen-default --root ROOT
 """
 
 from __future__ import annotations

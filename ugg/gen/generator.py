@@ -32,7 +32,7 @@ from ugg.objects.instance import ObjectInstance
 from ugg.torch_threads import torch_threads
 
 #: Where the package's default checkpoint (``--generator ugg``) lives.
-SHIPPED_CHECKPOINT = str(Path(__file__).resolve().parent / "checkpoints" / "default")
+SHIPPED_CHECKPOINT = str(Path(__file__).resolve().parents[1] / "checkpoints" / "gen-default")
 
 #: Reverse steps when a spec names a sampler but no ``steps``: DDPM runs the full chain (Algorithm 2).
 DEFAULT_STEPS = {"ddpm": 200, "ddim": 50}

@@ -74,7 +74,7 @@ def _dexgraspnet(argument: str | None) -> Generator:
 
 
 def _ugg(argument: str | None) -> Generator:
-    """``ugg`` (the checkpoint shipped in ``ugg/gen/checkpoints/default``) or ``ugg:DIR`` (a
+    """``ugg`` (the checkpoint shipped in ``ugg/checkpoints/gen-default``) or ``ugg:DIR`` (a
     ``ugg-generator`` checkpoint folder), either with comma-separated overrides:
     ``ugg:DIR,sampler=ddpm,steps=200,tta_steps=0`` or ``ugg:,sampler=ddim`` for the shipped one.
     Keys: ``sampler`` (ddpm|ddim; alone it brings that sampler's default steps, DDPM 200,
