@@ -21,7 +21,7 @@ from pathlib import Path
 
 from schemas.layout import CHECKPOINTS
 from workers.dataset import Dataset
-from workers.training_data import GraspSource, split_objects
+from workers.training_data import GraspSource, split_objects, training_rounds
 
 
 @dataclass(frozen=True)
@@ -58,12 +58,7 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     from ugg.disc.train import TrainConfig, train_discriminator
 
     dataset = Dataset.open(request.root, version=request.version)
-    rounds = list(request.rounds) if request.rounds is not None else dataset.rounds()
-    if not rounds:
-        raise ValueError(f"{dataset.root.uri} has no labelled rounds to train from")
-    missing = sorted(set(rounds) - set(dataset.rounds()))
-    if missing:
-        raise ValueError(f"--rounds: {dataset.root.uri} has no round {missing[0]} (it has {dataset.rounds()})")
+    rounds = training_rounds(dataset, request.rounds)
     split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects or not split.validation_objects:
         raise ValueError(f"need objects on both sides of the split, got {len(split.train_objects)} train and "

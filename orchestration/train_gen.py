@@ -29,7 +29,7 @@ import numpy as np
 
 from schemas.layout import CHECKPOINTS
 from workers.dataset import Dataset, batch_points
-from workers.training_data import GraspSource, Split, split_objects
+from workers.training_data import GraspSource, Split, split_objects, training_rounds
 
 #: Diffusion steps of each preset when ``--steps`` is not given.
 DEFAULT_STEPS = {"tiny": 300, "cpu": 6000, "paper": 20000}
@@ -203,12 +203,7 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     if request.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {request.threads}")
     dataset = Dataset.open(request.root, version=request.version)
-    rounds = list(request.rounds) if request.rounds is not None else dataset.rounds()
-    if not rounds:
-        raise ValueError(f"{dataset.root.uri} has no labelled rounds to train from")
-    missing = sorted(set(rounds) - set(dataset.rounds()))
-    if missing:
-        raise ValueError(f"--rounds: {dataset.root.uri} has no round {missing[0]} (it has {dataset.rounds()})")
+    rounds = training_rounds(dataset, request.rounds)
     split: Split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects:
         raise ValueError(f"{dataset.root.uri}: no training objects left after holding out {len(split.validation_objects)}")
