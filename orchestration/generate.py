@@ -11,6 +11,7 @@ the same bytes.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 from collections.abc import Callable, Sequence
@@ -152,7 +153,7 @@ def generate(mode: str, spec: str, out: str | Path, *, root: str | None = None, 
         log(f"joint mode: {len(rows)} (object, hand, anchors) samples")
     _write(out / "grasps.parquet", _grasp_table(rows))
     summary = {"mode": mode, "generator": spec, "checkpoint_sha256": generator.params.checkpoint,
-               "params": {k: v for k, v in generator.params.__dict__.items()}, "seed": seed, "count": count,
+               "params": dataclasses.asdict(generator.params), "seed": seed, "count": count,
                "rows": len(rows), "root": root, "objects": objects}
     _write(out / "generate.json", (json.dumps(summary, indent=2, sort_keys=True) + "\n").encode())
     return summary

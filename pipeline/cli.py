@@ -61,6 +61,14 @@ def _runner(kind: str, address: str | None, workers: int | None, ctx: CliContext
     return RayRunner(), session
 
 
+def _stop_ray(session) -> None:
+    """Stop the Ray session a command started (``None``: it ran without one)."""
+    if session is not None:
+        from orchestration.runtime import stop_ray
+
+        stop_ray(session)
+
+
 def _table_console(stderr: bool = False):
     """A rich console for tables: the terminal's width on a terminal; piped, no width limit, so
     that ids and paths come out whole for grep and scripts."""
@@ -243,10 +251,7 @@ def objects_add(
                 on_progress=progress.update,
             )
     finally:
-        if session is not None:
-            from orchestration.runtime import stop_ray
-
-            stop_ray(session)
+        _stop_ray(session)
     ctx.say(
         f"objects: {report.requested} requested, {report.cached} cached, {report.prepared} prepared "
         f"({report.decomposed} decomposed, {report.fallbacks} convex-hull fallbacks), "
@@ -391,10 +396,7 @@ def label(
         with _StageProgress(ctx.quiet) as progress:
             summary = run_round(config, runner=runner, on_event=progress.event)
     finally:
-        if session is not None:
-            from orchestration.runtime import stop_ray
-
-            stop_ray(session)
+        _stop_ray(session)
     if as_json:
         import json
 
@@ -494,10 +496,7 @@ def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, 
         with _StageProgress(ctx.quiet) as progress:
             document = run_eval(request, runner=runner, on_event=progress.event, log=ctx.say)
     finally:
-        if session is not None:
-            from orchestration.runtime import stop_ray
-
-            stop_ray(session)
+        _stop_ray(session)
     import json
 
     if json_file:
@@ -570,10 +569,7 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
     try:
         result = run(request, log=ctx.say)
     finally:
-        if session is not None:
-            from orchestration.runtime import stop_ray
-
-            stop_ray(session)
+        _stop_ray(session)
     ctx.say(f"checkpoint: {result['out']}")
     click.echo(json.dumps(result["metrics"], indent=2, default=str))
 
@@ -632,10 +628,7 @@ def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps
         with _Progress("train-gen", ctx.quiet) as bar:
             result = run(request, log=ctx.say, progress=lambda stage, step, total: bar.update(step, total))
     finally:
-        if session is not None:
-            from orchestration.runtime import stop_ray
-
-            stop_ray(session)
+        _stop_ray(session)
     ctx.say(f"checkpoint: {result['out']}")
     click.echo(json.dumps(result["metrics"], indent=2, default=str))
 
@@ -840,10 +833,7 @@ def refresh(
     finally:
         progress.__exit__(None, None, None)
         for session in sessions:
-            if session is not None:
-                from orchestration.runtime import stop_ray
-
-                stop_ray(session)
+            _stop_ray(session)
     click.echo(outcome.line(), err=True)
     if outcome.retrained_disc:
         ctx.say(f"retrained the discriminator: {outcome.retrained_disc}")
@@ -971,10 +961,7 @@ def loop(
         with _StageProgress(ctx.quiet) as progress:
             outcome = run_loop(request, runner=runner, log=ctx.say, on_event=progress.event)
     finally:
-        if session is not None:
-            from orchestration.runtime import stop_ray
-
-            stop_ray(session)
+        _stop_ray(session)
     click.echo(outcome.line, err=True)
 
 
