@@ -2,7 +2,7 @@ import pytest
 import torch
 
 from ugg.conventions import POSE_DIM
-from ugg.seed.optimizer import AdamRestarts, adam_with_restarts, descend
+from ugg.seed.optimizer import AdamRestarts, adam_with_restarts, cosine_step_sizes, descend
 
 
 def _bowl(pose: torch.Tensor, contact_index: torch.Tensor) -> torch.Tensor:
@@ -48,3 +48,31 @@ def test_settings_are_validated():
         AdamRestarts(restarts=0)
     with pytest.raises(ValueError):
         AdamRestarts(learning_rate=0.0)
+
+
+@pytest.mark.parametrize("steps", [1, 2, 37, 300])
+def test_descent_is_torch_adam_under_cosine_annealing_to_the_bit(steps):
+    """`descend` calls torch's Adam function directly (building an Optimizer imports torch._dynamo, seconds
+    per worker); it must take exactly the steps of the Adam class under CosineAnnealingLR."""
+    generator = torch.Generator().manual_seed(steps)
+    start = torch.randn(8, 31, generator=generator)
+    weights = torch.rand(31, generator=generator) + 0.1
+
+    def energy(pose, _contacts):
+        return (weights * (pose - 0.3).pow(2)).sum(dim=-1) + 0.1 * pose.sin().sum(dim=-1)
+
+    pose = start.clone().requires_grad_(True)
+    optimizer = torch.optim.Adam([pose], lr=0.005)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=steps)
+    expected_rates = []
+    for _ in range(steps):
+        expected_rates.append(optimizer.param_groups[0]["lr"])
+        optimizer.zero_grad()
+        energy(pose, None).sum().backward()
+        optimizer.step()
+        schedule.step()
+
+    assert cosine_step_sizes(0.005, steps) == expected_rates
+    result, final = descend(energy, start, torch.zeros(8, 1, dtype=torch.long), steps, 0.005)
+    assert torch.equal(result, pose.detach())
+    assert torch.equal(final, energy(pose.detach(), None))

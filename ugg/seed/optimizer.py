@@ -14,6 +14,7 @@ gradients per hand, in the SAPIEN trials, two restarts gave 67.6 % success and
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -27,18 +28,39 @@ EnergyFunction = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 StartFunction = Callable[[], tuple[torch.Tensor, torch.Tensor]]
 
 
+def cosine_step_sizes(learning_rate: float, steps: int) -> list[float]:
+    """The step size of each of ``steps`` Adam steps under torch's ``CosineAnnealingLR(T_max=steps)``
+    (falling from ``learning_rate`` towards 0), by the scheduler's own recursion so that the floats
+    are the scheduler's to the bit (``tests/seed/test_optimizer.py`` pins it)."""
+    period = max(steps, 1)
+    sizes = [learning_rate]
+    for epoch in range(1, steps):
+        sizes.append((1 + math.cos(math.pi * epoch / period)) / (1 + math.cos(math.pi * (epoch - 1) / period)) * sizes[-1])
+    return sizes[:steps]
+
+
 def descend(
     energy: EnergyFunction, pose: torch.Tensor, contact_index: torch.Tensor, steps: int, learning_rate: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``steps`` Adam steps on the poses with the contacts fixed: (poses, their energies), both detached."""
+    """``steps`` Adam steps on the poses with the contacts fixed: (poses, their energies), both detached.
+
+    The update is torch's own Adam (``torch.optim.adam.adam``, the function the ``Adam`` class runs
+    on CPU tensors), called directly: building a ``torch.optim.Optimizer`` imports ``torch._dynamo``,
+    which cost every fresh worker process 0.8 to 1.4 s before its first grasp (measured).
+    """
+    from torch.optim.adam import adam
+
     pose = pose.detach().clone().requires_grad_(True)
-    optimizer = torch.optim.Adam([pose], lr=learning_rate)
-    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max(steps, 1))
-    for _ in range(steps):
-        optimizer.zero_grad()
+    first_moment, second_moment = torch.zeros_like(pose), torch.zeros_like(pose)
+    step_count = torch.tensor(0.0)
+    for step_size in cosine_step_sizes(learning_rate, steps):
+        pose.grad = None
         energy(pose, contact_index).sum().backward()
-        optimizer.step()
-        schedule.step()
+        with torch.no_grad():
+            adam(
+                [pose], [pose.grad], [first_moment], [second_moment], [], [step_count],
+                foreach=False, amsgrad=False, beta1=0.9, beta2=0.999, lr=step_size, weight_decay=0.0, eps=1e-8, maximize=False,
+            )
     with torch.no_grad():
         return pose.detach(), energy(pose, contact_index)
 
