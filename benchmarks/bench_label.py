@@ -32,7 +32,9 @@ from ugg.reference_data import DEXGRASPNET_SAMPLE as SAMPLE
 
 
 def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float, ...], per_object: int, backend_name: str) -> tuple[float, int]:
-    """Trials per second of the backend alone, on the round's candidates, in this process."""
+    """Labelled candidates per second of the generator and the backend in this process, one core: the
+    candidates' sampling plus their trials (a replay's sampling costs nothing, so there it is the
+    backend's rate)."""
     import pyarrow.compute as pc
     import torch
 
@@ -52,14 +54,19 @@ def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float,
     generator = make_generator(generator_spec)
     wanted = {s.uri for s in resolve_objects(objects)}
     backend = make_backend(backend_name)
-    total, elapsed = 0, 0.0
+    total, elapsed, warmed = 0, 0.0, False
     for ref in object_refs(Dataset(store).catalogue(None, pc.field("source").isin(sorted(wanted)))):
         recorded = generator.recorded_counts(ref.name)
         count = recorded.get(ref.key[1], 0) if recorded is not None else (per_object if ref.key[1] in {scale_key(s) for s in scales} else 0)
         if not count:
             continue
         obj = load_instance(store.uri, ref)
+        if not warmed:  # the generator's first call (torch kernels, caches) outside the timing
+            generator.sample_range(obj, 0, 1, seed=0)
+            warmed = True
+        start = time.perf_counter()
         poses = generator.sample_range(obj, 0, count, seed=0).hand_poses
+        elapsed += time.perf_counter() - start
         backend.run(obj, poses[:1])  # build the engine and cook the object outside the timing
         start = time.perf_counter()
         backend.run(obj, poses)
@@ -129,7 +136,7 @@ def main() -> None:
     shutil.rmtree(work, ignore_errors=True)
 
     print(f"backend {options.backend}, {trials} candidates, objects {options.objects}, generator {options.generator}")
-    print(f"raw trial rate (1 core, in process): {raw:.2f} trials/s")
+    print(f"raw rate, sampling + trials (1 core, in process): {raw:.2f} candidates/s")
     for workers, r in results.items():
         print(
             f"pipeline, {workers} worker(s): {r['phase_rate']:.2f} candidates/s in the round phase "
