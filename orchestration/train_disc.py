@@ -16,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from schemas.layout import CHECKPOINTS
@@ -43,6 +43,8 @@ class DiscTrainRequest:
     held_out: tuple[str, ...] = ()
     #: Warm start: a discriminator checkpoint folder of the same model sizes (ignored when resuming).
     init_from: str | None = None
+    #: ``DiscriminatorConfig`` fields in place of this version's defaults (e.g. ``{"hand_geometry": "pose"}``).
+    model: dict = field(default_factory=dict)
 
 
 def default_out(root: Dataset, name: str) -> str:
@@ -75,6 +77,8 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     keyed = [sorted(digests.items()), request.label, split.to_dict()]
     if request.init_from is not None:  # a warm start is other training: its own default folder
         keyed.append(json.loads((Path(request.init_from) / "config.json").read_text())["weights_sha256"])
+    if request.model:  # so is another model
+        keyed.append(sorted(request.model.items()))
     data_key = hashlib.sha256(json.dumps(keyed).encode()).hexdigest()[:12]
     out = request.out or default_out(dataset, f"{request.label}-{data_key}")
     batch_size, seed = request.batch_size, request.seed
@@ -87,7 +91,9 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     def validation_batches():
         return validation.batches(batch_size)
 
-    config = TrainConfig(epochs=request.epochs, seed=request.seed, torch_threads=1 if request.address is None else None)
+    config = TrainConfig(model=dict(request.model), epochs=request.epochs, seed=request.seed,
+                         torch_threads=1 if request.address is None else None)
+    config.model_config()  # an unknown or invalid model field fails here, before any data is read
     data_digests = {"shards": digests, "label": request.label, "rounds": rounds, "split": split.to_dict(),
                     "class_balance": balance, "dataset_version": request.version}
     extra = {"command": "ugg-pipeline train-disc", "request": {k: v for k, v in request.__dict__.items() if k != "address"}}

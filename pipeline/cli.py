@@ -514,6 +514,27 @@ def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, 
     ctx.say(f"report: {paths['json']} (and eval.md, eval.png)")
 
 
+def _parse_model_json(text: str | None) -> dict:
+    """``--model``'s JSON object of discriminator config fields, checked against the config ({} when absent)."""
+    import json
+
+    if text is None:
+        return {}
+    try:
+        values = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise click.BadParameter(f"not JSON ({error})", param_hint="--model") from None
+    if not isinstance(values, dict):
+        raise click.BadParameter("must be a JSON object of model config fields", param_hint="--model")
+    from ugg.disc.model import DiscriminatorConfig
+
+    try:
+        DiscriminatorConfig.with_overrides(values)
+    except (TypeError, ValueError) as error:
+        raise click.BadParameter(str(error), param_hint="--model") from None
+    return values
+
+
 def _parse_rounds(text: str | None) -> tuple[int, ...] | None:
     if not text:
         return None
@@ -539,11 +560,13 @@ def _parse_rounds(text: str | None) -> tuple[int, ...] | None:
 @click.option("--ray-workers", type=click.IntRange(min=1), default=1, show_default=True, help="Ray Train workers (with --address).")
 @click.option("--version", "version_number", type=click.IntRange(min=1), default=None, metavar="N",
               help="Train on exactly the files of dataset version N (checked by sha256).")
+@click.option("--model", "model_json", default=None, metavar="JSON",
+              help='Model config fields in place of the defaults, e.g. \'{"hand_geometry": "pose"}\'.')
 @address_option
 @click.pass_obj
 def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str, epochs: int, batch_size: int,
                validation_fraction: float, seed: int, out: str | None, ray_workers: int, version_number: int | None,
-               address: str | None) -> None:
+               model_json: str | None, address: str | None) -> None:
     """Train the physics discriminator from ROOT's labelled shards (resumes after a kill).
 
     Locally it runs plain torch on the CPU; with --address (or RAY_ADDRESS) the same
@@ -558,9 +581,11 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
     from orchestration.train_disc import DiscTrainRequest
     from orchestration.train_disc import train_disc as run
 
+    model = _parse_model_json(model_json)
     request = DiscTrainRequest(root=root, rounds=_parse_rounds(rounds), label=label_column, epochs=epochs, out=out,
                                seed=seed, validation_fraction=validation_fraction, batch_size=batch_size,
-                               workers=ray_workers, address=cluster_address(address), version=version_number)
+                               workers=ray_workers, address=cluster_address(address), version=version_number,
+                               model=model)
     session = None
     if request.address:
         from orchestration.runtime import start_ray

@@ -11,15 +11,20 @@ import torch
 from tests.disc.synthetic import synthetic_rows
 from ugg.disc.model import (
     CHECKPOINT_KIND,
+    HAND_GEOMETRIES,
+    HAND_KEYPOINTS_NEAREST,
+    HAND_POSE_TOKENS,
     DiscriminatorConfig,
     PhysicsDiscriminator,
     discriminator_checkpoint_files,
     discriminator_from_checkpoint_files,
     discriminator_loss,
+    keypoint_features,
     load_discriminator,
     save_discriminator,
 )
-from ugg.hand import JOINT_LOWER, JOINT_UPPER
+from ugg.hand import JOINT_LOWER, JOINT_UPPER, forward_kinematics
+from ugg.hand.geometry import keypoints
 from ugg.models.checkpoint import CONFIG_FILE, WEIGHTS_FILE, CheckpointError, checkpoint_files
 
 TINY = DiscriminatorConfig(width=16, n_centres=8, group_size=8, heads=2)
@@ -85,15 +90,18 @@ def test_pose_of_the_wrong_width_is_refused():
         PhysicsDiscriminator(TINY)(points, pose[:, :30])
 
 
-def test_checkpoint_round_trip_scores_identically(tmp_path):
-    model = PhysicsDiscriminator(TINY)
+@pytest.mark.parametrize("hand_geometry", HAND_GEOMETRIES)
+def test_checkpoint_round_trip_scores_identically(tmp_path, hand_geometry):
+    config = DiscriminatorConfig(**{**TINY.to_dict(), "hand_geometry": hand_geometry})
+    model = PhysicsDiscriminator(config)
     with torch.no_grad():
         next(model.parameters()).add_(0.5)  # not the freshly initialised weights
     inputs = _inputs()
     written = save_discriminator(tmp_path, model, metrics={"roc_auc": 0.8}, extra={"command": "train-disc"})
     loaded, document = load_discriminator(tmp_path)
     assert document == written and document["kind"] == CHECKPOINT_KIND and document["command"] == "train-disc"
-    assert DiscriminatorConfig.from_dict(document["config"]["model"]) == TINY
+    assert DiscriminatorConfig.from_dict(document["config"]["model"]) == config
+    assert document["config"]["model"]["hand_geometry"] == hand_geometry
     with torch.no_grad():
         assert model.eval()(*inputs).numpy().tobytes() == loaded(*inputs).numpy().tobytes()
     files = discriminator_checkpoint_files(model, metrics={"roc_auc": 0.8}, extra={"command": "train-disc"})
@@ -113,3 +121,59 @@ def test_weights_that_do_not_fit_the_config_are_refused():
     bad["config"]["model"]["colour"] = "red"
     with pytest.raises(CheckpointError, match="unknown discriminator config key"):
         discriminator_from_checkpoint_files(files[WEIGHTS_FILE], json.dumps(bad).encode(), "mem://d")
+
+
+def test_new_models_see_the_hand_keypoints_and_their_nearest_object_points():
+    assert DiscriminatorConfig().hand_geometry == HAND_KEYPOINTS_NEAREST
+    assert DiscriminatorConfig.with_overrides({}) == DiscriminatorConfig()
+    with pytest.raises(ValueError, match="hand_geometry"):
+        DiscriminatorConfig(hand_geometry="mesh")
+
+
+def test_a_stored_config_without_hand_geometry_is_the_pose_model_and_scores_as_written():
+    """Checkpoints written before ``hand_geometry`` existed (the key absent) load as the pose-token model."""
+    old = {key: value for key, value in TINY.to_dict().items() if key != "hand_geometry"}
+    config = DiscriminatorConfig.from_dict(old)
+    assert config.hand_geometry == HAND_POSE_TOKENS
+    model = PhysicsDiscriminator(config)
+    with torch.no_grad():
+        next(model.parameters()).add_(0.5)
+    # A pose model has only the weights the old code had: none of the keypoint layers.
+    assert not any(name.startswith("keypoint") for name in model.state_dict())
+    files = checkpoint_files(model.state_dict(), {"kind": CHECKPOINT_KIND, "config": {"model": old, "train": {}}})
+    loaded, document = discriminator_from_checkpoint_files(files[WEIGHTS_FILE], files[CONFIG_FILE], "mem://old")
+    assert "hand_geometry" not in document["config"]["model"] and loaded.config.hand_geometry == HAND_POSE_TOKENS
+    inputs = _inputs()
+    with torch.no_grad():
+        assert model.eval()(*inputs).numpy().tobytes() == loaded(*inputs).numpy().tobytes()
+
+
+def test_the_keypoint_layers_are_drawn_after_every_other_weight():
+    """So a pose model of an init seed starts from the very weights the code before hand_geometry drew."""
+    pose = PhysicsDiscriminator(DiscriminatorConfig(**{**TINY.to_dict(), "hand_geometry": HAND_POSE_TOKENS}))
+    keypoint = PhysicsDiscriminator(TINY).state_dict()
+    shared = pose.state_dict()
+    assert set(shared) < set(keypoint)
+    assert all(torch.equal(shared[name], keypoint[name]) for name in shared)
+
+
+def test_keypoint_features_place_the_hand_points_by_forward_kinematics_and_find_the_nearest_object_point():
+    from scipy.spatial import cKDTree
+
+    points, pose, _, _ = _inputs(rows=4, points=256, seed=3)
+    features = keypoint_features(points, pose, nearest=True, position_scale_m=0.3, local_scale_m=0.02)
+    assert features.shape == (4, len(keypoints().link), 10)
+    frames = forward_kinematics(pose.double())
+    local = torch.tensor(keypoints().points)
+    link = torch.tensor(keypoints().link)
+    expected = (frames.rotation[:, link] @ local[..., None]).squeeze(-1) + frames.translation[:, link]
+    torch.testing.assert_close(features[..., :3].double() * 0.3, expected, rtol=0, atol=1e-6)
+    # Palmar directions: unit vectors, rotated with their links.
+    assert torch.allclose(features[..., 3:6].norm(dim=-1), torch.ones(4, features.shape[1]), atol=1e-6)
+    for row in range(4):
+        distance, index = cKDTree(points[row].numpy()).query(expected[row].numpy())
+        offsets = points[row].numpy()[index] - expected[row].numpy()
+        np.testing.assert_allclose(features[row, :, 6:9].numpy() * 0.02, offsets, atol=1e-6)
+        np.testing.assert_allclose(features[row, :, 9].numpy() * 0.02, distance, atol=1e-6)
+    assert keypoint_features(points, pose, nearest=False).shape == (4, len(keypoints().link), 6)
+

@@ -12,6 +12,7 @@ from ugg.hand.geometry import (
     PALMAR_DIRECTION,
     HandPoints,
     contact_candidates,
+    keypoints,
     points_in_world,
     primitives,
     surface_points,
@@ -75,6 +76,24 @@ def test_contact_candidates_on_the_palmar_side_of_phalanges():
     np.testing.assert_allclose(own_link_distance(candidates.points, candidates.link), 0, atol=1e-12)
     palmar = np.array([PALMAR_DIRECTION[LINK_NAMES[link]] for link in candidates.link])
     assert np.all((candidates.normals * palmar).sum(1) >= np.cos(np.pi / 4) - 1e-12)
+
+
+def test_keypoints_are_the_palm_origin_the_primitive_centres_then_the_fingertips():
+    points = keypoints()
+    n_primitives = len(PRIMS.names)
+    assert len(points.points) == 1 + n_primitives + 5
+    assert points.link[0] == 0 and not points.points[0].any()
+    # Centres: deepest inside their own primitive (a capsule's radius, a box's smallest half extent).
+    depth = own_link_distance(points.points[1 : 1 + n_primitives], points.link[1 : 1 + n_primitives])
+    assert np.all(depth > 0.007)
+    # Tips: on the surface of the distal capsules, at their far end along the finger.
+    tips, tip_links = points.points[1 + n_primitives :], points.link[1 + n_primitives :]
+    assert {LINK_NAMES[link] for link in tip_links} == {f"robot0:{f}distal" for f in ("ff", "mf", "rf", "lf", "th")}
+    np.testing.assert_allclose(own_link_distance(tips, tip_links), 0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(points.normals, axis=1), 1)
+    tip_directions = points.normals[1 + n_primitives :]
+    assert all(tuple(d) == PALMAR_DIRECTION[LINK_NAMES[link]] for d, link in zip(tip_directions, tip_links))
+    assert not points.points.flags.writeable
 
 
 def test_display_meshes_sit_on_the_collision_geometry():

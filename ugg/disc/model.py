@@ -14,6 +14,17 @@ position encoding, so attention can compare places across token types. Without
 it the synthetic "palm within 3 cm of the surface" rule stayed near AUC 0.6
 after 8 epochs; with it, 0.94 (tests/disc/test_train.py sizes).
 
+A second (``hand_geometry``): the three pose tokens leave the network to learn
+the hand's forward kinematics from a few thousand rows before it can tell where
+the fingers are relative to the object. With ``"keypoints"`` the hand also
+enters as its geometry: one token per point of :func:`ugg.hand.geometry.keypoints`
+(primitive centres and fingertips) placed by :func:`ugg.hand.forward_kinematics`,
+with the same position encoding and the point's palmar direction;
+``"keypoints-nearest"`` adds each point's offset to the nearest object point
+(and its length), the nearness a grasp is made of. ``"pose"`` is the paper's
+three tokens only, the model of every checkpoint written before the field
+existed.
+
 Inputs are in the scaled object frame, metres (DESIGN §3). The model
 normalises them itself so the object's scale reaches the network as geometry,
 not as an input range: positions (points, anchors, the hand translation) are
@@ -60,6 +71,17 @@ from ugg.models.pointcloud import PointGrouping, PointTokenizer
 #: ``kind`` of a discriminator checkpoint (``ugg.models.checkpoint``).
 CHECKPOINT_KIND = "physics-discriminator"
 
+#: ``DiscriminatorConfig.hand_geometry`` values: the three pose tokens only; plus hand keypoint
+#: tokens; plus, per keypoint, its offset to the nearest object point.
+HAND_POSE_TOKENS = "pose"
+HAND_KEYPOINTS = "keypoints"
+HAND_KEYPOINTS_NEAREST = "keypoints-nearest"
+HAND_GEOMETRIES = (HAND_POSE_TOKENS, HAND_KEYPOINTS, HAND_KEYPOINTS_NEAREST)
+
+#: What a stored config that lacks a key meant: the behaviour of the code before the key was
+#: added, so every checkpoint written earlier loads and scores as it did.
+_STORED_CONFIG_DEFAULTS = {"hand_geometry": HAND_POSE_TOKENS}
+
 
 @dataclass(frozen=True)
 class DiscriminatorConfig:
@@ -81,13 +103,28 @@ class DiscriminatorConfig:
     position_frequencies: int = 4
     #: Seed of the weight initialisation.
     init_seed: int = 0
+    #: How the hand enters (one of ``HAND_GEOMETRIES``, see the module docstring). A stored
+    #: config without this key is ``"pose"`` (:meth:`from_dict`).
+    hand_geometry: str = HAND_KEYPOINTS_NEAREST
+
+    def __post_init__(self) -> None:
+        if self.hand_geometry not in HAND_GEOMETRIES:
+            raise ValueError(f"hand_geometry must be one of {', '.join(HAND_GEOMETRIES)}, got {self.hand_geometry!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> DiscriminatorConfig:
-        """Build from a dict, refusing keys this version does not know (a config from other code)."""
+        """The config a checkpoint stored: a key it lacks means what it meant when it was written
+        (``hand_geometry``: ``"pose"``), so older checkpoints score as before; keys this version
+        does not know (a config from other code) are refused."""
+        return cls.with_overrides({**_STORED_CONFIG_DEFAULTS, **values})
+
+    @classmethod
+    def with_overrides(cls, values: dict[str, Any]) -> DiscriminatorConfig:
+        """This version's defaults with ``values`` in their place (what a new training run builds);
+        keys this version does not know are refused."""
         known = {field.name for field in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
@@ -161,6 +198,16 @@ class PhysicsDiscriminator(nn.Module):
             )
             self.output_norm = nn.LayerNorm(width)
             self.head = nn.Sequential(nn.Linear(2 * width, width), nn.GELU(), nn.Linear(width, 2))
+            # Created last and only when used: a "pose" model draws the same initial weights, and has
+            # the same state dict, as before hand_geometry existed.
+            if config.hand_geometry != HAND_POSE_TOKENS:
+                from ugg.hand.geometry import keypoints
+
+                # Position (3) and palmar direction (3); the nearest object point's offset (3) and distance (1).
+                features = 6 + (4 if config.hand_geometry == HAND_KEYPOINTS_NEAREST else 0)
+                self.keypoint_embedding = nn.Linear(features, width)
+                # Which keypoint a token is (the tokens are otherwise alike): also its token type.
+                self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints().link), width) * 0.02)
 
     def forward(
         self,
@@ -197,6 +244,8 @@ class PhysicsDiscriminator(nn.Module):
             ],
             dim=1,
         )
+        if self.config.hand_geometry != HAND_POSE_TOKENS:
+            hand_tokens = torch.cat([hand_tokens, self._keypoint_tokens(points, hand_pose)], dim=1)
         # Rows without anchors get zeroed anchors, masked out of attention and pooling.
         anchors = torch.where(anchor_mask.view(-1, 1, 1), anchors, torch.zeros_like(anchors))
         anchor_tokens = (
@@ -210,10 +259,24 @@ class PhysicsDiscriminator(nn.Module):
             tokens = block(tokens, padding)
         tokens = self.output_norm(tokens)
         object_pooled = tokens[:, :n_object].amax(dim=1)
-        # Hand pooling: mean over the three hand tokens and the row's anchors, if any.
+        # Hand pooling: mean over the hand's tokens (pose, keypoints) and the row's anchors, if any.
         keep = (~padding[:, n_object:]).to(tokens.dtype).unsqueeze(-1)
         hand_pooled = (tokens[:, n_object:] * keep).sum(dim=1) / keep.sum(dim=1)
         return self.head(torch.cat([object_pooled, hand_pooled], dim=-1))
+
+    def _keypoint_tokens(self, points: torch.Tensor, hand_pose: torch.Tensor) -> torch.Tensor:
+        """One token per hand keypoint ``(B, K, width)``: its features (:func:`keypoint_features`),
+        which keypoint it is, and the shared position encoding of where it is."""
+        features = keypoint_features(
+            points,
+            hand_pose,
+            nearest=self.config.hand_geometry == HAND_KEYPOINTS_NEAREST,
+            position_scale_m=self.config.position_scale_m,
+            local_scale_m=self.config.local_scale_m,
+        )
+        return (
+            self.keypoint_embedding(features) + self.keypoint_identity + self.position_encoding(features[..., :3])
+        )
 
     def group(self, points: torch.Tensor) -> PointGrouping:
         """The object tokenizer's FPS + kNN grouping of ``points (B, N, 3)`` (depends on coordinates only)."""
@@ -222,6 +285,36 @@ class PhysicsDiscriminator(nn.Module):
     def success_probability(self, *args: Any, **kwargs: Any) -> torch.Tensor:
         """Softmax probability of class 1 (success), ``(B,)``; arguments as for ``forward``."""
         return torch.softmax(self(*args, **kwargs), dim=-1)[:, 1]
+
+
+def keypoint_features(
+    points: torch.Tensor,
+    hand_pose: torch.Tensor,
+    *,
+    nearest: bool,
+    position_scale_m: float = TRANSLATION_RANGE_M,
+    local_scale_m: float = 0.02,
+) -> torch.Tensor:
+    """Features ``(B, K, 6 or 10)`` of the :func:`ugg.hand.geometry.keypoints` of hand poses ``(B, 31)``.
+
+    Per keypoint: its position placed by forward kinematics, divided by
+    ``position_scale_m`` (3); its part's palmar direction (3); with ``nearest``,
+    the offset from it to the nearest of ``points`` ``(B, N, 3)`` and that
+    offset's length, both divided by ``local_scale_m`` (4).
+    """
+    from ugg.hand.geometry import keypoints, points_in_world
+    from ugg.hand.kinematics import forward_kinematics
+
+    positions, facing = points_in_world(forward_kinematics(hand_pose), keypoints())
+    features = [positions / position_scale_m, facing]
+    if nearest:
+        # Exact differences, not the matrix-product shortcut: its rounding at millimetres could
+        # pick another nearest point depending on the batch.
+        distances = torch.cdist(positions, points, compute_mode="donot_use_mm_for_euclid_dist")
+        closest = distances.argmin(dim=-1, keepdim=True).expand(-1, -1, 3)
+        offsets = (torch.gather(points, 1, closest) - positions) / local_scale_m
+        features += [offsets, offsets.norm(dim=-1, keepdim=True)]
+    return torch.cat(features, dim=-1)
 
 
 def discriminator_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:

@@ -108,7 +108,8 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     def model_config(self) -> DiscriminatorConfig:
-        return DiscriminatorConfig.from_dict(self.model)
+        """The model this run trains: this version's defaults where ``model`` names no value."""
+        return DiscriminatorConfig.with_overrides(self.model)
 
     def learning_rate_at(self, epoch: int) -> float:
         progress = epoch / max(self.epochs, 1)

@@ -11,7 +11,15 @@ import importlib
 _EXPORTS = {
     "ugg.hand.description": ("JOINT_NAMES", "LINK_NAMES", "JOINT_LOWER", "JOINT_UPPER", "MJCF_DIGEST", "hand_description"),
     "ugg.hand.kinematics": ("LinkFrames", "forward_kinematics", "link_frames_in_palm", "split_pose", "to_palm_frame"),
-    "ugg.hand.geometry": ("HandPoints", "contact_candidates", "points_in_world", "surface_points", "visual_mesh", "visual_meshes"),
+    "ugg.hand.geometry": (
+        "HandPoints",
+        "contact_candidates",
+        "keypoints",
+        "points_in_world",
+        "surface_points",
+        "visual_mesh",
+        "visual_meshes",
+    ),
     "ugg.hand.distance": (
         "anchor_distance",
         "hand_signed_distance",

@@ -37,6 +37,11 @@ PALMAR_DIRECTION: dict[str, tuple[float, float, float]] = {
 }
 
 
+#: Palmar direction of the palm's boxes and the little-finger metacarpal (palm frame): the side
+#: the fingers close towards.
+PALM_DIRECTION: tuple[float, float, float] = (0.0, -1.0, 0.0)
+
+
 class HandPoints(NamedTuple):
     """Points attached to the hand: ``points`` and unit outward ``normals`` (P, 3) in the
     frame of link ``link`` (P,), an index into ``LINK_NAMES``. numpy float64."""
@@ -242,6 +247,35 @@ def contact_candidates(per_link: int = 10, seed: int = 0, half_angle: float = np
         normals.append(normal @ rotation.T)
         links.append(np.full(per_link, primitive.link))
     result = HandPoints(np.concatenate(points), np.concatenate(normals), np.concatenate(links))
+    for array in result:
+        array.setflags(write=False)
+    return result
+
+
+@functools.cache
+def keypoints() -> HandPoints:
+    """A fixed, small set of points that says where the hand's parts are: the palm frame's origin
+    (the pose's translation), the centre of every collision primitive (the palm's two boxes, the
+    little-finger metacarpal, the 15 phalanges: 18) and every fingertip (the far end of each distal
+    capsule: 5), in link frames.
+
+    ``normals`` is the palmar direction of each point's link (``PALMAR_DIRECTION``, the palm's
+    ``PALM_DIRECTION``): the side of the part that grasps, not a surface normal of the point.
+    Order: the origin, the primitives as the MJCF lists them, the tips. Read-only arrays (cached).
+    """
+    points, directions, links = [np.zeros(3)], [PALM_DIRECTION], [0]
+    prims = hand_description().primitives
+    tips = [p for p in prims if p.kind == "capsule" and LINK_NAMES[p.link].endswith("distal")]
+    for primitive, is_tip in [(p, False) for p in prims] + [(p, True) for p in tips]:
+        name = LINK_NAMES[primitive.link]
+        offset = np.zeros(3)
+        if is_tip:
+            radius, half = primitive.size
+            offset[2] = half + radius
+        points.append(quaternion_to_matrix(primitive.quat) @ offset + primitive.pos)
+        directions.append(PALMAR_DIRECTION.get(name, PALM_DIRECTION))
+        links.append(primitive.link)
+    result = HandPoints(np.array(points), np.array(directions, dtype=np.float64), np.array(links))
     for array in result:
         array.setflags(write=False)
     return result
