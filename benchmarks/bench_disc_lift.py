@@ -13,7 +13,14 @@ the success rate of all m candidates per object, and of the top n by
 ``--rescore`` reuses an existing round of fresh candidates (labelled earlier,
 e.g. for another checkpoint) and scores its rows with ``--disc`` here, so two
 discriminators are compared on the very same candidates and trials; every
-object of that round must be held out of ``--disc``'s training.
+object of that round must be held out of ``--disc``'s training. It only reads
+ROOT. An evaluation's dataset (``ROOT/evals/NAME``, round 0) is such a round:
+
+    PYTHONPATH=. python benchmarks/bench_disc_lift.py --root ROOT/evals/seed-heldout --round 0 --rescore \
+        --disc CHECKPOINT --candidates 32 --keep 24
+
+The top n are taken per (object, scale), as ``label --disc --keep`` and
+``eval --disc`` take them (one scale: per object).
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ def main() -> None:
 
     from sklearn.metrics import roc_auc_score
 
+    from ugg.conventions import scale_key
     from ugg.disc.scoring import top_n_per_group
     from workers.dataset import Dataset
 
@@ -55,12 +63,14 @@ def main() -> None:
     catalogue = dataset.catalogue(["object_id", "source"]).to_pylist()
     if not options.rescore:
         _label_fresh_round(options, {row["source"] for row in catalogue if row["object_id"] in held_out})
-    rows = dataset.grasps([options.round], ["object_id", "success", "success_all6", "disc_score", "status"]).to_pylist()
+    columns = ["object_id", "scale", "success", "success_all6", "disc_score", "status"]
+    rows = dataset.grasps([options.round], columns).to_pylist()
     rows = [r for r in rows if r["status"] == "ok"]
     assert {r["object_id"] for r in rows} <= held_out, "a fresh row of an object the discriminator trained on"
     scores = _rescore(dataset, options) if options.rescore else np.array([r["disc_score"] for r in rows])
-    kept = top_n_per_group(scores, [r["object_id"] for r in rows], options.keep)
-    result = {"held_out_objects": len({r["object_id"] for r in rows}), "rows": len(rows)}
+    groups = [(r["object_id"], scale_key(r["scale"])) for r in rows]
+    kept = top_n_per_group(scores, groups, options.keep)
+    result = {"held_out_objects": len({r["object_id"] for r in rows}), "groups": len(set(groups)), "rows": len(rows)}
     for label in ("success", "success_all6"):
         labels = np.array([r[label] for r in rows], dtype=float)
         result[label] = {

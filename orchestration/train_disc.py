@@ -91,7 +91,15 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     def validation_batches():
         return validation.batches(batch_size)
 
-    config = TrainConfig(model=dict(request.model), epochs=request.epochs, seed=request.seed,
+    model = dict(request.model)
+    if request.init_from is not None:
+        # A warm start goes on training its source's model: a checkpoint from before a config field
+        # existed (e.g. a loop's previous round) keeps what that field's absence means.
+        from ugg.disc.model import DiscriminatorConfig
+
+        stored = json.loads((Path(request.init_from) / "config.json").read_text())["config"]["model"]
+        model = {**DiscriminatorConfig.from_dict(stored).to_dict(), **model}
+    config = TrainConfig(model=model, epochs=request.epochs, seed=request.seed,
                          torch_threads=1 if request.address is None else None)
     config.model_config()  # an unknown or invalid model field fails here, before any data is read
     data_digests = {"shards": digests, "label": request.label, "rounds": rounds, "split": split.to_dict(),

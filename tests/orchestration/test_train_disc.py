@@ -57,6 +57,39 @@ def test_a_killed_train_disc_resumes_and_ends_with_the_uninterrupted_weights(sma
     assert starts[0] == 0 and len(starts) == 2 and 1 <= starts[1] < 8
 
 
+def test_train_disc_model_option_trains_that_model_and_refuses_unknown_fields(small_labelled_root, tmp_path):
+    out = tmp_path / "pose"
+    run_cli("train-disc", "--root", str(small_labelled_root), "--out", str(out), *TRAIN[2:], "--epochs", "1",
+            "--model", '{"hand_geometry": "pose", "width": 32}')
+    model, document = load_discriminator(out)
+    assert model.config.hand_geometry == "pose" and model.config.width == 32
+    assert document["config"]["model"]["hand_geometry"] == "pose"
+    assert document["request"]["model"] == {"hand_geometry": "pose", "width": 32}
+    for bad, message in (('{"colour": 1}', "unknown discriminator config key"), ('{"hand_geometry": "mesh"}', "hand_geometry"),
+                         ("[1]", "JSON object")):
+        refused = run_cli("train-disc", "--root", str(small_labelled_root), "--out", str(tmp_path / "bad"),
+                          "--model", bad, check=False)
+        assert refused.returncode == 2 and message in refused.stderr, refused.stderr
+    assert not (tmp_path / "bad").exists()
+
+
+def test_a_warm_start_trains_its_sources_model_even_one_stored_before_hand_geometry(small_labelled_root, tmp_path):
+    from orchestration.train_disc import DiscTrainRequest, train_disc
+
+    source = tmp_path / "source"
+    train_disc(DiscTrainRequest(root=str(small_labelled_root), epochs=1, batch_size=4, validation_fraction=0.3, seed=1,
+                                out=str(source), model={"hand_geometry": "pose", "width": 32}), log=lambda line: None)
+    # As a checkpoint written before the field existed: its stored config lacks the key.
+    document = json.loads((source / "config.json").read_text())
+    del document["config"]["model"]["hand_geometry"]
+    (source / "config.json").write_text(json.dumps(document))
+    warm = tmp_path / "warm"
+    train_disc(DiscTrainRequest(root=str(small_labelled_root), epochs=1, batch_size=4, validation_fraction=0.3, seed=1,
+                                out=str(warm), init_from=str(source)), log=lambda line: None)
+    model, _ = load_discriminator(warm)
+    assert model.config.hand_geometry == "pose" and model.config.width == 32
+
+
 def test_train_disc_refuses_a_round_that_is_not_there(small_labelled_root, tmp_path):
     result = run_cli("train-disc", "--root", str(small_labelled_root), "--rounds", "7", "--out", str(tmp_path / "x"), check=False)
     assert result.returncode == 2 and "no round 7" in result.stderr
