@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ def test_the_shipped_default_loads_by_its_recorded_hash_and_scores_in_0_1():
     assert (DEFAULT_DISC / "model.safetensors").stat().st_size <= 8 * 2**20
     held_out = document["data_digests"]["split"]["validation_objects"]
     assert held_out and not set(held_out) & set(document["data_digests"]["split"]["train_objects"])
+    assert not [text for text in _strings(document) if Path(text).is_absolute()], "a machine folder in config.json"
     model = load_scorer(identity)
     rng = np.random.default_rng(0)
     pose = np.zeros((4, 31), np.float32)
@@ -41,3 +43,15 @@ def test_a_folder_that_is_not_a_discriminator_or_whose_weights_changed_is_refuse
     (copy / "model.safetensors").write_bytes(bytes(data))
     with pytest.raises(ValueError):
         load_scorer(identity)
+
+
+def _strings(value):
+    """Every string inside a JSON document."""
+    if isinstance(value, str):
+        yield value
+    elif isinstance(value, dict):
+        for item in value.values():
+            yield from _strings(item)
+    elif isinstance(value, list):
+        for item in value:
+            yield from _strings(item)
