@@ -76,7 +76,7 @@ def main() -> None:
     parser.add_argument("--model", default="{}", help="DiscriminatorConfig fields as JSON")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    config = DiscriminatorConfig.from_dict(json.loads(args.model))
+    config = DiscriminatorConfig.with_overrides(json.loads(args.model))
     model = PhysicsDiscriminator(config)
     optimizer = torch.optim.AdamW(model.parameters())
     inputs = discriminator_inputs(args.batch, args.points, args.rows_per_cloud)
