@@ -18,7 +18,7 @@ A second (``hand_geometry``): the three pose tokens leave the network to learn
 the hand's forward kinematics from a few thousand rows before it can tell where
 the fingers are relative to the object. With ``"keypoints"`` the hand also
 enters as its geometry: one token per point of :func:`ugg.hand.geometry.keypoints`
-(primitive centres and fingertips) placed by :func:`ugg.hand.forward_kinematics`,
+(palm origin, primitive centres, fingertips) placed by :func:`ugg.hand.forward_kinematics`,
 with the same position encoding and the point's palmar direction;
 ``"keypoints-nearest"`` adds each point's offset to the nearest object point
 (and its length), the nearness a grasp is made of. ``"pose"`` is the paper's
