@@ -1,13 +1,20 @@
-"""Test-time adaptation: on perturbed grasps, penetration and anchor distance both drop, joints stay in limits."""
+"""Test-time adaptation: on perturbed grasps, penetration and anchor distance both drop, joints stay in
+limits; its culled terms are the exact ones, in value and gradient, on random, generated and deep poses."""
+
+import functools
 
 import numpy as np
+import pytest
 import torch
 
 from tests.gen.fixtures import touching_grasps
+from tests.seed.objects import box_object
 from ugg.conventions import POSE_JOINTS, POSE_TRANSLATION
-from ugg.gen.tta import TTAParams, adapt, tta_terms
+from ugg.gen.tta import TTALoss, TTAParams, TTATerms, adapt, exact_tta_terms, tta_terms
 from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 from ugg.hand.distance import anchor_distance, pen_sum
+from ugg.seed.anchors import contact_anchors
+from ugg.seed.initialization import initial_poses
 
 
 def _perturbed():
@@ -46,3 +53,75 @@ def test_tta_is_deterministic_and_zero_steps_only_projects():
     # only float rounding of the normalisation round trip (/ 0.3 m, * 0.3 m; the limits' affine map)
     assert torch.allclose(projected[:, POSE_TRANSLATION], pose[:, POSE_TRANSLATION], rtol=0, atol=1e-7)
     assert torch.allclose(projected[:, POSE_JOINTS], torch.clamp(pose[:, POSE_JOINTS], torch.as_tensor(JOINT_LOWER, dtype=torch.float32), torch.as_tensor(JOINT_UPPER, dtype=torch.float32)), rtol=0, atol=1e-6)
+
+
+def _random_poses(obj, count: int, seed: int) -> torch.Tensor:
+    """Palms around the object, pulled part of the way to its centre (many deep inside), joints
+    anywhere in and a little beyond their limits."""
+    rng = np.random.default_rng(seed)
+    pose = initial_poses(
+        obj, count, rng, hull_inflation_m=0.1, distance_range_m=(0.0, 0.05), tilt_range_rad=(-0.5, 0.5), joint_jitter=0.1
+    )
+    pose[:, POSE_TRANSLATION] *= rng.uniform(0.2, 1.0, (count, 1))
+    pose[:, POSE_JOINTS] = rng.uniform(JOINT_LOWER - 0.1, JOINT_UPPER + 0.1, (count, len(JOINT_LOWER)))
+    return torch.as_tensor(pose, dtype=torch.float32)
+
+
+@functools.cache
+def _generated(count: int = 24):
+    """(object points, poses, anchors): the shipped generator's grasp-mode samples (DDIM, 10
+    steps, no TTA) of a box, with their generated anchors; read-only, share with .clone()."""
+    from ugg.generators import make_generator
+
+    generator = make_generator(f"ugg:,steps=10,tta_steps=0,batch_size={count}")
+    points = torch.as_tensor(box_object(0.08).points)
+    poses, anchors = generator.grasps(points, torch.Generator().manual_seed(0), count, tta=False)
+    return points, poses, anchors
+
+
+def _pose_set(kind: str):
+    """(object points (N, 3), poses (B, 31), anchors (B, 5, 3)), float32, for one kind of pose."""
+    if kind == "generated":
+        return _generated()
+    if kind == "generated-deep":  # the samples with the palm pulled halfway to the box centre
+        points, poses, anchors = _generated()
+        deep = poses.clone()
+        deep[:, POSE_TRANSLATION] *= 0.5
+        return points, deep, anchors
+    obj = box_object(0.06)
+    points, poses = torch.as_tensor(obj.points), _random_poses(obj, 32, seed=6)
+    anchors = contact_anchors(poses, points, 0.005, np.random.default_rng(0))
+    return points, poses, torch.as_tensor(anchors)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
+@pytest.mark.parametrize("kind", ["random", "generated", "generated-deep"])
+def test_culled_terms_equal_the_exact_terms_in_value_and_gradient(kind, dtype):
+    points, poses, anchors = (value.to(dtype) for value in _pose_set(kind))
+    culled, exact = poses.clone().requires_grad_(True), poses.clone().requires_grad_(True)
+    culled_terms, exact_terms = TTALoss(points).terms(culled, anchors), exact_tta_terms(exact, points, anchors)
+    # The poses exercise the terms: hands in the object, hands in themselves, anchors off the surface.
+    assert (exact_terms.pen > 0).float().mean() > {"random": 0.6, "generated": 0.1, "generated-deep": 0.8}[kind]
+    assert (exact_terms.spen > 0).any() and (exact_terms.cont > 0).all()
+    if kind == "generated-deep":
+        assert exact_terms.pen.median() > 0.1  # tens of points centimetres deep, summed
+    # Only the order of additions differs: float32 rounding, and next to nothing in float64.
+    tolerance = dict(rtol=1e-5, atol=1e-5) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-12)
+    for name, value, expected in zip(TTATerms._fields, culled_terms, exact_terms):
+        assert torch.allclose(value, expected, **tolerance), name
+        (gradient,) = torch.autograd.grad(value.sum(), culled, retain_graph=True)
+        (expected_gradient,) = torch.autograd.grad(expected.sum(), exact, retain_graph=True)
+        assert torch.allclose(gradient, expected_gradient, **tolerance), name
+    params = TTAParams()
+    assert torch.allclose(culled_terms.total(params), exact_terms.total(params), rtol=1e-5, atol=1e-5)
+    assert torch.allclose(tta_terms(poses, points, anchors).total(params), exact_terms.total(params).detach(), rtol=1e-5, atol=1e-5)
+
+
+def test_adapting_generated_grasps_is_deterministic_and_lowers_the_exact_loss():
+    points, poses, anchors = _generated()
+    params = TTAParams(steps=30)
+    first, second = adapt(poses, points, anchors, params), adapt(poses.clone(), points.clone(), anchors.clone(), params)
+    assert torch.equal(first, second)
+    before = exact_tta_terms(poses, points, anchors).total(params)
+    after = exact_tta_terms(first, points, anchors).total(params)
+    assert after.sum() < before.sum()

@@ -9,10 +9,12 @@ import torch
 from ugg.hand.description import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER
 from ugg.hand.distance import (
     anchor_distance,
+    hand_placement,
     hand_signed_distance,
     joint_limit_violation,
     max_penetration,
     pen_sum,
+    placed_anchor_distance,
     primitive_signed_distances,
     self_penetration,
 )
@@ -139,6 +141,26 @@ def test_anchor_distance_is_unsigned_distance_to_the_surface():
     local = torch.tensor([[radius + 0.004, 0, 0], [radius - 0.002, 0, 0], [radius, 0, 0]], dtype=DOUBLE)
     anchors = world_points(pose[:1], distal, local).expand(2, 3, 3)
     torch.testing.assert_close(anchor_distance(pose, anchors), torch.tensor([[0.004, 0.002, 0.0]] * 2, dtype=DOUBLE))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, DOUBLE])
+def test_anchor_distance_from_a_placement_is_the_signed_distance_bit_for_bit(dtype):
+    # The seed's anchors (and so the training data) come from anchor_distance: taking it from a
+    # placement must not move a bit of its value or gradient, for (B, K, 3) and shared (K, 3) anchors.
+    rng = np.random.default_rng(3)
+    pose = a_pose().repeat(6, 1).to(dtype)
+    pose[:, :3] += torch.as_tensor(rng.normal(0, 0.03, (6, 3)), dtype=dtype)
+    pose[:, 9:] = torch.as_tensor(rng.uniform(JOINT_LOWER, JOINT_UPPER, (6, 22)), dtype=dtype)
+    for anchors in (torch.as_tensor(rng.normal(0.05, 0.05, (6, 5, 3)), dtype=dtype),
+                    torch.as_tensor(rng.normal(0.05, 0.05, (40, 3)), dtype=dtype)):
+        placed, signed = pose.clone().requires_grad_(True), pose.clone().requires_grad_(True)
+        prims = primitives(torch.device("cpu"), dtype)
+        value = placed_anchor_distance(hand_placement(placed, prims), anchors, prims)
+        expected = hand_signed_distance(signed, anchors).abs()
+        assert torch.equal(value, expected) and torch.equal(anchor_distance(pose, anchors), expected)
+        value.sum().backward()
+        expected.sum().backward()
+        assert torch.equal(placed.grad, signed.grad)
 
 
 def test_joint_limit_violation():

@@ -4,11 +4,20 @@ Generated hands are refined by Adam, 100 steps by default, on
 
     L = ω_pen L_pen + ω_spen L_spen + ω_joint L_joint + ω_cont L_cont,  ω = (10, 0.01, 0.01, 10),
 
-with the hand model's own terms, the ones the seed energy computes faster
-(``ugg.hand.distance``: L_pen is DexGraspNet's summed depth of object points
-inside the hand, ``pen_sum``; L_spen the hand's self-penetration; L_joint the
-radians beyond the MJCF limits) and the paper's contact loss L_cont = Σ_i d(c_i, S_h), each generated
-anchor's unsigned distance to the hand surface (``ugg.hand.anchor_distance``).
+with the hand model's own terms (``ugg.hand.distance``: L_pen is DexGraspNet's
+summed depth of object points inside the hand, ``pen_sum``; L_spen the hand's
+self-penetration, ``self_penetration``; L_joint the radians beyond the MJCF
+limits) and the paper's contact loss L_cont = Σ_i d(c_i, S_h), each generated
+anchor's unsigned distance to the hand surface (``anchor_distance``).
+
+They are evaluated as the seed energy evaluates them (``TTALoss``): the forward
+kinematics once per step (``hand_placement``), shared by every term, and the two
+penetration sums by the seed's culled ``ObjectPenetration`` (built once per
+object) and ``HandSelfPenetration``, which measure only the points whose
+covering sphere reaches a primitive. The values and gradients are those of the
+exact functions up to the order of floating-point additions (``exact_tta_terms``
+keeps the exact form, as the tests' and benchmarks' reference).
+
 The descent is ``ugg.seed.optimizer.descend`` (Adam, cosine-decayed step), the
 anchors riding along as its fixed second argument. At the end rot6d is made
 orthonormal and the joints are clamped to their limits.
@@ -16,6 +25,7 @@ orthonormal and the joints are clamped to their limits.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
 
@@ -23,8 +33,17 @@ import torch
 
 from ugg.conventions import POSE_JOINTS
 from ugg.gen.normalization import normalize_pose, pose_from_normalized
-from ugg.hand.distance import anchor_distance, joint_limit_violation, pen_sum, self_penetration
+from ugg.hand.distance import (
+    anchor_distance,
+    hand_placement,
+    joint_limit_violation,
+    pen_sum,
+    placed_anchor_distance,
+    self_penetration,
+)
+from ugg.hand.geometry import primitives, surface_points
 from ugg.seed.optimizer import descend
+from ugg.seed.proximity import HandSelfPenetration, ObjectPenetration
 
 
 @dataclass(frozen=True)
@@ -54,8 +73,45 @@ class TTATerms(NamedTuple):
         return params.pen * self.pen + params.spen * self.spen + params.joint * self.joint + params.cont * self.cont
 
 
+@functools.lru_cache(maxsize=4)
+def _hand_self_penetration(device: torch.device, dtype: torch.dtype) -> HandSelfPenetration:
+    """The culled ``self_penetration`` on its default 512 surface points (read-only, cached)."""
+    return HandSelfPenetration(surface_points(512), primitives(device, dtype))
+
+
+class TTALoss:
+    """The adaptation terms of hands on one object's points (N, 3), metres.
+
+    Building it groups the object points into the seed's culling clusters
+    (``ObjectPenetration``), once per object; each ``terms`` call then runs the
+    forward kinematics once and evaluates every term on that placement.
+    """
+
+    def __init__(self, object_points: torch.Tensor):
+        self.prims = primitives(object_points.device, object_points.dtype)
+        self.object_penetration = ObjectPenetration(object_points)
+        self.hand_self_penetration = _hand_self_penetration(object_points.device, object_points.dtype)
+
+    def terms(self, pose: torch.Tensor, anchors: torch.Tensor) -> TTATerms:
+        """The terms for hands (B, 31) and their anchors (B, N_c, 3): those of ``exact_tta_terms``."""
+        placement = hand_placement(pose, self.prims)
+        return TTATerms(
+            pen=self.object_penetration.depth_sum(placement.translation, placement.rotation, placement.frames, self.prims),
+            spen=self.hand_self_penetration.depth_sum(placement.links, placement.frames, self.prims),
+            joint=joint_limit_violation(placement.joints),
+            cont=placed_anchor_distance(placement, anchors, self.prims).sum(dim=-1),
+        )
+
+
 def tta_terms(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor) -> TTATerms:
-    """The terms for hands (B, 31), object points (N, 3) and their anchors (B, N_c, 3), metres."""
+    """The terms for hands (B, 31), object points (N, 3) and their anchors (B, N_c, 3), metres
+    (one-off: ``adapt`` builds its ``TTALoss`` once for all its steps)."""
+    return TTALoss(object_points).terms(pose, anchors)
+
+
+def exact_tta_terms(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor) -> TTATerms:
+    """``tta_terms`` from the uncut functions of ``ugg.hand.distance``: every object and hand
+    point against every primitive, the forward kinematics once per term (the reference)."""
     return TTATerms(
         pen=pen_sum(pose, object_points),
         spen=self_penetration(pose),
@@ -70,8 +126,7 @@ def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor
     if params.steps == 0:
         adapted = pose.detach()
     else:
-        adapted, _ = descend(
-            lambda p, a: tta_terms(p, object_points, a).total(params), pose, anchors, params.steps, params.learning_rate
-        )
+        loss = TTALoss(object_points)
+        adapted, _ = descend(lambda p, a: loss.terms(p, a).total(params), pose, anchors, params.steps, params.learning_rate)
     joints, rot6d, translation = normalize_pose(adapted)
     return pose_from_normalized(joints, rot6d, translation)

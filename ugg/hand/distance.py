@@ -10,6 +10,7 @@ of the pose. Distances are in metres; points are in the world (object) frame.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -145,6 +146,26 @@ def placed_union_distance(points: torch.Tensor, frames: LinkFrames, prims: Primi
     )
 
 
+class HandPlacement(NamedTuple):
+    """What the distance terms need of hands (B, 31), computed once: the palm's ``translation``
+    (B, 3) and ``rotation`` (B, 3, 3) in the object (world) frame, the ``joints`` (B, 22), and
+    the ``links`` (B, L, ...) and collision primitives' ``frames`` (B, G, ...) in the palm frame."""
+
+    translation: torch.Tensor
+    rotation: torch.Tensor
+    joints: torch.Tensor
+    links: LinkFrames
+    frames: LinkFrames
+
+
+def hand_placement(pose: torch.Tensor, prims: Primitives) -> HandPlacement:
+    """The palm, link and primitive frames of hands (B, 31), differentiable in the pose: one
+    forward kinematics pass for every term evaluated on it."""
+    translation, rotation, joints = split_pose(pose)
+    links = link_frames_in_palm(joints)
+    return HandPlacement(translation, rotation, joints, links, primitive_frames(links, prims))
+
+
 def _palm_frame_inputs(pose: torch.Tensor, points: torch.Tensor):
     _, _, joints = split_pose(pose)
     prims = primitives(pose.device, pose.dtype)
@@ -174,9 +195,17 @@ def pen_sum(pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
 
 
 def anchor_distance(pose: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
-    """Unsigned distance (B, K) from contact anchors (B, K, 3) to the hand surface (the paper's
-    contact loss term before summing): the depth for anchors inside the hand, the gap outside."""
-    return hand_signed_distance(pose, anchors).abs()
+    """Unsigned distance (B, K) from contact anchors (B, K, 3) or (K, 3) to the hand surface (the
+    paper's contact loss term before summing): the depth for anchors inside the hand, the gap outside."""
+    prims = primitives(pose.device, pose.dtype)
+    return placed_anchor_distance(hand_placement(pose, prims), anchors, prims)
+
+
+def placed_anchor_distance(placement: HandPlacement, anchors: torch.Tensor, prims: Primitives) -> torch.Tensor:
+    """``anchor_distance`` (B, K) for hands already placed (``hand_placement``), so that a caller
+    evaluating several terms of one pose runs the forward kinematics once."""
+    palm_anchors = (anchors - placement.translation[..., None, :]) @ placement.rotation
+    return placed_union_distance(palm_anchors, placement.frames, prims).abs()
 
 
 def joint_limit_violation(joints: torch.Tensor) -> torch.Tensor:

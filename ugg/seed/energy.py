@@ -24,9 +24,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ugg.hand.distance import joint_limit_violation
-from ugg.hand.geometry import HandPoints, primitive_frames, primitives, surface_points
-from ugg.hand.kinematics import LinkFrames, link_frames_in_palm, split_pose
+from ugg.hand.distance import HandPlacement, hand_placement, joint_limit_violation
+from ugg.hand.geometry import HandPoints, primitives, surface_points
 from ugg.seed.object_surface import ObjectSurface
 from ugg.seed.params import EnergyWeights
 from ugg.seed.proximity import HandSelfPenetration, ObjectPenetration
@@ -57,18 +56,6 @@ def force_closure_residual(points: torch.Tensor, normals: torch.Tensor) -> torch
     force = normals.sum(dim=1)
     torque = torch.linalg.cross(points, normals, dim=-1).sum(dim=1)
     return force.square().sum(-1) + torque.square().sum(-1)
-
-
-class HandPlacement(NamedTuple):
-    """What every term needs of hands (B, 31), computed once: the palm's ``translation``
-    (B, 3) and ``rotation`` (B, 3, 3) in the object frame, the ``joints`` (B, 22), and
-    the ``links`` (B, L, ...) and collision primitives' ``frames`` (B, G, ...) in the palm frame."""
-
-    translation: torch.Tensor
-    rotation: torch.Tensor
-    joints: torch.Tensor
-    links: LinkFrames
-    frames: LinkFrames
 
 
 class SeedEnergy:
@@ -110,9 +97,7 @@ class SeedEnergy:
 
     def placement(self, pose: torch.Tensor) -> HandPlacement:
         """The palm, link and primitive frames of hands (B, 31), differentiable in the pose."""
-        translation, rotation, joints = split_pose(pose)
-        links = link_frames_in_palm(joints)
-        return HandPlacement(translation, rotation, joints, links, primitive_frames(links, self.prims))
+        return hand_placement(pose, self.prims)
 
     def contact_points(self, placement: HandPlacement, contact_index: torch.Tensor) -> torch.Tensor:
         """Object-frame positions (B, K, 3) of the chosen candidates (B, K)."""
