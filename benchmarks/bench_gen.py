@@ -16,13 +16,19 @@ hand, and untrained samples are placed anywhere), so report which was used.
 
     PYTHONPATH=. python benchmarks/bench_gen.py                       # cpu preset, duck at 0.08, 32 grasps
     PYTHONPATH=. python benchmarks/bench_gen.py --checkpoint DIR --repeats 5
-    PYTHONPATH=. python benchmarks/bench_gen.py --preset paper --configs ddim-50
+    PYTHONPATH=. python benchmarks/bench_gen.py --preset paper --configs ddim-50,ddim-25+tta
+
+The script imports ``ugg`` from the path, so an older revision's sampling is
+timed by the same script with that revision's checkout first on the path:
+
+    PYTHONPATH=OLD_TREE python benchmarks/bench_gen.py --checkpoint OLD_TREE/ugg/checkpoints/gen-default
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import tempfile
 import time
@@ -31,12 +37,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-CONFIGS = {
-    "ddpm-200": dict(sampler="ddpm", steps=200, tta_steps=0),
-    "ddpm-200+tta": dict(sampler="ddpm", steps=200, tta_steps=100),
-    "ddim-50": dict(sampler="ddim", steps=50, tta_steps=0),
-    "ddim-50+tta": dict(sampler="ddim", steps=50, tta_steps=100),
-}
+#: The default configurations; ``--configs`` also takes any ``SAMPLER-STEPS[+tta]`` (``ddim-25+tta``).
+CONFIGS = ("ddpm-200", "ddpm-200+tta", "ddim-50", "ddim-50+tta")
+
+
+def config_overrides(name: str) -> dict:
+    """``UGGGenerator`` overrides for a configuration name ``SAMPLER-STEPS[+tta]`` (TTA: 100 steps)."""
+    sampler, _, rest = name.partition("-")
+    steps, tta = (rest[: -len("+tta")], True) if rest.endswith("+tta") else (rest, False)
+    if sampler not in ("ddpm", "ddim") or not steps.isdigit():
+        raise SystemExit(f"unknown configuration {name!r}: expected SAMPLER-STEPS[+tta], e.g. ddim-50+tta")
+    return dict(sampler=sampler, steps=int(steps), tta_steps=100 if tta else 0)
 
 
 def untrained_checkpoint(preset_name: str, directory: Path) -> Path:
@@ -79,9 +90,12 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=32, help="grasps per sample call (one block)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated subset of {', '.join(CONFIGS)}")
+    parser.add_argument(
+        "--configs", default=",".join(CONFIGS), help=f"comma-separated SAMPLER-STEPS[+tta] (default {','.join(CONFIGS)})"
+    )
     args = parser.parse_args()
 
+    import ugg
     from ugg.gen.generator import UGGGenerator
 
     obj = builtin_object(args.object, args.scale)
@@ -89,7 +103,7 @@ def main() -> None:
         checkpoint = Path(args.checkpoint) if args.checkpoint else untrained_checkpoint(args.preset, Path(scratch) / "gen")
         rows = []
         for name in args.configs.split(","):
-            generator = UGGGenerator(checkpoint, num_threads=args.threads, batch_size=args.n, **CONFIGS[name])
+            generator = UGGGenerator(checkpoint, num_threads=args.threads, batch_size=args.n, **config_overrides(name))
             generator.sample(obj, args.n, seed=0)  # warm-up: first-call allocations and caches
             wall, cpu = [], []
             for repeat in range(args.repeats):
@@ -114,6 +128,8 @@ def main() -> None:
             "n": args.n,
             "threads": args.threads,
             "repeats": args.repeats,
+            "load_average_1min": round(os.getloadavg()[0], 2),
+            "ugg_package": str(Path(ugg.__file__).parent),  # which revision was timed
             "rows": rows,
         }
         print(json.dumps(summary))

@@ -70,3 +70,20 @@ def test_unknown_mode_and_sampler_are_refused(model):
         sample(model, make_scheduler(CONFIG.schedule), "hand", _condition(1), None)
     with pytest.raises(ValueError, match="unknown sampler"):
         make_scheduler(CONFIG.schedule, "euler")
+
+
+def test_one_object_expanded_over_the_batch_samples_the_same_bytes_as_its_copies(model):
+    # Grasp mode groups an expanded object's tokens once; the samples must be those of grouping every copy.
+    one = _condition(1)
+    expanded = one._replace(
+        object_global=one.object_global.expand(4, -1),
+        object_local=one.object_local.expand(4, -1, -1),
+        hand=one.hand.expand(4, -1),
+        anchors=one.anchors.expand(4, -1, -1),
+    )
+    copies = Modalities(*(value.contiguous() for value in expanded))
+    assert expanded.object_local.stride(0) == 0 and copies.object_local.stride(0) != 0
+    run = lambda condition: sample(  # noqa: E731
+        model, make_scheduler(CONFIG.schedule, "ddim"), "grasp", condition, torch.Generator().manual_seed(2), steps=5
+    )
+    assert all(torch.equal(a, b) for a, b in zip(run(expanded), run(copies)))

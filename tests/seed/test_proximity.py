@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from ugg.seed.proximity import ClusterHierarchy, PointClusters, spatial_clusters
+from ugg.seed.proximity import ClusterHierarchy, PointClusters, _first_true, spatial_clusters
 
 
 @pytest.mark.parametrize("count, size", [(2048, 8), (300, 8), (37, 4), (5, 8)])
@@ -37,3 +37,14 @@ def test_fine_groups_lie_inside_their_coarse_group():
             for point in hierarchy.fine.members[child][hierarchy.fine.valid[child]].tolist()
         }
         assert fine_members == coarse_members
+
+
+@pytest.mark.parametrize("density", [0.0, 0.03, 0.5, 1.0])
+def test_first_true_is_the_stable_argsort_of_the_mask(density):
+    generator = torch.Generator().manual_seed(int(density * 100))
+    mask = torch.rand(17, 300, generator=generator) < density
+    mask[3] = False  # a row with nothing inside
+    order, valid = _first_true(mask)
+    count = max(int(mask.sum(dim=1).max()), 1)
+    expected = torch.argsort((~mask).to(torch.uint8), dim=1, stable=True)[:, :count]
+    assert torch.equal(order, expected) and torch.equal(valid, torch.gather(mask, 1, expected))

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import torch
 
 from ugg.gen.config import ScheduleConfig
-from ugg.gen.denoiser import ANCHORS, HAND, OBJECT, Modalities, UViTDenoiser
+from ugg.gen.denoiser import ANCHORS, HAND, OBJECT, Modalities, ObjectTokens, UViTDenoiser
 
 MODES = ("grasp", "object", "joint")
 SAMPLERS = ("ddpm", "ddim")
@@ -165,6 +165,20 @@ def _noise_like(shapes: Modalities, generator: torch.Generator | None) -> Modali
     return Modalities(*(_randn_like(value, generator) for value in shapes))
 
 
+def _fixed_object_tokens(model: UViTDenoiser, object_local: torch.Tensor) -> ObjectTokens:
+    """The object tokens of a fixed object, grouped once for a batch that repeats one object.
+
+    Grasp mode conditions a whole batch on one object by expanding its latents
+    (batch stride 0: every row is the same memory); grouping that row alone
+    and expanding the tokens gives the same numbers as grouping every copy
+    (the tokeniser treats rows independently) at 1/B of the cost.
+    """
+    if object_local.shape[0] > 1 and object_local.stride(0) == 0:
+        one = model.object_tokens(object_local[:1])
+        return ObjectTokens(*(value.expand(object_local.shape[0], *value.shape[1:]) for value in one))
+    return model.object_tokens(object_local)
+
+
 @torch.no_grad()
 def sample(
     model: UViTDenoiser,
@@ -194,7 +208,7 @@ def sample(
     for modality in generated:
         x = _replace(x, modality, _modality_tensors(noise, modality))
     object_fixed = OBJECT not in generated
-    object_tokens = model.object_tokens(condition.object_local) if object_fixed else None
+    object_tokens = _fixed_object_tokens(model, condition.object_local) if object_fixed else None
     batch = condition.hand.shape[0]
     is_ddim = type(scheduler).__name__ == "DDIMScheduler"
     for count, index in enumerate(scheduler.timesteps):

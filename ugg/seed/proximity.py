@@ -131,10 +131,16 @@ class ClusterHierarchy:
 
 def _first_true(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per row of ``mask`` (B, C): the column indices (B, H) of its True entries first, in
-    order, H the largest count in the batch (at least 1), and whether each is True (B, H)."""
-    count = max(int(mask.sum(dim=1).max()), 1)
-    # A stable sort puts each row's True columns first, in their original order.
-    order = torch.argsort((~mask).to(torch.uint8), dim=1, stable=True)[:, :count]
+    order, then its False ones, in order, H the largest count in the batch (at least 1), and
+    whether each is True (B, H): the stable argsort of ``~mask``, without the sort."""
+    true_count = mask.sum(dim=1, keepdim=True)
+    count = max(int(true_count.max()), 1)
+    # Each column's place in that order: its rank among the True columns, or after them its
+    # rank among the False ones (running counts); scattering the columns to their places
+    # inverts the permutation.
+    place = torch.where(mask, mask.cumsum(dim=1) - 1, true_count + (~mask).cumsum(dim=1) - 1)
+    columns = torch.arange(mask.shape[1], device=mask.device).expand_as(place)
+    order = torch.empty_like(place).scatter_(1, place, columns)[:, :count]
     return order, torch.gather(mask, 1, order)
 
 
