@@ -52,7 +52,7 @@ class UGGParams:
     sampler: str = "ddim"
     steps: int = DEFAULT_STEPS["ddim"]
     eta: float = 0.0
-    tta_steps: int = 100
+    tta_steps: int = TTAParams().steps
     tta_learning_rate: float = TTAParams().learning_rate
     batch_size: int = 32
 

@@ -1,6 +1,6 @@
 """Test-time adaptation (paper §4 and appendix B.3, after GraspTTA).
 
-Generated hands are refined by Adam, 100 steps by default, on
+Generated hands are refined by Adam (200 steps by default, the paper 100: see ``TTAParams``) on
 
     L = ω_pen L_pen + ω_spen L_spen + ω_joint L_joint + ω_cont L_cont,  ω = (10, 0.01, 0.01, 10),
 
@@ -48,10 +48,15 @@ from ugg.seed.proximity import HandSelfPenetration, ObjectPenetration
 
 @dataclass(frozen=True)
 class TTAParams:
-    """Steps, Adam's initial step size and the loss weights (Table 3's ω)."""
+    """Steps, Adam's initial step size and the loss weights (Table 3's ω).
 
-    steps: int = 100
-    learning_rate: float = 0.002
+    The paper adapts for 100 steps. Here 200 steps from a step size of 0.005 are the default: on the
+    shipped generator's held-out samples they took SAPIEN success from 22.9 % (100 steps at 0.002) to
+    35.4 %, with larger steps pushing hands off their grasps (``benchmarks/bench_tta.py``, README).
+    """
+
+    steps: int = 200
+    learning_rate: float = 0.005
     pen: float = 10.0
     spen: float = 0.01
     joint: float = 0.01
