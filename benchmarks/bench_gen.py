@@ -37,17 +37,26 @@ from pathlib import Path
 import numpy as np
 import torch
 
-#: The default configurations; ``--configs`` also takes any ``SAMPLER-STEPS[+tta]`` (``ddim-25+tta``).
+#: The default configurations; ``--configs`` also takes any ``SAMPLER-STEPS[+tta[N]]`` (``ddim-25+tta100``).
 CONFIGS = ("ddpm-200", "ddpm-200+tta", "ddim-50", "ddim-50+tta")
 
 
 def config_overrides(name: str) -> dict:
-    """``UGGGenerator`` overrides for a configuration name ``SAMPLER-STEPS[+tta]`` (TTA: 100 steps)."""
+    """``UGGGenerator`` overrides for a configuration name ``SAMPLER-STEPS[+tta[N]]``: ``+tta`` is the
+    generator's default adaptation (``TTAParams``), ``+ttaN`` N steps of it."""
+    from ugg.gen.tta import TTAParams
+
     sampler, _, rest = name.partition("-")
-    steps, tta = (rest[: -len("+tta")], True) if rest.endswith("+tta") else (rest, False)
+    steps, _, tta = rest.partition("+")
+    tta_steps = 0
+    if tta:
+        count = tta[len("tta"):]
+        if not tta.startswith("tta") or (count and not count.isdigit()):
+            steps = ""  # refused below
+        tta_steps = int(count) if count.isdigit() else TTAParams().steps
     if sampler not in ("ddpm", "ddim") or not steps.isdigit():
-        raise SystemExit(f"unknown configuration {name!r}: expected SAMPLER-STEPS[+tta], e.g. ddim-50+tta")
-    return dict(sampler=sampler, steps=int(steps), tta_steps=100 if tta else 0)
+        raise SystemExit(f"unknown configuration {name!r}: expected SAMPLER-STEPS[+tta[N]], e.g. ddim-50+tta")
+    return dict(sampler=sampler, steps=int(steps), tta_steps=tta_steps)
 
 
 def untrained_checkpoint(preset_name: str, directory: Path) -> Path:
