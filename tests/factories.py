@@ -48,3 +48,15 @@ def grasps_table(n: int = 4, seed: int = 0) -> pa.Table:
         "status": ["ok"] * n,
     }
     return pa.Table.from_pydict(columns, schema=GRASPS)
+
+
+def json_strings(value):
+    """Every string inside a JSON document (e.g. to check a shipped config.json names no machine folder)."""
+    if isinstance(value, str):
+        yield value
+    elif isinstance(value, dict):
+        for item in value.values():
+            yield from json_strings(item)
+    elif isinstance(value, list):
+        for item in value:
+            yield from json_strings(item)

@@ -8,13 +8,12 @@ import pytest
 import torch
 
 from tests.gen.fixtures import touching_grasps
-from tests.seed.objects import box_object
+from tests.seed.objects import box_object, random_hand_poses
 from ugg.conventions import POSE_JOINTS, POSE_TRANSLATION
 from ugg.gen.tta import TTALoss, TTAParams, TTATerms, adapt, exact_tta_terms, tta_terms
 from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 from ugg.hand.distance import anchor_distance, pen_sum
 from ugg.seed.anchors import contact_anchors
-from ugg.seed.initialization import initial_poses
 
 
 def _perturbed():
@@ -55,18 +54,6 @@ def test_tta_is_deterministic_and_zero_steps_only_projects():
     assert torch.allclose(projected[:, POSE_JOINTS], torch.clamp(pose[:, POSE_JOINTS], torch.as_tensor(JOINT_LOWER, dtype=torch.float32), torch.as_tensor(JOINT_UPPER, dtype=torch.float32)), rtol=0, atol=1e-6)
 
 
-def _random_poses(obj, count: int, seed: int) -> torch.Tensor:
-    """Palms around the object, pulled part of the way to its centre (many deep inside), joints
-    anywhere in and a little beyond their limits."""
-    rng = np.random.default_rng(seed)
-    pose = initial_poses(
-        obj, count, rng, hull_inflation_m=0.1, distance_range_m=(0.0, 0.05), tilt_range_rad=(-0.5, 0.5), joint_jitter=0.1
-    )
-    pose[:, POSE_TRANSLATION] *= rng.uniform(0.2, 1.0, (count, 1))
-    pose[:, POSE_JOINTS] = rng.uniform(JOINT_LOWER - 0.1, JOINT_UPPER + 0.1, (count, len(JOINT_LOWER)))
-    return torch.as_tensor(pose, dtype=torch.float32)
-
-
 @functools.cache
 def _generated(count: int = 24):
     """(object points, poses, anchors): the shipped generator's grasp-mode samples (DDIM, 10
@@ -89,7 +76,7 @@ def _pose_set(kind: str):
         deep[:, POSE_TRANSLATION] *= 0.5
         return points, deep, anchors
     obj = box_object(0.06)
-    points, poses = torch.as_tensor(obj.points), _random_poses(obj, 32, seed=6)
+    points, poses = torch.as_tensor(obj.points), random_hand_poses(obj, 32, seed=6)
     anchors = contact_anchors(poses, points, 0.005, np.random.default_rng(0))
     return points, poses, torch.as_tensor(anchors)
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tests.factories import json_strings
 from ugg.gen.generator import SHIPPED_CHECKPOINT
 from ugg.generators import describe_generator, make_generator
 
@@ -21,19 +22,8 @@ def test_the_shipped_generator_is_small_fp16_and_records_its_data_split_and_comm
     split = document["data_digests"]["split"]
     assert split["validation_objects"] and not set(split["validation_objects"]) & set(split["train_objects"])
     assert all(len(digest) == 64 for digest in document["data_digests"]["shards"].values())
-    assert not [text for text in _strings(document) if Path(text).is_absolute()], "a machine folder in config.json"
+    assert not [text for text in json_strings(document) if Path(text).is_absolute()], "a machine folder in config.json"
 
-
-def _strings(value):
-    """Every string inside a JSON document."""
-    if isinstance(value, str):
-        yield value
-    elif isinstance(value, dict):
-        for item in value.values():
-            yield from _strings(item)
-    elif isinstance(value, list):
-        for item in value:
-            yield from _strings(item)
 
 
 def test_a_bare_ugg_spec_names_the_shipped_weights_and_samples_grasps():

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 import trimesh
 
-from ugg.conventions import N_POINTS, NORMALISE_MARGIN
+from ugg.conventions import N_POINTS, NORMALISE_MARGIN, POSE_JOINTS, POSE_TRANSLATION
+from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 from ugg.objects.instance import ObjectInstance
+from ugg.seed.initialization import initial_poses
 
 
 def object_from_mesh(mesh: trimesh.Trimesh, scale: float, name: str, point_seed: int = 0) -> ObjectInstance:
@@ -32,3 +35,15 @@ def object_from_mesh(mesh: trimesh.Trimesh, scale: float, name: str, point_seed:
 def box_object(scale: float = 0.08, extents: tuple[float, float, float] = (1.0, 0.6, 0.4)) -> ObjectInstance:
     """A box with the given proportions (its longest diagonal spans 2 × scale / 1.03 m)."""
     return object_from_mesh(trimesh.creation.box(extents=extents), scale, "box")
+
+
+def random_hand_poses(obj, count: int, seed: int) -> torch.Tensor:
+    """Hands around and into ``obj``: the optimiser's starts pulled part of the way to the
+    object's centre, joints anywhere in and a little beyond their limits."""
+    rng = np.random.default_rng(seed)
+    pose = initial_poses(
+        obj, count, rng, hull_inflation_m=0.1, distance_range_m=(0.0, 0.05), tilt_range_rad=(-0.5, 0.5), joint_jitter=0.1
+    )
+    pose[:, POSE_TRANSLATION] *= rng.uniform(0.2, 1.0, (count, 1))
+    pose[:, POSE_JOINTS] = rng.uniform(JOINT_LOWER - 0.1, JOINT_UPPER + 0.1, (count, len(JOINT_LOWER)))
+    return torch.as_tensor(pose, dtype=torch.float32)

@@ -1,18 +1,17 @@
 import math
 
-import numpy as np
 import pytest
 import torch
 import trimesh
 
-from tests.seed.objects import box_object, object_from_mesh
+from tests.seed.objects import box_object, object_from_mesh, random_hand_poses
 from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_TRANSLATION
-from ugg.hand.description import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, LINK_NAMES
+from ugg.hand.description import JOINT_NAMES, JOINT_UPPER, LINK_NAMES
 from ugg.hand.distance import hand_signed_distance, joint_limit_violation, max_penetration, pen_sum, self_penetration
 from ugg.hand.geometry import contact_candidates, points_in_world
 from ugg.hand.kinematics import forward_kinematics
 from ugg.seed.energy import EnergyTerms, EnergyWeights, SeedEnergy, force_closure_residual
-from ugg.seed.initialization import initial_poses, open_hand_joints
+from ugg.seed.initialization import open_hand_joints
 from ugg.seed.object_surface import ObjectSurface
 
 
@@ -98,18 +97,6 @@ def _exact_terms(energy: SeedEnergy, pose: torch.Tensor, contact_index: torch.Te
     )
 
 
-def _random_poses(obj, count: int, seed: int) -> torch.Tensor:
-    """Hands around and into ``obj``: the optimiser's starts pulled part of the way to the
-    object's centre, joints anywhere in and a little beyond their limits."""
-    rng = np.random.default_rng(seed)
-    pose = initial_poses(
-        obj, count, rng, hull_inflation_m=0.1, distance_range_m=(0.0, 0.05), tilt_range_rad=(-0.5, 0.5), joint_jitter=0.1
-    )
-    pose[:, POSE_TRANSLATION] *= rng.uniform(0.2, 1.0, (count, 1))
-    pose[:, POSE_JOINTS] = rng.uniform(JOINT_LOWER - 0.1, JOINT_UPPER + 0.1, (count, len(JOINT_LOWER)))
-    return torch.as_tensor(pose, dtype=torch.float32)
-
-
 @pytest.mark.parametrize(
     "obj",
     [box_object(0.06), object_from_mesh(trimesh.creation.icosphere(subdivisions=3), 0.1, "sphere"),
@@ -118,7 +105,7 @@ def _random_poses(obj, count: int, seed: int) -> torch.Tensor:
 )
 def test_energy_equals_the_exact_energy_on_random_poses(obj):
     energy = _energy(obj)
-    pose = _random_poses(obj, 64, seed=int(obj.scale * 100))
+    pose = random_hand_poses(obj, 64, seed=int(obj.scale * 100))
     contact_index = torch.randint(energy.n_candidates, (64, 6), generator=torch.Generator().manual_seed(0))
     fast, exact = pose.clone().requires_grad_(True), pose.clone().requires_grad_(True)
     fast_terms, exact_terms = energy.terms(fast, contact_index), _exact_terms(energy, exact, contact_index)
@@ -135,7 +122,7 @@ def test_energy_equals_the_exact_energy_on_random_poses(obj):
 def test_every_point_inside_a_hand_is_found():
     obj = box_object(0.1)
     energy = _energy(obj)
-    pose = _random_poses(obj, 32, seed=5)
+    pose = random_hand_poses(obj, 32, seed=5)
     placement = energy.placement(pose)
     index, found = energy.object_penetration.inside(placement.translation, placement.rotation, placement.frames, energy.prims)
     with torch.no_grad():

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.factories import json_strings
 from ugg.disc.scoring import score
 from workers.scorers import DEFAULT_DISC, describe_scorer, load_scorer
 
@@ -20,7 +21,7 @@ def test_the_shipped_default_loads_by_its_recorded_hash_and_scores_in_0_1():
     assert (DEFAULT_DISC / "model.safetensors").stat().st_size <= 8 * 2**20
     held_out = document["data_digests"]["split"]["validation_objects"]
     assert held_out and not set(held_out) & set(document["data_digests"]["split"]["train_objects"])
-    assert not [text for text in _strings(document) if Path(text).is_absolute()], "a machine folder in config.json"
+    assert not [text for text in json_strings(document) if Path(text).is_absolute()], "a machine folder in config.json"
     model = load_scorer(identity)
     rng = np.random.default_rng(0)
     pose = np.zeros((4, 31), np.float32)
@@ -44,14 +45,3 @@ def test_a_folder_that_is_not_a_discriminator_or_whose_weights_changed_is_refuse
     with pytest.raises(ValueError):
         load_scorer(identity)
 
-
-def _strings(value):
-    """Every string inside a JSON document."""
-    if isinstance(value, str):
-        yield value
-    elif isinstance(value, dict):
-        for item in value.values():
-            yield from _strings(item)
-    elif isinstance(value, list):
-        for item in value:
-            yield from _strings(item)
