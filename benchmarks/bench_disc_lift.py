@@ -113,11 +113,11 @@ def _rescore(dataset, options) -> np.ndarray:
     from workers.training_data import GraspSource
 
     model, _ = load_discriminator(options.disc)
-    source = GraspSource(dataset, [options.round])
+    source = GraspSource(dataset, [options.round], with_normals=model.config.needs_normals)
     order = dataset.grasps([options.round], ["grasp_id"], pc.field("status") == "ok").column("grasp_id").to_pylist()
     by_id = {}
     for batch in source.batches(256):
-        for grasp_id, value in zip(batch["grasp_id"], score(model, batch["points"], batch["hand_pose"], batch["anchors"], batch["anchor_mask"])):
+        for grasp_id, value in zip(batch["grasp_id"], score(model, batch["points"], batch["hand_pose"], batch["anchors"], batch["anchor_mask"], normals=batch.get("normals"))):
             by_id[grasp_id] = float(value)
     return np.array([by_id[g] for g in order])
 

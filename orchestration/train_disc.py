@@ -101,7 +101,9 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
         model = {**DiscriminatorConfig.from_dict(stored).to_dict(), **model}
     config = TrainConfig(model=model, epochs=request.epochs, seed=request.seed,
                          torch_threads=1 if request.address is None else None)
-    config.model_config()  # an unknown or invalid model field fails here, before any data is read
+    # An unknown or invalid model field fails here, before any batch is read; the catalogue's normals
+    # travel in the batches only for a model that reads them.
+    train.with_normals = validation.with_normals = config.model_config().needs_normals
     data_digests = {"shards": digests, "label": request.label, "rounds": rounds, "split": split.to_dict(),
                     "class_balance": balance, "dataset_version": request.version}
     extra = {"command": "ugg-pipeline train-disc", "request": {k: v for k, v in request.__dict__.items() if k != "address"}}

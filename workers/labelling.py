@@ -247,7 +247,7 @@ class ScoreStage:
                 scored.append(entry)
                 continue
             ref = job.object_for(entry.item)
-            probabilities = score(self._model, ref.points, entry.hand_poses, entry.contact_anchors)
+            probabilities = score(self._model, ref.points, entry.hand_poses, entry.contact_anchors, normals=ref.normals)
             scored.append(replace(entry, disc_scores=probabilities))
         if self.scorer.keep is None:
             return replace(work, sampled=tuple(scored))

@@ -58,7 +58,10 @@ class GraspSource:
     label: str = "success"
     only_successful: bool = False
     objects: frozenset[str] | None = None
+    #: Also yield each row's outward ``normals`` (for a model whose ``config.needs_normals``).
+    with_normals: bool = False
     _points: dict[tuple[str, float], np.ndarray] = field(default_factory=dict, repr=False)
+    _normals: dict[tuple[str, float], np.ndarray] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         if self.label not in ("success", "success_all6"):
@@ -88,15 +91,20 @@ class GraspSource:
         if not missing:
             return
         ids = sorted({k[0] for k in missing})
-        table = self.dataset.catalogue(["object_id", "scale", "points"], pc.field("object_id").isin(ids))
+        columns = ["object_id", "scale", "points"] + (["normals"] if self.with_normals else [])
+        table = self.dataset.catalogue(columns, pc.field("object_id").isin(ids))
         points = batch_points(table)
+        normals = batch_points(table, "normals") if self.with_normals else None
         for i, (oid, scale) in enumerate(zip(table.column("object_id").to_pylist(), table.column("scale").to_pylist())):
-            self._points.setdefault((oid, scale_key(scale)), points[i])
+            if (oid, scale_key(scale)) not in self._points:
+                self._points[(oid, scale_key(scale))] = points[i]
+                if normals is not None:
+                    self._normals[(oid, scale_key(scale))] = normals[i]
 
     def batches(self, batch_size: int, seed: int | None = None, shuffle_buffer: int = 4096) -> Iterator[dict]:
         """Dicts of numpy arrays: ``points`` (B, N, 3), ``hand_pose`` (B, 31), ``anchors`` (B, 5, 3),
         ``anchor_mask`` (B,), ``label`` (B,) int64, ``object_id``, ``group_key`` (object@scale) and
-        ``grasp_id`` lists.
+        ``grasp_id`` lists; with ``with_normals`` also ``normals`` (B, N, 3).
 
         With a ``seed``, shards are visited in a seeded order and rows shuffled
         within a buffer of ``shuffle_buffer`` rows (memory stays bounded).
@@ -138,7 +146,7 @@ class GraspSource:
         if mask.any():
             present = anchors_column.filter(pa.array(mask)).flatten().to_numpy(zero_copy_only=False)
             anchors[mask] = present.reshape(-1, N_CONTACTS, 3)
-        return {
+        arrays = {
             "points": np.stack([self._points[k] for k in keys]).astype(np.float32),
             "hand_pose": poses.astype(np.float32),
             "anchors": anchors,
@@ -149,6 +157,9 @@ class GraspSource:
             "group_key": [f"{oid}@{sc:g}" for oid, sc in keys],
             "grasp_id": table.column("grasp_id").to_pylist(),
         }
+        if self.with_normals:
+            arrays["normals"] = np.stack([self._normals[k] for k in keys]).astype(np.float32)
+        return arrays
 
 
 def training_rounds(dataset: Dataset, rounds: Sequence[int] | None) -> list[int]:

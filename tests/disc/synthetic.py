@@ -32,12 +32,16 @@ def synthetic_rows(
 ) -> dict[str, np.ndarray]:
     """Rows of the rule (or, with ``random_labels``, coin-flip labels on the same inputs)."""
     rng = np.random.default_rng(seed)
-    points, poses, anchors, labels, object_ids = [], [], [], [], []
+    points, normals, poses, anchors, labels, object_ids = [], [], [], [], [], []
     for index in range(n_objects):
         directions = rng.normal(size=(n_points, 3))
         directions /= np.linalg.norm(directions, axis=1, keepdims=True)
         radii = rng.uniform(0.03, 0.09, size=3)
-        cloud = Rotation.random(random_state=rng).apply(directions * radii).astype(np.float32)
+        rotation = Rotation.random(random_state=rng)
+        cloud = rotation.apply(directions * radii).astype(np.float32)
+        # The ellipsoid's outward normal at radii * d is along d / radii (the gradient of |x / radii|^2).
+        outward = rotation.apply(directions / radii)
+        outward /= np.linalg.norm(outward, axis=1, keepdims=True)
         tree = cKDTree(cloud)
         surface = cloud[rng.integers(0, n_points, grasps_per_object)]
         # Outward-leaning offsets (flipped to the surface point's side of the centre), so
@@ -53,12 +57,14 @@ def synthetic_rows(
         pose[:, POSE_ROT6D] = matrices[:, :, :2].transpose(0, 2, 1).reshape(-1, 6)
         pose[:, POSE_JOINTS] = rng.uniform(JOINT_LOWER, JOINT_UPPER, size=(grasps_per_object, 22))
         points.append(np.broadcast_to(cloud, (grasps_per_object, n_points, 3)))
+        normals.append(np.broadcast_to(outward, (grasps_per_object, n_points, 3)))
         poses.append(pose)
         anchors.append(cloud[rng.integers(0, n_points, (grasps_per_object, N_CONTACTS))])
         labels.append((distance < RULE_DISTANCE_M).astype(np.int64))
         object_ids += [f"object-{first_object + index:04d}"] * grasps_per_object
     rows = {
         "points": np.concatenate(points).astype(np.float32),
+        "normals": np.concatenate(normals).astype(np.float32),
         "hand_pose": np.concatenate(poses),
         "anchors": np.concatenate(anchors).astype(np.float32),
         "anchor_mask": rng.random(n_objects * grasps_per_object) < 0.5,

@@ -13,6 +13,7 @@ from ugg.disc.model import (
     CHECKPOINT_KIND,
     HAND_GEOMETRIES,
     HAND_KEYPOINTS_NEAREST,
+    HAND_KEYPOINTS_SIGNED,
     HAND_POSE_TOKENS,
     DiscriminatorConfig,
     PhysicsDiscriminator,
@@ -33,6 +34,11 @@ TINY = DiscriminatorConfig(width=16, n_centres=8, group_size=8, heads=2)
 def _inputs(rows: int = 6, points: int = 64, seed: int = 0):
     data = synthetic_rows(2, rows // 2, points, seed=seed)
     return tuple(torch.from_numpy(data[key]) for key in ("points", "hand_pose", "anchors", "anchor_mask"))
+
+
+def _normals(rows: int = 6, points: int = 64, seed: int = 0) -> torch.Tensor:
+    """The outward normals at ``_inputs``'s points (same arguments)."""
+    return torch.from_numpy(synthetic_rows(2, rows // 2, points, seed=seed)["normals"])
 
 
 def test_two_logits_per_row_and_a_finite_loss():
@@ -97,6 +103,8 @@ def test_checkpoint_round_trip_scores_identically(tmp_path, hand_geometry):
     with torch.no_grad():
         next(model.parameters()).add_(0.5)  # not the freshly initialised weights
     inputs = _inputs()
+    if config.needs_normals:
+        inputs = (*inputs, None, _normals())
     written = save_discriminator(tmp_path, model, metrics={"roc_auc": 0.8}, extra={"command": "train-disc"})
     loaded, document = load_discriminator(tmp_path)
     assert document == written and document["kind"] == CHECKPOINT_KIND and document["command"] == "train-disc"
@@ -177,3 +185,50 @@ def test_keypoint_features_place_the_hand_points_by_forward_kinematics_and_find_
         np.testing.assert_allclose(features[row, :, 9].numpy() * 0.02, distance, atol=1e-6)
     assert keypoint_features(points, pose, nearest=False).shape == (4, len(keypoints().link), 6)
 
+
+
+def test_the_signed_distance_is_the_keypoint_height_along_the_nearest_points_normal():
+    from scipy.spatial import cKDTree
+
+    points, pose, _, _ = _inputs(rows=4, points=256, seed=3)
+    normals = _normals(rows=4, points=256, seed=3)
+    nearest = keypoint_features(points, pose, nearest=True, local_scale_m=0.02)
+    features = keypoint_features(points, pose, nearest=True, normals=normals, local_scale_m=0.02)
+    assert features.shape == (4, len(keypoints().link), 11)
+    # The first ten features are the nearest variant's, unchanged.
+    assert features[..., :10].numpy().tobytes() == nearest.numpy().tobytes()
+    positions = features[..., :3].double().numpy() * 0.3
+    heights = []
+    for row in range(4):
+        _, index = cKDTree(points[row].numpy()).query(positions[row])
+        height = ((positions[row] - points[row].numpy()[index]) * normals[row].numpy()[index]).sum(axis=-1)
+        np.testing.assert_allclose(features[row, :, 10].numpy() * 0.02, height, atol=1e-6)
+        heights.append(height)
+    # The synthetic objects are convex ellipsoids: a keypoint outside (farther from the centre than its
+    # nearest surface point, along the normal) has a positive height, one inside a negative one.
+    heights = np.concatenate(heights)
+    assert (heights > 0).any() and (heights < 0).any()
+    flipped = keypoint_features(points, pose, nearest=True, normals=-normals, local_scale_m=0.02)
+    torch.testing.assert_close(flipped[..., 10], -features[..., 10])
+    with pytest.raises(ValueError, match="nearest"):
+        keypoint_features(points, pose, nearest=False, normals=normals)
+
+
+def test_the_signed_model_needs_normals_and_the_others_ignore_them():
+    points, pose, anchors, mask = _inputs()
+    normals = _normals()
+    signed = PhysicsDiscriminator(DiscriminatorConfig(**{**TINY.to_dict(), "hand_geometry": HAND_KEYPOINTS_SIGNED}))
+    assert signed.config.needs_normals
+    with pytest.raises(ValueError, match="needs normals"):
+        signed(points, pose, anchors, mask)
+    with pytest.raises(ValueError, match="needs normals"):
+        signed(points, pose, anchors, mask, normals=normals[:, :10])
+    with torch.no_grad():
+        inside_out = signed(points, pose, anchors, mask, normals=-normals)
+        assert not torch.equal(signed(points, pose, anchors, mask, normals=normals), inside_out)
+    for hand_geometry in (HAND_POSE_TOKENS, HAND_KEYPOINTS_NEAREST):
+        model = PhysicsDiscriminator(DiscriminatorConfig(**{**TINY.to_dict(), "hand_geometry": hand_geometry})).eval()
+        assert not model.config.needs_normals
+        with torch.no_grad():
+            plain = model(points, pose, anchors, mask).numpy().tobytes()
+            assert model(points, pose, anchors, mask, normals=normals).numpy().tobytes() == plain

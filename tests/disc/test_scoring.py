@@ -64,3 +64,24 @@ def test_score_with_one_shared_cloud_equals_the_cloud_per_row():
     assert per_row.tobytes() == shared.tobytes()
     without_anchors = score(model, data["points"][0], data["hand_pose"])
     assert without_anchors.shape == (7,)
+
+
+def test_a_signed_model_scores_with_normals_shared_or_per_row_and_refuses_none():
+    from ugg.disc.model import HAND_KEYPOINTS_SIGNED
+
+    model = PhysicsDiscriminator(DiscriminatorConfig(**{**TINY.to_dict(), "hand_geometry": HAND_KEYPOINTS_SIGNED}))
+    data = synthetic_rows(1, 7, 64, seed=1)
+    inputs = (data["hand_pose"], data["anchors"], data["anchor_mask"])
+    per_row = score(model, data["points"], *inputs, normals=data["normals"], batch_size=4)
+    shared = score(model, data["points"][0], *inputs, normals=data["normals"][0], batch_size=4)
+    assert per_row.tobytes() == shared.tobytes()
+    with torch.no_grad():
+        expected = model.success_probability(
+            *(torch.from_numpy(data[key]) for key in ("points", "hand_pose", "anchors", "anchor_mask")),
+            normals=torch.from_numpy(data["normals"]),
+        ).numpy()
+    np.testing.assert_allclose(per_row, expected, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="needs the object's normals"):
+        score(model, data["points"], *inputs)
+    with pytest.raises(ValueError, match="normals"):
+        score(model, data["points"][0], *inputs, normals=data["normals"])

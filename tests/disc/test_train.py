@@ -22,11 +22,11 @@ REPO = Path(__file__).resolve().parents[2]
 TINY_MODEL = {"width": 32, "n_centres": 16, "group_size": 16, "heads": 4}
 
 
-def _learn(tmp_path: Path, random_labels: bool):
+def _learn(tmp_path: Path, random_labels: bool, model: dict | None = None):
     train = synthetic_rows(64, 32, 256, seed=1, random_labels=random_labels)
     validation = synthetic_rows(16, 32, 256, seed=2, random_labels=random_labels, first_object=1000)
     train_batches, validation_batches = batch_sources(train, validation, batch_size=32, seed=0)
-    config = {"model": TINY_MODEL, "epochs": 5, "torch_threads": 1}
+    config = {"model": {**TINY_MODEL, **(model or {})}, "epochs": 5, "torch_threads": 1}
     return train_discriminator(config, train_batches, validation_batches, tmp_path / "out"), validation
 
 
@@ -50,6 +50,18 @@ def test_learns_the_palm_distance_rule(tmp_path):
 def test_random_labels_stay_near_chance(tmp_path):
     result, _ = _learn(tmp_path, random_labels=True)
     assert 0.35 < result.metrics["roc_auc"] < 0.65, result.history
+
+
+@pytest.mark.parametrize("random_labels", [False, True])
+def test_the_signed_variant_learns_the_rule_with_normals_from_the_batches_and_not_random_labels(
+    tmp_path, random_labels
+):
+    """The batches' ``normals`` reach the signed model in training and validation (it refuses to run without)."""
+    result, _ = _learn(tmp_path, random_labels=random_labels, model={"hand_geometry": "keypoints-signed"})
+    if random_labels:
+        assert 0.35 < result.metrics["roc_auc"] < 0.65, result.history
+    else:
+        assert result.metrics["roc_auc"] > 0.9, result.history
 
 
 def test_trained_checkpoint_loads_back_and_scores_identically(tmp_path):

@@ -32,6 +32,21 @@ def test_every_kept_row_comes_once_per_epoch_in_a_seeded_order_with_its_objects_
     assert batch["hand_pose"].shape == (4, 31) and batch["anchors"].shape == (4, 5, 3) and batch["anchor_mask"].all()
 
 
+def test_normals_come_with_their_rows_only_when_asked_for(labelled_root):
+    dataset = Dataset.open(labelled_root)
+    assert "normals" not in next(GraspSource(dataset, None).batches(4))
+    joined = dataset.grasps_with_objects(columns=["grasp_id", "object_id", "scale"], object_columns=["points", "normals"])
+    catalogue = {row["grasp_id"]: row for row in joined.to_pylist()}
+    batches = list(GraspSource(dataset, None, with_normals=True).batches(4, seed=1))
+    plain = list(GraspSource(dataset, None).batches(4, seed=1))
+    for batch, without in zip(batches, plain, strict=True):
+        assert batch["normals"].shape == batch["points"].shape and batch["normals"].dtype == np.float32
+        assert batch["points"].tobytes() == without["points"].tobytes() and batch["grasp_id"] == without["grasp_id"]
+        for grasp, normals in zip(batch["grasp_id"], batch["normals"]):
+            assert np.array_equal(np.asarray(catalogue[grasp]["normals"], np.float32), normals)
+        np.testing.assert_allclose(np.linalg.norm(batch["normals"], axis=-1), 1.0, atol=1e-4)
+
+
 def test_split_is_by_object_seeded_and_independent_of_rows(labelled_root):
     dataset = Dataset.open(labelled_root)
     split = split_objects(dataset, None, seed=3, fraction=0.5)

@@ -21,7 +21,11 @@ enters as its geometry: one token per point of :func:`ugg.hand.geometry.keypoint
 (palm origin, primitive centres, fingertips) placed by :func:`ugg.hand.forward_kinematics`,
 with the same position encoding and the point's palmar direction;
 ``"keypoints-nearest"`` adds each point's offset to the nearest object point
-(and its length), the nearness a grasp is made of. ``"pose"`` is the paper's
+(and its length), the nearness a grasp is made of; ``"keypoints-signed"`` adds,
+per keypoint, its signed distance along that nearest point's outward normal
+(negative: locally inside the surface), which the distance alone cannot tell
+from just outside; only this variant reads the catalogue's normals
+(``forward(..., normals=)``). ``"pose"`` is the paper's
 three tokens only, the model of every checkpoint written before the field
 existed.
 
@@ -72,11 +76,13 @@ from ugg.models.pointcloud import PointGrouping, PointTokenizer
 CHECKPOINT_KIND = "physics-discriminator"
 
 #: ``DiscriminatorConfig.hand_geometry`` values: the three pose tokens only; plus hand keypoint
-#: tokens; plus, per keypoint, its offset to the nearest object point.
+#: tokens; plus, per keypoint, its offset to the nearest object point; plus its signed distance along
+#: that point's outward normal.
 HAND_POSE_TOKENS = "pose"
 HAND_KEYPOINTS = "keypoints"
 HAND_KEYPOINTS_NEAREST = "keypoints-nearest"
-HAND_GEOMETRIES = (HAND_POSE_TOKENS, HAND_KEYPOINTS, HAND_KEYPOINTS_NEAREST)
+HAND_KEYPOINTS_SIGNED = "keypoints-signed"
+HAND_GEOMETRIES = (HAND_POSE_TOKENS, HAND_KEYPOINTS, HAND_KEYPOINTS_NEAREST, HAND_KEYPOINTS_SIGNED)
 
 #: What a stored config that lacks a key meant: the behaviour of the code before the key was
 #: added, so every checkpoint written earlier loads and scores as it did.
@@ -110,6 +116,11 @@ class DiscriminatorConfig:
     def __post_init__(self) -> None:
         if self.hand_geometry not in HAND_GEOMETRIES:
             raise ValueError(f"hand_geometry must be one of {', '.join(HAND_GEOMETRIES)}, got {self.hand_geometry!r}")
+
+    @property
+    def needs_normals(self) -> bool:
+        """Whether the model reads the object's outward normals (``forward(..., normals=)``)."""
+        return self.hand_geometry == HAND_KEYPOINTS_SIGNED
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -165,7 +176,7 @@ class _PositionEncoding(nn.Module):
 
 
 class PhysicsDiscriminator(nn.Module):
-    """``forward(points (B,N,3), hand_pose (B,31), anchors (B,5,3), anchor_mask (B,)) -> logits (B, 2)``."""
+    """``forward(points (B,N,3), hand_pose (B,31), anchors (B,5,3), anchor_mask (B,), normals=(B,N,3)) -> logits (B, 2)``."""
 
     def __init__(self, config: DiscriminatorConfig | None = None) -> None:
         super().__init__()
@@ -203,8 +214,11 @@ class PhysicsDiscriminator(nn.Module):
             if config.hand_geometry != HAND_POSE_TOKENS:
                 from ugg.hand.geometry import keypoints
 
-                # Position (3) and palmar direction (3); the nearest object point's offset (3) and distance (1).
-                features = 6 + (4 if config.hand_geometry == HAND_KEYPOINTS_NEAREST else 0)
+                # Position (3) and palmar direction (3); the nearest object point's offset (3) and distance (1);
+                # the signed distance along that point's normal (1).
+                features = 6 + {HAND_KEYPOINTS: 0, HAND_KEYPOINTS_NEAREST: 4, HAND_KEYPOINTS_SIGNED: 5}[
+                    config.hand_geometry
+                ]
                 self.keypoint_embedding = nn.Linear(features, width)
                 # Which keypoint a token is (the tokens are otherwise alike): also its token type.
                 self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints().link), width) * 0.02)
@@ -216,16 +230,22 @@ class PhysicsDiscriminator(nn.Module):
         anchors: torch.Tensor | None = None,
         anchor_mask: torch.Tensor | None = None,
         grouping: PointGrouping | None = None,
+        normals: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Two logits per row (index 1 = success).
 
         ``anchors`` ``(B, 5, 3)`` are used only in rows where ``anchor_mask``
         ``(B,)`` is true; with ``anchors=None`` no row has anchors.
         ``grouping`` is :meth:`group` of ``points``, for callers that reuse it.
+        ``normals`` ``(B, N, 3)``, the outward unit normals at ``points``, are
+        required where ``config.needs_normals`` and ignored elsewhere.
         """
         batch = points.shape[0]
         if hand_pose.shape != (batch, POSE_DIM):
             raise ValueError(f"hand_pose must be ({batch}, {POSE_DIM}), got {tuple(hand_pose.shape)}")
+        if self.config.needs_normals and (normals is None or normals.shape != points.shape):
+            shape = None if normals is None else tuple(normals.shape)
+            raise ValueError(f"hand_geometry {self.config.hand_geometry!r} needs normals {tuple(points.shape)}, got {shape}")
         if anchors is None:
             anchors = points.new_zeros(batch, N_CONTACTS, 3)
             anchor_mask = torch.zeros(batch, dtype=torch.bool, device=points.device)
@@ -245,7 +265,7 @@ class PhysicsDiscriminator(nn.Module):
             dim=1,
         )
         if self.config.hand_geometry != HAND_POSE_TOKENS:
-            hand_tokens = torch.cat([hand_tokens, self._keypoint_tokens(points, hand_pose)], dim=1)
+            hand_tokens = torch.cat([hand_tokens, self._keypoint_tokens(points, hand_pose, normals)], dim=1)
         # Rows without anchors get zeroed anchors, masked out of attention and pooling.
         anchors = torch.where(anchor_mask.view(-1, 1, 1), anchors, torch.zeros_like(anchors))
         anchor_tokens = (
@@ -264,13 +284,16 @@ class PhysicsDiscriminator(nn.Module):
         hand_pooled = (tokens[:, n_object:] * keep).sum(dim=1) / keep.sum(dim=1)
         return self.head(torch.cat([object_pooled, hand_pooled], dim=-1))
 
-    def _keypoint_tokens(self, points: torch.Tensor, hand_pose: torch.Tensor) -> torch.Tensor:
+    def _keypoint_tokens(
+        self, points: torch.Tensor, hand_pose: torch.Tensor, normals: torch.Tensor | None
+    ) -> torch.Tensor:
         """One token per hand keypoint ``(B, K, width)``: its features (:func:`keypoint_features`),
         which keypoint it is, and the shared position encoding of where it is."""
         features = keypoint_features(
             points,
             hand_pose,
-            nearest=self.config.hand_geometry == HAND_KEYPOINTS_NEAREST,
+            nearest=self.config.hand_geometry in (HAND_KEYPOINTS_NEAREST, HAND_KEYPOINTS_SIGNED),
+            normals=normals if self.config.needs_normals else None,
             position_scale_m=self.config.position_scale_m,
             local_scale_m=self.config.local_scale_m,
         )
@@ -292,16 +315,23 @@ def keypoint_features(
     hand_pose: torch.Tensor,
     *,
     nearest: bool,
+    normals: torch.Tensor | None = None,
     position_scale_m: float = TRANSLATION_RANGE_M,
     local_scale_m: float = 0.02,
 ) -> torch.Tensor:
-    """Features ``(B, K, 6 or 10)`` of the :func:`ugg.hand.geometry.keypoints` of hand poses ``(B, 31)``.
+    """Features ``(B, K, 6, 10 or 11)`` of the :func:`ugg.hand.geometry.keypoints` of hand poses ``(B, 31)``.
 
     Per keypoint: its position placed by forward kinematics, divided by
     ``position_scale_m`` (3); its part's palmar direction (3); with ``nearest``,
     the offset from it to the nearest of ``points`` ``(B, N, 3)`` and that
-    offset's length, both divided by ``local_scale_m`` (4).
+    offset's length, both divided by ``local_scale_m`` (4); with ``normals``
+    ``(B, N, 3)`` (outward, at ``points``; needs ``nearest``), the keypoint's
+    height above that nearest point along its normal, ``(keypoint - point) .
+    normal``, divided by ``local_scale_m`` (1): negative where the keypoint is
+    locally inside the surface.
     """
+    if normals is not None and not nearest:
+        raise ValueError("the signed distance (normals) is measured to the nearest point: pass nearest=True")
     from ugg.hand.geometry import keypoints, points_in_world
     from ugg.hand.kinematics import forward_kinematics
 
@@ -314,6 +344,10 @@ def keypoint_features(
         closest = distances.argmin(dim=-1, keepdim=True).expand(-1, -1, 3)
         offsets = (torch.gather(points, 1, closest) - positions) / local_scale_m
         features += [offsets, offsets.norm(dim=-1, keepdim=True)]
+        if normals is not None:
+            # The offset points from the keypoint to the surface: its negation is the keypoint's height.
+            heights = -(offsets * torch.gather(normals, 1, closest)).sum(dim=-1, keepdim=True)
+            features.append(heights)
     return torch.cat(features, dim=-1)
 
 

@@ -17,6 +17,7 @@ def score(
     anchors: np.ndarray | torch.Tensor | None = None,
     anchor_mask: np.ndarray | torch.Tensor | None = None,
     *,
+    normals: np.ndarray | torch.Tensor | None = None,
     batch_size: int = 256,
 ) -> np.ndarray:
     """Success probabilities ``(B,)`` float32 of ``B`` candidates, in batches, without gradients.
@@ -24,7 +25,9 @@ def score(
     ``points`` is ``(B, N, 3)``, or ``(N, 3)`` for one object shared by every
     candidate (no copy per row is made up front); ``hand_poses`` ``(B, 31)``;
     ``anchors`` ``(B, 5, 3)`` with ``anchor_mask`` ``(B,)`` (default: every row
-    that has anchors uses them). The model is put in eval mode and runs on its
+    that has anchors uses them); ``normals``, the outward normals at ``points``
+    (same shape), are passed only to a model whose ``config.needs_normals``
+    (and required there). The model is put in eval mode and runs on its
     own device; the result is a numpy array. A row's probability does not
     depend on the batch it is scored in.
     """
@@ -36,6 +39,14 @@ def score(
     shared_cloud = points.ndim == 2
     if not shared_cloud and points.shape[0] != count:
         raise ValueError(f"{points.shape[0]} point clouds for {count} hand poses")
+    if not model.config.needs_normals:
+        normals = None
+    elif normals is None:
+        raise ValueError(f"hand_geometry {model.config.hand_geometry!r} needs the object's normals")
+    else:
+        normals = torch.as_tensor(np.array(normals, dtype=np.float32))
+        if normals.shape != points.shape:
+            raise ValueError(f"normals {tuple(normals.shape)} for points {tuple(points.shape)}")
     if anchors is not None:
         anchors = torch.as_tensor(np.array(anchors, dtype=np.float32))
         anchor_mask = (
@@ -46,6 +57,8 @@ def score(
     model.eval()
     device = next(model.parameters()).device
     points, hand_poses = points.to(device), hand_poses.to(device)
+    if normals is not None:
+        normals = normals.to(device)
     if anchors is not None:
         anchors, anchor_mask = anchors.to(device), anchor_mask.to(device)
     probabilities = np.empty(count, dtype=np.float32)
@@ -57,12 +70,16 @@ def score(
             size = rows.stop - rows.start
             if shared_cloud:
                 batch_points, grouping = points.expand(size, *points.shape), shared_grouping.expand(size)
+                batch_normals = None if normals is None else normals.expand(size, *normals.shape)
             else:
                 batch_points, grouping = points[rows], None
+                batch_normals = None if normals is None else normals[rows]
             batch_anchors = None if anchors is None else anchors[rows]
             batch_mask = None if anchors is None else anchor_mask[rows]
             probabilities[rows] = (
-                model.success_probability(batch_points, hand_poses[rows], batch_anchors, batch_mask, grouping=grouping)
+                model.success_probability(
+                    batch_points, hand_poses[rows], batch_anchors, batch_mask, grouping=grouping, normals=batch_normals
+                )
                 .cpu()
                 .numpy()
             )

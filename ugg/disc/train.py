@@ -8,7 +8,8 @@ batches for an epoch, one yielding validation batches, and an output folder::
 
 A batch is a mapping of numpy arrays: ``points`` (B, N, 3) float32,
 ``hand_pose`` (B, 31), ``anchors`` (B, 5, 3) float32 and ``anchor_mask`` (B,)
-bool (both optional), ``label`` (B,) int64 (1 = success), ``object_id`` (B
+bool (both optional), ``normals`` (B, N, 3) float32 (outward, at
+``points``; needed only by a model whose ``config.needs_normals``), ``label`` (B,) int64 (1 = success), ``object_id`` (B
 strings) and optionally ``group_key`` (B hashables; the unit of Fig. 8's "n of
 m", default ``object_id``). Resumed runs equal uninterrupted ones only if the
 source yields the same batches for the same ``(epoch, rank, world_size)``:
@@ -132,15 +133,19 @@ class TrainResult:
 
 
 def batch_tensors(batch: Batch, device: torch.device | str = "cpu") -> dict[str, torch.Tensor | None]:
-    """A numpy batch as model inputs on ``device``: float32 points, pose, anchors; bool mask; int64 labels (if any)."""
+    """A numpy batch as model inputs on ``device``: float32 points, pose, anchors, normals (if any); bool mask;
+    int64 labels (if any)."""
     points = torch.from_numpy(np.ascontiguousarray(batch["points"], dtype=np.float32))
     tensors: dict[str, torch.Tensor | None] = {
         "points": points,
         "hand_pose": torch.from_numpy(np.ascontiguousarray(batch["hand_pose"], dtype=np.float32)),
         "anchors": None,
         "anchor_mask": None,
+        "normals": None,
         "label": None,
     }
+    if batch.get("normals") is not None:
+        tensors["normals"] = torch.from_numpy(np.ascontiguousarray(batch["normals"], dtype=np.float32))
     if batch.get("anchors") is not None:
         tensors["anchors"] = torch.from_numpy(np.ascontiguousarray(batch["anchors"], dtype=np.float32))
         mask = batch.get("anchor_mask")
@@ -170,6 +175,7 @@ def predict(
                     tensors["anchors"],
                     tensors["anchor_mask"],
                     grouping=groupings(tensors["points"]),
+                    normals=tensors["normals"],
                 )
                 .cpu()
                 .numpy()
@@ -323,6 +329,7 @@ def _train_with_threads(
                     tensors["anchors"],
                     tensors["anchor_mask"],
                     grouping=groupings(tensors["points"]),
+                    normals=tensors["normals"],
                 )
                 loss = discriminator_loss(logits, tensors["label"])
                 optimizer.zero_grad(set_to_none=True)
