@@ -31,11 +31,13 @@ from ugg.models.pointcloud import GroupingCache
 
 
 def discriminator_inputs(batch: int, points: int, rows_per_cloud: int, seed: int = 0) -> dict[str, torch.Tensor]:
-    """Object-sized spherical clouds, poses with the palm near them, anchors on them, coin-flip labels."""
+    """Object-sized spherical clouds with their outward normals, poses with the palm near them, anchors on them,
+    coin-flip labels."""
     rng = np.random.default_rng(seed)
     n_clouds = -(-batch // rows_per_cloud)
     direction = rng.normal(size=(n_clouds, points, 3))
-    clouds = rng.uniform(0.06, 0.15, (n_clouds, 1, 1)) * direction / np.linalg.norm(direction, axis=2, keepdims=True)
+    normals = direction / np.linalg.norm(direction, axis=2, keepdims=True)
+    clouds = rng.uniform(0.06, 0.15, (n_clouds, 1, 1)) * normals
     cloud_of_row = np.arange(batch) // rows_per_cloud
     rotation, _ = np.linalg.qr(rng.normal(size=(batch, 3, 3)))
     poses = np.concatenate(
@@ -49,6 +51,7 @@ def discriminator_inputs(batch: int, points: int, rows_per_cloud: int, seed: int
     anchors = clouds[cloud_of_row[:, None], rng.integers(0, points, (batch, 5))]
     return {
         "points": torch.as_tensor(clouds[cloud_of_row], dtype=torch.float32),
+        "normals": torch.as_tensor(normals[cloud_of_row], dtype=torch.float32),
         "hand_pose": torch.as_tensor(poses, dtype=torch.float32),
         "anchors": torch.as_tensor(anchors, dtype=torch.float32),
         "anchor_mask": torch.ones(batch, dtype=torch.bool),
@@ -85,7 +88,8 @@ def main() -> None:
     def step(cached: bool) -> None:
         grouping = cache(inputs["points"]) if cached else None
         logits = model(
-            inputs["points"], inputs["hand_pose"], inputs["anchors"], inputs["anchor_mask"], grouping=grouping
+            inputs["points"], inputs["hand_pose"], inputs["anchors"], inputs["anchor_mask"], grouping=grouping,
+            normals=inputs["normals"],
         )
         loss = discriminator_loss(logits, inputs["label"])
         optimizer.zero_grad(set_to_none=True)
@@ -96,7 +100,11 @@ def main() -> None:
     cached = median_seconds(lambda: step(True), args.runs)
     one_cloud = inputs["points"][0].numpy()
     scoring = median_seconds(
-        lambda: score(model, one_cloud, inputs["hand_pose"], inputs["anchors"], batch_size=args.batch), args.runs
+        lambda: score(
+            model, one_cloud, inputs["hand_pose"], inputs["anchors"], normals=inputs["normals"][0].numpy(),
+            batch_size=args.batch,
+        ),
+        args.runs,
     )
     parameters = sum(parameter.numel() for parameter in model.parameters())
     print(
