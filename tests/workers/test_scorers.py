@@ -25,7 +25,13 @@ def test_the_shipped_default_loads_by_its_recorded_hash_and_scores_in_0_1():
     rng = np.random.default_rng(0)
     pose = np.zeros((4, 31), np.float32)
     pose[:, 3], pose[:, 7] = 1.0, 1.0  # identity rotation in rot6d
-    probabilities = score(model, rng.normal(0, 0.05, (2048, 3)).astype(np.float32), pose)
+    directions = rng.normal(size=(2048, 3))
+    normals = (directions / np.linalg.norm(directions, axis=1, keepdims=True)).astype(np.float32)
+    cloud = 0.05 * normals  # a sphere of 5 cm with its outward normals
+    if model.config.needs_normals:  # the catalogue's normals reach it, as in label --disc
+        with pytest.raises(ValueError, match="normals"):
+            score(model, cloud, pose)
+    probabilities = score(model, cloud, pose, normals=normals)
     assert probabilities.shape == (4,) and ((probabilities > 0) & (probabilities < 1)).all()
 
 
