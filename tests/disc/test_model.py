@@ -43,7 +43,7 @@ def _normals(rows: int = 6, points: int = 64, seed: int = 0) -> torch.Tensor:
 
 def test_two_logits_per_row_and_a_finite_loss():
     model = PhysicsDiscriminator(TINY)
-    logits = model(*_inputs())
+    logits = model(*_inputs(), normals=_normals())
     assert logits.shape == (6, 2)
     loss = discriminator_loss(logits, torch.tensor([0, 1, 0, 1, 1, 0]))
     assert torch.isfinite(loss)
@@ -53,22 +53,23 @@ def test_two_logits_per_row_and_a_finite_loss():
 
 def test_a_row_scores_the_same_alone_or_in_a_batch():
     model = PhysicsDiscriminator(TINY).eval()
-    inputs = _inputs()
+    inputs, normals = _inputs(), _normals()
     with torch.no_grad():
-        together = model(*inputs)
-        alone = torch.cat([model(*(x[i : i + 1] for x in inputs)) for i in range(6)])
+        together = model(*inputs, normals=normals)
+        alone = torch.cat([model(*(x[i : i + 1] for x in inputs), normals=normals[i : i + 1]) for i in range(6)])
     torch.testing.assert_close(together, alone, rtol=1e-5, atol=1e-6)
 
 
 def test_anchors_of_rows_without_them_are_ignored_and_used_where_present():
     model = PhysicsDiscriminator(TINY).eval()
     points, pose, anchors, _ = _inputs()
+    normals = _normals()  # the default model reads them
     mask = torch.tensor([True, False, True, False, True, False])
     moved = anchors + 0.05
     with torch.no_grad():
-        before = model(points, pose, anchors, mask)
-        after = model(points, pose, moved, mask)
-        none = model(points, pose, None, None)
+        before = model(points, pose, anchors, mask, normals=normals)
+        after = model(points, pose, moved, mask, normals=normals)
+        none = model(points, pose, None, None, normals=normals)
     torch.testing.assert_close(before[~mask], after[~mask])
     torch.testing.assert_close(before[~mask], none[~mask])
     assert not torch.allclose(before[mask], after[mask])
@@ -132,7 +133,7 @@ def test_weights_that_do_not_fit_the_config_are_refused():
 
 
 def test_new_models_see_the_hand_keypoints_and_their_nearest_object_points():
-    assert DiscriminatorConfig().hand_geometry == HAND_KEYPOINTS_NEAREST
+    assert DiscriminatorConfig().hand_geometry == HAND_KEYPOINTS_SIGNED
     assert DiscriminatorConfig.with_overrides({}) == DiscriminatorConfig()
     with pytest.raises(ValueError, match="hand_geometry"):
         DiscriminatorConfig(hand_geometry="mesh")

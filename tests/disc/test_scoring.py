@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tests.disc.synthetic import synthetic_rows
-from ugg.disc.model import DiscriminatorConfig, PhysicsDiscriminator
+from ugg.disc.model import HAND_KEYPOINTS_NEAREST, DiscriminatorConfig, PhysicsDiscriminator
 from ugg.disc.scoring import score, top_n_per_group
 
 TINY = DiscriminatorConfig(width=16, n_centres=8, group_size=8, heads=2)
@@ -46,18 +46,19 @@ def test_score_is_batch_size_independent_and_matches_the_model():
     model = PhysicsDiscriminator(TINY)
     data = synthetic_rows(2, 5, 64, seed=0)
     inputs = (data["points"], data["hand_pose"], data["anchors"], data["anchor_mask"])
-    whole = score(model, *inputs, batch_size=256)
-    pieces = score(model, *inputs, batch_size=3)
+    normals = data["normals"]  # the default model reads them
+    whole = score(model, *inputs, normals=normals, batch_size=256)
+    pieces = score(model, *inputs, normals=normals, batch_size=3)
     np.testing.assert_allclose(whole, pieces, rtol=1e-5, atol=1e-6)
     assert whole.dtype == np.float32 and ((whole >= 0) & (whole <= 1)).all()
     with torch.no_grad():
-        expected = model.success_probability(*(torch.from_numpy(x) for x in inputs)).numpy()
+        expected = model.success_probability(*(torch.from_numpy(x) for x in inputs), normals=torch.from_numpy(normals)).numpy()
     np.testing.assert_allclose(whole, expected, rtol=1e-5, atol=1e-6)
     assert not model.training
 
 
 def test_score_with_one_shared_cloud_equals_the_cloud_per_row():
-    model = PhysicsDiscriminator(TINY)
+    model = PhysicsDiscriminator(DiscriminatorConfig(**{**TINY.to_dict(), "hand_geometry": HAND_KEYPOINTS_NEAREST}))
     data = synthetic_rows(1, 7, 64, seed=1)
     per_row = score(model, data["points"], data["hand_pose"], data["anchors"], data["anchor_mask"], batch_size=4)
     shared = score(model, data["points"][0], data["hand_pose"], data["anchors"], data["anchor_mask"], batch_size=4)

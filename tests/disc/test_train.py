@@ -73,8 +73,8 @@ def test_trained_checkpoint_loads_back_and_scores_identically(tmp_path):
     loaded, document = load_discriminator(tmp_path / "out")
     assert document["data_digests"] == {"a": "b"} and document["config"]["train"]["epochs"] == 1
     inputs = (validation["points"], validation["hand_pose"], validation["anchors"], validation["anchor_mask"])
-    expected = score(result.model, *inputs)
-    assert score(loaded, *inputs).tobytes() == expected.tobytes()
+    expected = score(result.model, *inputs, normals=validation["normals"])
+    assert score(loaded, *inputs, normals=validation["normals"]).tobytes() == expected.tobytes()
 
 
 _KILLED_RUN = """

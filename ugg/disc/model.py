@@ -25,7 +25,8 @@ with the same position encoding and the point's palmar direction;
 per keypoint, its signed distance along that nearest point's outward normal
 (negative: locally inside the surface), which the distance alone cannot tell
 from just outside; only this variant reads the catalogue's normals
-(``forward(..., normals=)``). ``"pose"`` is the paper's
+(``forward(..., normals=)``) and is the default (held-out AUC 0.876 against
+0.832 for ``"keypoints-nearest"``, benchmarks/README.md). ``"pose"`` is the paper's
 three tokens only, the model of every checkpoint written before the field
 existed.
 
@@ -111,7 +112,7 @@ class DiscriminatorConfig:
     init_seed: int = 0
     #: How the hand enters (one of ``HAND_GEOMETRIES``, see the module docstring). A stored
     #: config without this key is ``"pose"`` (:meth:`from_dict`).
-    hand_geometry: str = HAND_KEYPOINTS_NEAREST
+    hand_geometry: str = HAND_KEYPOINTS_SIGNED
 
     def __post_init__(self) -> None:
         if self.hand_geometry not in HAND_GEOMETRIES:
