@@ -320,7 +320,8 @@ def keypoint_features(
     position_scale_m: float = TRANSLATION_RANGE_M,
     local_scale_m: float = 0.02,
 ) -> torch.Tensor:
-    """Features ``(B, K, 6, 10 or 11)`` of the :func:`ugg.hand.geometry.keypoints` of hand poses ``(B, 31)``.
+    """Features ``(B, K, F)`` (F = 6, 10 with ``nearest``, 11 with ``normals``) of the
+    :func:`ugg.hand.geometry.keypoints` of hand poses ``(B, 31)``.
 
     Per keypoint: its position placed by forward kinematics, divided by
     ``position_scale_m`` (3); its part's palmar direction (3); with ``nearest``,
