@@ -103,7 +103,9 @@ class RayRunner:
     """Fused stage groups as pools of Ray actors, with a bound on items in flight and one retry rule."""
 
     max_attempts: int = 3
-    #: Items submitted at once; default twice the workers of the first pool.
+    #: Items submitted at once. Default: one per worker where the chain fuses into one pool, so
+    #: each worker takes its next item when it finishes (none waits behind another worker's last
+    #: item at the end of a round); twice the first pool's workers where later pools need feeding.
     max_in_flight: int | None = None
     name: str = "ray"
 
@@ -148,7 +150,7 @@ class RayRunner:
         if not items:
             return
         pools = self._pools(chain, len(items))
-        bound = self.max_in_flight or 2 * pools[0].size
+        bound = self.max_in_flight or (pools[0].size if len(pools) == 1 else 2 * pools[0].size)
         attempts = [0] * len(items)
         waiting = list(range(len(items)))[::-1]
         in_flight: dict[Any, tuple[int, list]] = {}

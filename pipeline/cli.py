@@ -316,7 +316,7 @@ def objects_list(root: str, as_json: bool) -> None:
 @click.option("--keep", type=click.IntRange(min=1), default=None, metavar="N",
               help="With --disc: simulate only the top N of each (object, scale)'s candidates drawn by this run.")
 @click.option("--max-in-flight", type=click.IntRange(min=1), default=None, metavar="N",
-              help="Shards submitted at once (default: twice the workers); bounds the driver's and object store's memory.")
+              help="Shards submitted at once (default: one per worker, so none waits behind another worker's; twice that where sampling has its own GPU workers); bounds the driver's and object store's memory.")
 @click.option("--record-mcap", type=click.FloatRange(0.0, 1.0), default=0.0, show_default=True, metavar="FRACTION",
               help="Also write this fraction of the trials as MCAP under ROOT/mcap/ (Foxglove).")
 @click.option("--verbose", "-v", is_flag=True,
