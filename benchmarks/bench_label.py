@@ -15,6 +15,7 @@ nothing and the ratio shows the pipeline's own overhead.
 
     python benchmarks/bench_label.py
     python benchmarks/bench_label.py --objects builtin:4 --generator seed:iterations=60 --scales 0.1
+    python benchmarks/bench_label.py --objects builtin:4 --generator seed --catalogued ROOT --workers 2
 """
 
 from __future__ import annotations
@@ -114,29 +115,40 @@ def main() -> None:
     parser.add_argument("--candidates-per-object", type=int, default=16)
     parser.add_argument("--backend", default="sapien")
     parser.add_argument("--shards", type=int, default=8)
+    parser.add_argument("--workers", default="1,2", help="worker counts to run the pipeline with, comma-separated")
+    parser.add_argument("--catalogued", default=None, metavar="ROOT",
+                        help="copy this root's catalogue (it must hold the objects at the scales) instead of building one")
     options = parser.parse_args()
     scales = tuple(round(float(s), 6) for s in options.scales.split(","))
 
     work = Path(tempfile.mkdtemp(prefix="bench-label-"))
     base = work / "catalogued"
-    subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", "--quiet", "objects", "add", options.objects, "--root", str(base),
-         "--executor", "inline", "--scales", ",".join(str(s) for s in scales) if not options.generator.startswith("dexgraspnet") else "0.06,0.08,0.1,0.12,0.15"],
-        check=True,
-    )
+    if options.catalogued:
+        shutil.copytree(options.catalogued, base)
+    else:
+        subprocess.run(
+            [sys.executable, "-m", "pipeline.cli", "--quiet", "objects", "add", options.objects, "--root", str(base),
+             "--executor", "inline", "--scales", ",".join(str(s) for s in scales) if not options.generator.startswith("dexgraspnet") else "0.06,0.08,0.1,0.12,0.15"],
+            check=True,
+        )
     args = ["--objects", options.objects, "--generator", options.generator, "--scales", options.scales,
             "--candidates-per-object", str(options.candidates_per_object), "--backend", options.backend,
             "--shards", str(options.shards)]
-    raw, trials = raw_rate(base, options.objects, options.generator, scales, options.candidates_per_object, options.backend)
+    # Raw before and after the pipeline runs, their mean the ceiling: this shared VM's speed drifts by
+    # 10 to 30 % within minutes, more than the ratios being measured.
+    raw_before, trials = raw_rate(base, options.objects, options.generator, scales, options.candidates_per_object, options.backend)
     results = {}
-    for workers in (1, 2):
+    for workers in (int(w) for w in options.workers.split(",")):
         root = work / f"workers-{workers}"
         shutil.copytree(base, root)
         results[workers] = pipeline_rate(root, args, workers)
+    raw_after, _ = raw_rate(base, options.objects, options.generator, scales, options.candidates_per_object, options.backend)
+    raw = (raw_before + raw_after) / 2
     shutil.rmtree(work, ignore_errors=True)
 
     print(f"backend {options.backend}, {trials} candidates, objects {options.objects}, generator {options.generator}")
-    print(f"raw rate, sampling + trials (1 core, in process): {raw:.2f} candidates/s")
+    print(f"raw rate, sampling + trials (1 core, in process): {raw:.2f} candidates/s "
+          f"(mean of {raw_before:.2f} before and {raw_after:.2f} after the pipeline runs)")
     for workers, r in results.items():
         print(
             f"pipeline, {workers} worker(s): {r['phase_rate']:.2f} candidates/s in the round phase "
