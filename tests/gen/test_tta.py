@@ -112,3 +112,16 @@ def test_adapting_generated_grasps_is_deterministic_and_lowers_the_exact_loss():
     before = exact_tta_terms(poses, points, anchors).total(params)
     after = exact_tta_terms(first, points, anchors).total(params)
     assert after.sum() < before.sum()
+
+
+def test_the_loss_weights_are_generator_params():
+    """The weights change the output, so a spec sets them and the identity (grasp ids, manifests) records them."""
+    from ugg.generators import describe_generator, make_generator
+
+    assert make_generator("ugg").params.tta() == TTAParams()
+    tuned = make_generator("ugg:,tta_pen=20,tta_cont=5,tta_spen=0.1,tta_joint=0.5").params.tta()
+    assert (tuned.pen, tuned.cont, tuned.spen, tuned.joint) == (20.0, 5.0, 0.1, 0.5)
+    assert tuned.steps == TTAParams().steps and tuned.learning_rate == TTAParams().learning_rate
+    assert describe_generator("ugg:,tta_pen=20").params_json != describe_generator("ugg").params_json
+    with pytest.raises(ValueError, match="invalid ugg params"):
+        make_generator("ugg:,tta_cont=-1")

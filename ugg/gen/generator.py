@@ -45,7 +45,9 @@ class UGGParams:
     ``checkpoint`` is the sha256 of the checkpoint's weights; ``sampler`` is
     ``ddpm`` or ``ddim`` with ``steps`` reverse steps (DDIM with η = ``eta``);
     ``tta_steps`` Adam steps of test-time adaptation at ``tta_learning_rate``
-    (0 turns it off); ``batch_size`` candidates are drawn per seeded block.
+    (0 turns it off) on the loss weighted by ``tta_pen``, ``tta_spen``,
+    ``tta_joint`` and ``tta_cont`` (Table 3's ω, ``TTAParams``);
+    ``batch_size`` candidates are drawn per seeded block.
     """
 
     checkpoint: str
@@ -54,16 +56,22 @@ class UGGParams:
     eta: float = 0.0
     tta_steps: int = TTAParams().steps
     tta_learning_rate: float = TTAParams().learning_rate
+    tta_pen: float = TTAParams().pen
+    tta_spen: float = TTAParams().spen
+    tta_joint: float = TTAParams().joint
+    tta_cont: float = TTAParams().cont
     batch_size: int = 32
 
     def __post_init__(self) -> None:
         if self.sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
-        if self.steps < 1 or self.tta_steps < 0 or self.batch_size < 1 or not 0 <= self.eta <= 1:
+        weights = (self.tta_pen, self.tta_spen, self.tta_joint, self.tta_cont)
+        if self.steps < 1 or self.tta_steps < 0 or self.batch_size < 1 or not 0 <= self.eta <= 1 or min(weights) < 0:
             raise ValueError(f"invalid ugg params: {self}")
 
     def tta(self) -> TTAParams:
-        return TTAParams(steps=self.tta_steps, learning_rate=self.tta_learning_rate)
+        return TTAParams(steps=self.tta_steps, learning_rate=self.tta_learning_rate, pen=self.tta_pen,
+                         spen=self.tta_spen, joint=self.tta_joint, cont=self.tta_cont)
 
 
 def _block_generator(seed: int, block: int) -> torch.Generator:
