@@ -60,8 +60,8 @@ class GraspSource:
     objects: frozenset[str] | None = None
     #: Also yield each row's outward ``normals`` (for a model whose ``config.needs_normals``).
     with_normals: bool = False
-    _points: dict[tuple[str, float], np.ndarray] = field(default_factory=dict, repr=False)
-    _normals: dict[tuple[str, float], np.ndarray] = field(default_factory=dict, repr=False)
+    #: (object_id, scale key) → its catalogue points and, with ``with_normals``, normals (else None).
+    _clouds: dict[tuple[str, float], tuple[np.ndarray, np.ndarray | None]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         if self.label not in ("success", "success_all6"):
@@ -87,7 +87,7 @@ class GraspSource:
                 "positives": positives, "negatives": kept.num_rows - positives}
 
     def _load_points(self, keys: set[tuple[str, float]]) -> None:
-        missing = keys - set(self._points)
+        missing = keys - set(self._clouds)
         if not missing:
             return
         ids = sorted({k[0] for k in missing})
@@ -96,10 +96,7 @@ class GraspSource:
         points = batch_points(table)
         normals = batch_points(table, "normals") if self.with_normals else None
         for i, (oid, scale) in enumerate(zip(table.column("object_id").to_pylist(), table.column("scale").to_pylist())):
-            if (oid, scale_key(scale)) not in self._points:
-                self._points[(oid, scale_key(scale))] = points[i]
-                if normals is not None:
-                    self._normals[(oid, scale_key(scale))] = normals[i]
+            self._clouds.setdefault((oid, scale_key(scale)), (points[i], None if normals is None else normals[i]))
 
     def batches(self, batch_size: int, seed: int | None = None, shuffle_buffer: int = 4096) -> Iterator[dict]:
         """Dicts of numpy arrays: ``points`` (B, N, 3), ``hand_pose`` (B, 31), ``anchors`` (B, 5, 3),
@@ -147,7 +144,7 @@ class GraspSource:
             present = anchors_column.filter(pa.array(mask)).flatten().to_numpy(zero_copy_only=False)
             anchors[mask] = present.reshape(-1, N_CONTACTS, 3)
         arrays = {
-            "points": np.stack([self._points[k] for k in keys]).astype(np.float32),
+            "points": np.stack([self._clouds[k][0] for k in keys]).astype(np.float32),
             "hand_pose": poses.astype(np.float32),
             "anchors": anchors,
             "anchor_mask": mask,
@@ -158,7 +155,7 @@ class GraspSource:
             "grasp_id": table.column("grasp_id").to_pylist(),
         }
         if self.with_normals:
-            arrays["normals"] = np.stack([self._normals[k] for k in keys]).astype(np.float32)
+            arrays["normals"] = np.stack([self._clouds[k][1] for k in keys]).astype(np.float32)
         return arrays
 
 
