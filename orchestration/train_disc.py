@@ -75,8 +75,13 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
 
     digests = _shard_digests(dataset, rounds)
     keyed = [sorted(digests.items()), request.label, split.to_dict()]
-    if request.init_from is not None:  # a warm start is other training: its own default folder
-        keyed.append(json.loads((Path(request.init_from) / "config.json").read_text())["weights_sha256"])
+    warm_start = None
+    if request.init_from is not None:
+        from ugg.disc.model import load_discriminator
+
+        # Checked as any checkpoint is (kind, schema, weights hash) before its config is trusted.
+        warm_start, warm_document = load_discriminator(request.init_from)
+        keyed.append(warm_document["weights_sha256"])  # a warm start is other training: its own default folder
     if request.model:  # so is another model
         keyed.append(sorted(request.model.items()))
     data_key = hashlib.sha256(json.dumps(keyed).encode()).hexdigest()[:12]
@@ -92,13 +97,10 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
         return validation.batches(batch_size)
 
     model = dict(request.model)
-    if request.init_from is not None:
+    if warm_start is not None:
         # A warm start goes on training its source's model: a checkpoint from before a config field
         # existed (e.g. a loop's previous round) keeps what that field's absence means.
-        from ugg.disc.model import DiscriminatorConfig
-
-        stored = json.loads((Path(request.init_from) / "config.json").read_text())["config"]["model"]
-        model = {**DiscriminatorConfig.from_dict(stored).to_dict(), **model}
+        model = {**warm_start.config.to_dict(), **model}
     config = TrainConfig(model=model, epochs=request.epochs, seed=request.seed,
                          torch_threads=1 if request.address is None else None)
     # An unknown or invalid model field fails here, before any batch is read; the catalogue's normals

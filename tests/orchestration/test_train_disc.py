@@ -90,6 +90,23 @@ def test_a_warm_start_trains_its_sources_model_even_one_stored_before_hand_geome
     assert model.config.hand_geometry == "pose" and model.config.width == 32
 
 
+def test_a_warm_start_from_a_tampered_checkpoint_is_refused_before_training(small_labelled_root, tmp_path):
+    from orchestration.train_disc import DiscTrainRequest, train_disc
+    from ugg.models.checkpoint import CheckpointError
+
+    request = DiscTrainRequest(root=str(small_labelled_root), epochs=1, batch_size=4, validation_fraction=0.3, seed=1,
+                               out=str(tmp_path / "source"))
+    train_disc(request, log=lambda line: None)
+    weights = tmp_path / "source" / "model.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-1] ^= 1
+    weights.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match=r"model\.safetensors.*sha256"):
+        train_disc(DiscTrainRequest(**{**request.__dict__, "out": str(tmp_path / "warm"), "init_from": str(tmp_path / "source")}),
+                   log=lambda line: None)
+    assert not (tmp_path / "warm").exists()
+
+
 def test_train_disc_refuses_a_round_that_is_not_there(small_labelled_root, tmp_path):
     result = run_cli("train-disc", "--root", str(small_labelled_root), "--rounds", "7", "--out", str(tmp_path / "x"), check=False)
     assert result.returncode == 2 and "no round 7" in result.stderr
