@@ -125,3 +125,17 @@ def test_the_loss_weights_are_generator_params():
     assert describe_generator("ugg:,tta_pen=20").params_json != describe_generator("ugg").params_json
     with pytest.raises(ValueError, match="invalid ugg params"):
         make_generator("ugg:,tta_cont=-1")
+
+
+def test_a_term_weighted_zero_is_skipped_and_the_adapted_poses_are_the_same_bytes():
+    from ugg.gen.normalization import normalize_pose, pose_from_normalized
+    from ugg.seed.optimizer import descend
+
+    points, pose, anchors = _perturbed()
+    params = TTAParams(steps=5, spen=0.0, joint=0.0)
+    loss = TTALoss(points)
+    # The loss with every term computed, each weighted as params says: what adapt skipping them must equal.
+    full, _ = descend(lambda p, a: loss.terms(p, a).total(params), pose, anchors, params.steps, params.learning_rate)
+    assert torch.equal(adapt(pose, points, anchors, params), pose_from_normalized(*normalize_pose(full)))
+    skipped = loss.terms(pose, anchors, frozenset({"spen", "joint"}))
+    assert not skipped.spen.any() and not skipped.joint.any() and skipped.pen.any()

@@ -97,14 +97,17 @@ class TTALoss:
         self.object_penetration = ObjectPenetration(object_points)
         self.hand_self_penetration = _hand_self_penetration(object_points.device, object_points.dtype)
 
-    def terms(self, pose: torch.Tensor, anchors: torch.Tensor) -> TTATerms:
-        """The terms for hands (B, 31) and their anchors (B, N_c, 3): those of ``exact_tta_terms``."""
+    def terms(self, pose: torch.Tensor, anchors: torch.Tensor, skip: frozenset[str] = frozenset()) -> TTATerms:
+        """The terms for hands (B, 31) and their anchors (B, N_c, 3): those of ``exact_tta_terms``;
+        the terms named in ``skip`` are zeros, not computed (for a loss that weights them 0)."""
         placement = hand_placement(pose, self.prims)
+        zeros = pose.new_zeros(pose.shape[0])
         return TTATerms(
-            pen=self.object_penetration.depth_sum(placement.translation, placement.rotation, placement.frames, self.prims),
-            spen=self.hand_self_penetration.depth_sum(placement.links, placement.frames, self.prims),
-            joint=joint_limit_violation(placement.joints),
-            cont=placed_anchor_distance(placement, anchors, self.prims).sum(dim=-1),
+            pen=zeros if "pen" in skip else self.object_penetration.depth_sum(
+                placement.translation, placement.rotation, placement.frames, self.prims),
+            spen=zeros if "spen" in skip else self.hand_self_penetration.depth_sum(placement.links, placement.frames, self.prims),
+            joint=zeros if "joint" in skip else joint_limit_violation(placement.joints),
+            cont=zeros if "cont" in skip else placed_anchor_distance(placement, anchors, self.prims).sum(dim=-1),
         )
 
 
@@ -132,6 +135,9 @@ def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor
         adapted = pose.detach()
     else:
         loss = TTALoss(object_points)
-        adapted, _ = descend(lambda p, a: loss.terms(p, a).total(params), pose, anchors, params.steps, params.learning_rate)
+        # A term weighted 0 adds exactly nothing (0 · x = 0, and 0 to its gradient), so it is not computed.
+        unweighted = frozenset(name for name in TTATerms._fields if getattr(params, name) == 0)
+        adapted, _ = descend(lambda p, a: loss.terms(p, a, unweighted).total(params), pose, anchors, params.steps,
+                             params.learning_rate)
     joints, rot6d, translation = normalize_pose(adapted)
     return pose_from_normalized(joints, rot6d, translation)
