@@ -2,8 +2,8 @@
 
 For one object at one scale, times ``UGGGenerator.sample`` (grasp mode, a
 block of ``--n`` candidates) for DDPM with the full 200 steps and DDIM at its
-default 50 steps, each without and with test-time adaptation (100 Adam
-steps), at ``--threads`` torch threads (1: a per-core figure, as a Ray worker
+50 and its default 20 steps, each without and with test-time adaptation
+(the generator's default), at ``--threads`` torch threads (1: a per-core figure, as a Ray worker
 with one CPU runs it). Prints, per configuration, the median over
 ``--repeats`` of grasps per second of wall clock and per second of this
 process's CPU time (the second stays meaningful on a machine shared with
@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 #: The default configurations; ``--configs`` also takes any ``SAMPLER-STEPS[+tta[N]]`` (``ddim-25+tta100``).
-CONFIGS = ("ddpm-200", "ddpm-200+tta", "ddim-50", "ddim-50+tta")
+CONFIGS = ("ddpm-200", "ddpm-200+tta", "ddim-50", "ddim-50+tta", "ddim-20", "ddim-20+tta")
 
 
 def config_overrides(name: str) -> dict:

@@ -51,7 +51,7 @@ def test_tta_is_deterministic_and_zero_steps_only_projects():
     projected = adapt(pose, points, anchors, TTAParams(steps=0))
     # only float rounding of the normalisation round trip (/ 0.3 m, * 0.3 m; the limits' affine map)
     assert torch.allclose(projected[:, POSE_TRANSLATION], pose[:, POSE_TRANSLATION], rtol=0, atol=1e-7)
-    assert torch.allclose(projected[:, POSE_JOINTS], torch.clamp(pose[:, POSE_JOINTS], torch.as_tensor(JOINT_LOWER, dtype=torch.float32), torch.as_tensor(JOINT_UPPER, dtype=torch.float32)), rtol=0, atol=1e-6)
+    assert torch.allclose(projected[:, POSE_JOINTS], torch.clamp(pose[:, POSE_JOINTS], torch.tensor(JOINT_LOWER, dtype=torch.float32), torch.tensor(JOINT_UPPER, dtype=torch.float32)), rtol=0, atol=1e-6)
 
 
 @functools.cache

@@ -34,8 +34,10 @@ from ugg.torch_threads import torch_threads
 #: Where the package's default checkpoint (``--generator ugg``) lives.
 SHIPPED_CHECKPOINT = str(Path(__file__).resolve().parents[1] / "checkpoints" / "gen-default")
 
-#: Reverse steps when a spec names a sampler but no ``steps``: DDPM runs the full chain (Algorithm 2).
-DEFAULT_STEPS = {"ddpm": 200, "ddim": 50}
+#: Reverse steps when a spec names a sampler but no ``steps``: DDPM runs the full chain (Algorithm 2);
+#: DDIM 20, which after TTA labels as well as 50 on the held-out objects (44.1 % against 43.6 %,
+#: benchmarks/README.md) at two thirds of the cost.
+DEFAULT_STEPS = {"ddpm": 200, "ddim": 20}
 
 
 @dataclass(frozen=True)

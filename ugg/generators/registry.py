@@ -78,7 +78,7 @@ def _ugg(argument: str | None) -> Generator:
     ``ugg-generator`` checkpoint folder), either with comma-separated overrides:
     ``ugg:DIR,sampler=ddpm,steps=200,tta_steps=0`` or ``ugg:,sampler=ddim`` for the shipped one.
     Keys: ``sampler`` (ddpm|ddim; alone it brings that sampler's default steps, DDPM 200,
-    DDIM 50), ``steps``, ``eta``, ``tta_steps``, ``tta_learning_rate``, the TTA loss weights
+    DDIM 20), ``steps``, ``eta``, ``tta_steps``, ``tta_learning_rate``, the TTA loss weights
     ``tta_pen``, ``tta_spen``, ``tta_joint``, ``tta_cont``, and ``batch_size``.
     The folder is everything before the first comma."""
     import dataclasses
