@@ -17,6 +17,7 @@ hand, and untrained samples are placed anywhere), so report which was used.
     PYTHONPATH=. python benchmarks/bench_gen.py                       # cpu preset, duck at 0.08, 32 grasps
     PYTHONPATH=. python benchmarks/bench_gen.py --checkpoint DIR --repeats 5
     PYTHONPATH=. python benchmarks/bench_gen.py --preset paper --configs ddim-50,ddim-25+tta
+    PYTHONPATH=. python benchmarks/bench_gen.py --checkpoint ugg/checkpoints/gen-default --configs seed,ddim-20+tta
 
 The script imports ``ugg`` from the path, so an older revision's sampling is
 timed by the same script with that revision's checkout first on the path:
@@ -100,19 +101,27 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
-        "--configs", default=",".join(CONFIGS), help=f"comma-separated SAMPLER-STEPS[+tta] (default {','.join(CONFIGS)})"
+        "--configs", default=",".join(CONFIGS),
+        help=f"comma-separated SAMPLER-STEPS[+tta[N]], or seed (seed-v2 at the same block size, timed alike, so that "
+             f"the ratio to it comes from the same run) (default {','.join(CONFIGS)})",
     )
     args = parser.parse_args()
 
     import ugg
     from ugg.gen.generator import UGGGenerator
+    from ugg.seed.generator import SeedGenerator
+    from ugg.seed.params import SeedParams
 
     obj = builtin_object(args.object, args.scale)
     with tempfile.TemporaryDirectory() as scratch:
         checkpoint = Path(args.checkpoint) if args.checkpoint else untrained_checkpoint(args.preset, Path(scratch) / "gen")
-        rows = []
+        rows, preset = [], None
         for name in args.configs.split(","):
-            generator = UGGGenerator(checkpoint, num_threads=args.threads, batch_size=args.n, **config_overrides(name))
+            if name == "seed":
+                generator = SeedGenerator(SeedParams(batch_size=args.n), num_threads=args.threads)
+            else:
+                generator = UGGGenerator(checkpoint, num_threads=args.threads, batch_size=args.n, **config_overrides(name))
+                preset = generator.model.config.preset
             generator.sample(obj, args.n, seed=0)  # warm-up: first-call allocations and caches
             wall, cpu = [], []
             for repeat in range(args.repeats):
@@ -129,9 +138,13 @@ def main() -> None:
             }
             rows.append(row)
             print(json.dumps(row), flush=True)
+        seed_rate = next((row["grasps_per_cpu_s"] for row in rows if row["config"] == "seed"), None)
+        if seed_rate:
+            for row in rows:
+                row["x_seed"] = round(row["grasps_per_cpu_s"] / seed_rate, 2)
         summary = {
             "checkpoint": str(args.checkpoint or f"untrained {args.preset}"),
-            "preset": generator.model.config.preset,
+            "preset": preset,
             "object": args.object,
             "scale": args.scale,
             "n": args.n,
