@@ -123,8 +123,9 @@ def main() -> None:
 
     work = Path(tempfile.mkdtemp(prefix="bench-label-"))
     base = work / "catalogued"
-    if options.catalogued:
-        shutil.copytree(options.catalogued, base)
+    if options.catalogued:  # its catalogue and caches only: rounds there would be resumed, not timed
+        for part in ("objects", "cache"):
+            shutil.copytree(Path(options.catalogued) / part, base / part)
     else:
         subprocess.run(
             [sys.executable, "-m", "pipeline.cli", "--quiet", "objects", "add", options.objects, "--root", str(base),
