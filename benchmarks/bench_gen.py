@@ -138,8 +138,9 @@ def main() -> None:
             }
             rows.append(row)
             print(json.dumps(row), flush=True)
-        seed_rate = next((row["grasps_per_cpu_s"] for row in rows if row["config"] == "seed"), None)
-        if seed_rate:
+        seed_rates = [row["grasps_per_cpu_s"] for row in rows if row["config"] == "seed"]
+        if seed_rates:  # the median of every seed row: list seed more than once to follow the machine's drift
+            seed_rate = statistics.median(seed_rates)
             for row in rows:
                 row["x_seed"] = round(row["grasps_per_cpu_s"] / seed_rate, 2)
         summary = {

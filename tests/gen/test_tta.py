@@ -127,9 +127,10 @@ def test_the_loss_weights_are_generator_params():
         make_generator("ugg:,tta_cont=-1")
 
 
-def test_a_term_weighted_zero_is_skipped_and_the_adapted_poses_are_the_same_bytes():
+def test_a_term_weighted_zero_is_skipped_and_the_adapted_poses_are_the_same_bytes(monkeypatch):
     from ugg.gen.normalization import normalize_pose, pose_from_normalized
     from ugg.seed.optimizer import descend
+    from ugg.seed.proximity import HandSelfPenetration
 
     points, pose, anchors = _perturbed()
     params = TTAParams(steps=5, spen=0.0, joint=0.0)
@@ -139,3 +140,11 @@ def test_a_term_weighted_zero_is_skipped_and_the_adapted_poses_are_the_same_byte
     assert torch.equal(adapt(pose, points, anchors, params), pose_from_normalized(*normalize_pose(full)))
     skipped = loss.terms(pose, anchors, frozenset({"spen", "joint"}))
     assert not skipped.spen.any() and not skipped.joint.any() and skipped.pen.any()
+
+    def not_skipped(*args, **kwargs):
+        raise AssertionError("adapt computed a term weighted 0")
+
+    monkeypatch.setattr(HandSelfPenetration, "depth_sum", not_skipped)
+    adapt(pose, points, anchors, params)  # computes no self-penetration
+    with pytest.raises(AssertionError, match="weighted 0"):
+        adapt(pose, points, anchors, TTAParams(steps=1))

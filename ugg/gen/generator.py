@@ -16,7 +16,7 @@ seeded by numpy ``SeedSequence([seed, k])``; every block is computed at full
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -35,8 +35,8 @@ from ugg.torch_threads import torch_threads
 SHIPPED_CHECKPOINT = str(Path(__file__).resolve().parents[1] / "checkpoints" / "gen-default")
 
 #: Reverse steps when a spec names a sampler but no ``steps``: DDPM runs the full chain (Algorithm 2);
-#: DDIM 20, which after TTA labels as well as 50 on the held-out objects (44.1 % against 43.6 %,
-#: benchmarks/README.md) at two thirds of the cost.
+#: DDIM 20, which after TTA labels as well as 50 on the held-out objects (44.1 % against 43.6 %)
+#: at 0.7 of the cost (4.6 against 3.3 grasps per CPU second; benchmarks/README.md).
 DEFAULT_STEPS = {"ddpm": 200, "ddim": 20}
 
 
@@ -72,8 +72,8 @@ class UGGParams:
             raise ValueError(f"invalid ugg params: {self}")
 
     def tta(self) -> TTAParams:
-        return TTAParams(steps=self.tta_steps, learning_rate=self.tta_learning_rate, pen=self.tta_pen,
-                         spen=self.tta_spen, joint=self.tta_joint, cont=self.tta_cont)
+        """The adaptation's settings: each ``TTAParams`` field is the ``tta_``-prefixed one here."""
+        return TTAParams(**{f.name: getattr(self, f"tta_{f.name}") for f in fields(TTAParams)})
 
 
 def _block_generator(seed: int, block: int) -> torch.Generator:
