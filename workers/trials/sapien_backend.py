@@ -75,15 +75,23 @@ class SapienGravityBackendV1(SapienGravityBackend):
 
 
 class SapienEngine(SlotEngine):
-    """``n_slots`` SAPIEN scenes, each built afresh for every trial from templates made once.
+    """``n_slots`` SAPIEN scenes, each built afresh for every trial; per slot, the object's body is
+    cooked once per object and moved from scene to scene.
 
     Why a new scene per trial: a reused PhysX scene keeps state that no API
     resets (measured: after other trials, or after bodies slept, the same trial
     ended up to 1.5 mm elsewhere and about 5 % of direction labels flipped with
-    the batch composition). A scene costs 0.04 ms, the hand from its parsed
-    URDF builder about 0.5 ms and the object's convex parts under 1 ms, against
-    tens of milliseconds of physics per direction, so every trial starts from
-    exactly the same state and its labels depend on nothing but its inputs.
+    the batch composition). A scene costs 0.04 ms and the hand from its parsed
+    URDF builder about 1.5 ms, against tens of milliseconds of physics per
+    direction, so every trial starts from exactly the same state and its labels
+    depend on nothing but its inputs. The object body is the exception: cooking
+    its convex parts cost 1.6 ms a direction (a third of the time outside
+    PhysX), and a body taken out of one scene and put into another at rest and
+    awake gives the same label bytes, every column, on all 494 DexGraspNet
+    sample grasps under both protocols as one built anew
+    (``tests/trials/test_sapien_reuse.py`` pins it on a few of them, in two orders).
+    SAPIEN cannot do the same for the hand: moving an articulation's links to another scene
+    segfaults, and ``clone_links`` orders the links differently.
     """
 
     def __init__(self, protocol: GravityProtocolBase, n_slots: int):
@@ -109,6 +117,9 @@ class SapienEngine(SlotEngine):
         hand = self._build_hand(probe)
         self._qpos_order = joint_permutation(joint.name for joint in hand.active_joints)
         self._parts: list[np.ndarray] = []
+        # Per slot, the object's (entity, body), cooked once per object and moved into each trial's
+        # new scene: cooking its convex parts anew was a fifth of a trial's time outside PhysX.
+        self._objects: list[tuple[object, object]] = []
         self._slots: list[_Trial | None] = [None] * n_slots
 
     def _new_scene(self, direction: int):
@@ -155,7 +166,7 @@ class SapienEngine(SlotEngine):
             self._set_joint_dynamics(hand, armature=dynamics.armature, damping=dynamics.damping)
         return hand
 
-    def _build_object(self, scene):
+    def _build_object(self):
         physx = self._sapien.physx
         body = physx.PhysxRigidDynamicComponent()
         for index, vertices in enumerate(self._parts):
@@ -169,28 +180,42 @@ class SapienEngine(SlotEngine):
             body.attach(shape)
         entity = self._sapien.Entity()
         entity.add_component(body)
-        scene.add_entity(entity)
         return entity, body
 
     def load_object(self, obj: ObjectInstance) -> None:
+        self._release_all()
         self._parts = [np.ascontiguousarray(vertices, np.float32) for vertices, _ in obj.parts]
-        # Build it once here so that a part that cannot be cooked fails the object, not each trial.
-        _, body = self._build_object(self._new_scene(direction=5))
-        if len(body.collision_shapes) != len(obj.parts):
-            raise RuntimeError(f"{obj.object_id}: {len(body.collision_shapes)} of {len(obj.parts)} convex parts attached")
-        self._slots = [None] * self.n_slots
+        # Cooked here, once per slot, so that a part that cannot be cooked fails the object, not
+        # each trial, and no trial pays for cooking (a fifth of a trial's time outside PhysX).
+        self._objects = []
+        for _ in range(self.n_slots):
+            entity, body = self._build_object()
+            if len(body.collision_shapes) != len(obj.parts):
+                raise RuntimeError(f"{obj.object_id}: {len(body.collision_shapes)} of {len(obj.parts)} convex parts attached")
+            self._objects.append((entity, body))
 
     # ------------------------------------------------------------------ the slot contract
 
     def start(self, slot: int, start: SlotStart) -> None:
         sapien = self._sapien
+        self._release(slot)
         scene = self._new_scene(start.direction)
         hand = self._build_hand(scene)
         hand.set_root_pose(sapien.Pose(start.palm_position, start.palm_quaternion))
         hand.set_qpos(start.joints[self._qpos_order].astype(np.float32))
         for joint, target in zip(hand.active_joints, start.joints[self._qpos_order]):
             joint.set_drive_target(float(target))
-        entity, body = self._build_object(scene)
+        # The hand is built anew (SAPIEN crashes when an articulation's links move to another
+        # scene, and a clone orders its links otherwise); the slot's object body moves into the
+        # new scene in the state a newly built one has: at the object frame's origin, at rest,
+        # awake (PhysX's wake counter reset, as on creation). The labels of every sample grasp
+        # are the same bytes as with a body built anew.
+        entity, body = self._objects[slot]
+        entity.pose = sapien.Pose()
+        body.linear_velocity = np.zeros(3, np.float32)
+        body.angular_velocity = np.zeros(3, np.float32)
+        scene.add_entity(entity)
+        body.wake_up()
         self._slots[slot] = _Trial(scene, hand, entity, body)
 
     def step(self, count: int) -> None:
@@ -222,7 +247,18 @@ class SapienEngine(SlotEngine):
         return False
 
     def park(self, slot: int) -> None:
-        self._slots[slot] = None
+        self._release(slot)
+
+    def _release(self, slot: int) -> None:
+        """Take the slot's object out of its trial's scene (the scene goes with the trial)."""
+        trial = self._slots[slot]
+        if trial is not None:
+            trial.scene.remove_entity(trial.entity)
+            self._slots[slot] = None
+
+    def _release_all(self) -> None:
+        for slot in range(self.n_slots):
+            self._release(slot)
 
     def body_poses(self, slot: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         trial = self._slots[slot]
@@ -232,7 +268,8 @@ class SapienEngine(SlotEngine):
         return poses
 
     def close(self) -> None:
-        self._slots = [None] * self.n_slots
+        self._release_all()
+        self._objects = []
         self._hand_builder = None
 
 
