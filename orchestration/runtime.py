@@ -13,8 +13,10 @@ import os
 from dataclasses import dataclass
 
 LOOPBACK = "127.0.0.1"
-#: Ray registers its node under the machine's network address unless this is
-#: "0" before Ray starts; with it, Ray uses 127.0.0.1 (and refuses other nodes).
+#: Ray registers its node under the machine's network address, and its servers
+#: listen on every interface, unless this is "0" when ``ray`` is first imported
+#: (``ray._private.ray_constants`` reads it then); with it, Ray uses 127.0.0.1,
+#: its servers listen on loopback only, and it refuses other nodes.
 _LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 
 
@@ -41,6 +43,8 @@ def start_ray(address: str | None, workers: int | None, log_level: int = logging
     driver's Ray logger level: WARNING keeps Ray's start-up INFO lines out of a
     user's terminal.
     """
+    if not address:
+        os.environ.update(_LOOPBACK_ENV)  # before the first ``import ray`` of this process reads it
     import ray
 
     if ray.is_initialized():
@@ -50,7 +54,11 @@ def start_ray(address: str | None, workers: int | None, log_level: int = logging
         return RaySession(address=address, embedded=False, cpus=ray.cluster_resources().get("CPU", 0.0))
     import tempfile
 
-    os.environ.update(_LOOPBACK_ENV)
+    from ray._private import ray_constants
+
+    # Ray was imported before the variable was set (by the caller's code, or by a test module):
+    # the constant the variable feeds is what Ray's address resolution reads at ``init``.
+    ray_constants.ENABLE_RAY_CLUSTER = False
     cpus = workers or os.cpu_count() or 1
     # Short (Ray's socket paths have a length limit) and private: nothing of another Ray is read or touched.
     temp_dir = tempfile.mkdtemp(prefix="ugg-ray-", dir="/tmp" if os.path.isdir("/tmp") else None)
@@ -65,7 +73,13 @@ def start_ray(address: str | None, workers: int | None, log_level: int = logging
         _temp_dir=temp_dir,
         logging_level=log_level,
     )
-    return RaySession(address=None, embedded=True, cpus=float(cpus), temp_dir=temp_dir)
+    session = RaySession(address=None, embedded=True, cpus=float(cpus), temp_dir=temp_dir)
+    where = sorted({node["NodeManagerAddress"] for node in ray.nodes()})
+    if where != [LOOPBACK]:
+        stop_ray(session)
+        raise RuntimeError(f"the embedded Ray registered its node at {', '.join(where)}, not {LOOPBACK}; "
+                           f"it would be reachable from the network, so it was stopped")
+    return session
 
 
 def stop_ray(session: RaySession) -> None:
