@@ -21,13 +21,14 @@ import numpy as np
 import torch
 
 
-def _samples(directory: str, clouds: np.ndarray, tta_steps: int, sampler: str, steps: int, count: int):
+def _samples(directory: str, objects: list, tta_steps: int, sampler: str, steps: int, count: int):
     from ugg.gen.generator import UGGGenerator
 
     generator = UGGGenerator(directory, sampler=sampler, steps=steps, tta_steps=tta_steps, batch_size=count)
     poses, anchors = [], []
-    for index, cloud in enumerate(clouds):
-        pose, anchor = generator.grasps(torch.tensor(cloud), torch.Generator().manual_seed(index), count)
+    for index, obj in enumerate(objects):
+        pose, anchor = generator.grasps(torch.tensor(obj.points, dtype=torch.float32), torch.Generator().manual_seed(index),
+                                        count, mesh=(obj.vertices, obj.faces))
         poses.append(pose.numpy())
         anchors.append(anchor.numpy())
     return np.concatenate(poses), np.concatenate(anchors)
@@ -49,13 +50,15 @@ def main() -> None:
 
     from ugg.conventions import POSE_JOINTS, POSE_TRANSLATION
     from ugg.gen.model import export_half
-    from workers.dataset import Dataset, batch_points
+    from workers.dataset import Dataset
+    from workers.labelling import load_instance, object_refs
 
     torch.set_num_threads(1)
     source_config = json.loads((Path(options.source) / "config.json").read_text())
     objects = options.objects.split(",") if options.objects else source_config["data_digests"]["split"]["validation_objects"]
-    table = Dataset.open(options.root).catalogue(["object_id", "scale", "points"], pc.field("object_id").isin(objects))
-    clouds = batch_points(table).astype(np.float32)
+    dataset = Dataset.open(options.root)
+    clouds = [load_instance(dataset.root.uri, ref)
+              for ref in object_refs(dataset.catalogue(None, pc.field("object_id").isin(objects)))]
     check: dict = {"objects": sorted(set(objects)), "clouds": len(clouds), "grasps_per_cloud": options.count,
                    "sampler": options.sampler, "steps": options.steps}
     extra = {"fp16_check": check}

@@ -56,9 +56,10 @@ def _grasp_table(rows: list[dict]) -> bytes:
     return buffer.getvalue()
 
 
-def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float]) -> list[tuple[str, float, np.ndarray]]:
-    """(object id, scale, points (N, 3)) to condition grasp mode on: ROOT's catalogue (restricted to
-    ``objects``' meshes when given), else ``objects``' meshes prepared here at ``scales``."""
+def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float]) -> list[tuple[str, float, np.ndarray, tuple]]:
+    """(object id, scale, points (N, 3), mesh (vertices, faces) at that scale) to condition grasp mode
+    on: ROOT's catalogue (restricted to ``objects``' meshes when given), else ``objects``' meshes
+    prepared here at ``scales``."""
     from ugg.objects.mesh import point_seed, prepare_mesh, sample_surface_points
     from ugg.objects.sources import resolve_objects
 
@@ -67,22 +68,26 @@ def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float
         import pyarrow.compute as pc
 
         from ugg.conventions import scale_key
-        from workers.dataset import Dataset, batch_points
+        from workers.dataset import Dataset
+        from workers.labelling import load_instance, object_refs
 
         wanted = sorted({mesh.object_id for mesh in prepared})
-        table = Dataset.open(root).catalogue(["object_id", "scale", "points"],
-                                             pc.field("object_id").isin(wanted) if wanted else None)
+        dataset = Dataset.open(root)
+        refs = object_refs(dataset.catalogue(None, pc.field("object_id").isin(wanted) if wanted else None))
         keys = {scale_key(s) for s in scales} if scales else None
-        clouds = [(oid, float(scale), points) for oid, scale, points in
-                  zip(table.column("object_id").to_pylist(), table.column("scale").to_pylist(), batch_points(table))
-                  if keys is None or scale_key(scale) in keys]
+        clouds = []
+        for ref in refs:
+            if keys is None or ref.key[1] in keys:
+                obj = load_instance(dataset.root.uri, ref)
+                clouds.append((obj.object_id, float(obj.scale), np.asarray(obj.points), (obj.vertices, obj.faces)))
         if not clouds:
             raise ValueError(f"{root}: the catalogue has no objects{' of ' + objects if objects else ''} at these scales")
         return sorted(clouds, key=lambda item: (item[0], item[1]))
     if not prepared:
         raise ValueError("grasp mode needs objects: give --objects SOURCE or --root ROOT")
     return [(mesh.object_id, float(scale),
-             sample_surface_points(mesh.vertices, mesh.faces, scale, seed=point_seed(mesh.object_id, scale))[0])
+             sample_surface_points(mesh.vertices, mesh.faces, scale, seed=point_seed(mesh.object_id, scale))[0],
+             (mesh.vertices * scale, mesh.faces))
             for mesh in prepared for scale in scales]
 
 
@@ -124,8 +129,9 @@ def generate(mode: str, spec: str, out: str | Path, *, root: str | None = None, 
     torch_generator = torch.Generator().manual_seed(seed)
     if mode == "grasp":
         clouds = _object_clouds(root, objects, scales)
-        for oid, scale, points in clouds:
-            poses, anchors = generator.grasps(torch.tensor(np.asarray(points), dtype=torch.float32), torch_generator, count)
+        for oid, scale, points, mesh in clouds:
+            poses, anchors = generator.grasps(torch.tensor(np.asarray(points), dtype=torch.float32), torch_generator,
+                                              count, mesh=mesh)
             name = f"points/object-{oid}@{scale:g}.ply"
             _write(out / name, _ply(points))
             rows += [{"sample": i, "object_id": oid, "scale": scale, "hand_pose": p, "anchors": a, "points_file": name}

@@ -148,3 +148,44 @@ def test_a_term_weighted_zero_is_skipped_and_the_adapted_poses_are_the_same_byte
     adapt(pose, points, anchors, params)  # computes no self-penetration
     with pytest.raises(AssertionError, match="weighted 0"):
         adapt(pose, points, anchors, TTAParams(steps=1))
+
+
+def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones():
+    """``tta_anchors=mesh`` (the default) adapts towards the generated anchors' closest points on the
+    object's mesh and reports those; ``generated`` adapts towards, and reports, the anchors as decoded."""
+    import trimesh
+
+    import ugg.gen.generator as generator_module
+    from ugg.generators import make_generator
+
+    obj = box_object(0.08)
+    points = torch.as_tensor(obj.points)
+    mesh = trimesh.Trimesh(obj.vertices, obj.faces, process=False)
+    raw = make_generator("ugg:,steps=5,tta_steps=0,batch_size=4").grasps(points, torch.Generator().manual_seed(1), 4)[1]
+    off_surface = np.abs(trimesh.proximity.signed_distance(mesh, raw.reshape(-1, 3).double().numpy()))
+    assert off_surface.max() > 1e-3  # the decoded anchors are off the surface: the test can tell the two apart
+
+    seen = []
+
+    def recording_adapt(pose, object_points, anchors, params):
+        seen.append(anchors.clone())
+        return pose
+
+    for choice in ("mesh", "generated"):
+        gen = make_generator(f"ugg:,steps=5,tta_steps=2,batch_size=4,tta_anchors={choice}")
+        original, generator_module.adapt = generator_module.adapt, recording_adapt
+        try:
+            _, reported = gen.grasps(points, torch.Generator().manual_seed(1), 4, mesh=(obj.vertices, obj.faces))
+        finally:
+            generator_module.adapt = original
+        assert torch.equal(seen[-1], reported)
+        if choice == "generated":
+            assert torch.equal(reported, raw)
+        else:
+            distance = np.abs(trimesh.proximity.signed_distance(mesh, reported.reshape(-1, 3).double().numpy()))
+            assert distance.max() < 1e-6
+            assert torch.linalg.norm(reported - raw, dim=-1).max() <= torch.as_tensor(off_surface).max() + 1e-6
+    with pytest.raises(ValueError, match="mesh"):
+        make_generator("ugg:,steps=5,tta_steps=2,batch_size=4").grasps(points, torch.Generator().manual_seed(1), 4)
+    with pytest.raises(ValueError, match="tta_anchors"):
+        make_generator("ugg:,tta_anchors=nearest")

@@ -4,8 +4,12 @@ For each block of ``batch_size`` candidates of an object: the object's points
 are encoded once (object VAE posterior mean), the hand and anchors are
 generated in ``grasp`` mode (t_o = 0) by the chosen sampler, decoded (hand VAE
 decoder, joints clamped, rot6d orthonormalised) and then adapted for
-``tta_steps`` Adam steps against penetration and the generated anchors
-(``ugg.gen.tta``). Anchors are reported as generated, in metres.
+``tta_steps`` Adam steps against penetration and the anchors (``ugg.gen.tta``).
+With ``tta_anchors="mesh"`` (the default) the generated anchors are first moved
+to the closest point of the object's mesh, so that TTA pulls the hand onto the
+surface rather than to where the network put the anchors (a median 5.8 mm off
+it on the held-out objects); ``"generated"`` uses them as they come, as the
+paper does. Candidates carry the anchors TTA used, in metres.
 
 Determinism: block k of ``sample(obj, n, seed)`` draws from a torch generator
 seeded by numpy ``SeedSequence([seed, k])``; every block is computed at full
@@ -26,7 +30,7 @@ from ugg.conventions import N_CONTACTS, POSE_DIM
 from ugg.gen.denoiser import Modalities
 from ugg.gen.diffusion import SAMPLERS, make_scheduler, sample
 from ugg.gen.model import UGGModel, load_generator
-from ugg.gen.tta import TTAParams, adapt
+from ugg.gen.tta import TTAParams, adapt, closest_on_mesh
 from ugg.generators.base import Candidates, Generator
 from ugg.objects.instance import ObjectInstance
 from ugg.torch_threads import torch_threads
@@ -39,6 +43,11 @@ SHIPPED_CHECKPOINT = str(Path(__file__).resolve().parents[1] / "checkpoints" / "
 #: at 0.7 of the cost (4.6 against 3.3 grasps per CPU second; benchmarks/README.md).
 DEFAULT_STEPS = {"ddpm": 200, "ddim": 20}
 
+#: What TTA pulls the hand's contacts to: ``mesh``, the generated anchors moved to the closest point of
+#: the object's mesh (on the held-out objects, 42.5 % SAPIEN success against 38.6 % for the same
+#: samples; benchmarks/README.md); ``generated``, the anchors as decoded (the paper).
+TTA_ANCHORS = ("mesh", "generated")
+
 
 @dataclass(frozen=True)
 class UGGParams:
@@ -48,7 +57,8 @@ class UGGParams:
     ``ddpm`` or ``ddim`` with ``steps`` reverse steps (DDIM with η = ``eta``);
     ``tta_steps`` Adam steps of test-time adaptation at ``tta_learning_rate``
     (0 turns it off) on the loss weighted by ``tta_pen``, ``tta_spen``,
-    ``tta_joint`` and ``tta_cont`` (Table 3's ω, ``TTAParams``);
+    ``tta_joint`` and ``tta_cont`` (Table 3's ω, ``TTAParams``) towards anchors
+    ``tta_anchors`` (one of ``TTA_ANCHORS``);
     ``batch_size`` candidates are drawn per seeded block.
     """
 
@@ -62,9 +72,12 @@ class UGGParams:
     tta_spen: float = TTAParams().spen
     tta_joint: float = TTAParams().joint
     tta_cont: float = TTAParams().cont
+    tta_anchors: str = "mesh"
     batch_size: int = 32
 
     def __post_init__(self) -> None:
+        if self.tta_anchors not in TTA_ANCHORS:
+            raise ValueError(f"tta_anchors must be one of {', '.join(TTA_ANCHORS)}, got {self.tta_anchors!r}")
         if self.sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
         weights = (self.tta_pen, self.tta_spen, self.tta_joint, self.tta_cont)
@@ -123,15 +136,21 @@ class UGGGenerator(Generator):
             self.model.denoiser, scheduler, mode, condition, generator, steps=self.params.steps, eta=self.params.eta
         )
 
-    def grasps(self, points: torch.Tensor, generator: torch.Generator, batch: int, tta: bool = True):
+    def grasps(self, points: torch.Tensor, generator: torch.Generator, batch: int, tta: bool = True,
+               mesh: tuple[np.ndarray, np.ndarray] | None = None):
         """Grasp mode for one object's points (N, 3): (poses (batch, 31), anchors (batch, N_c, 3)), metres,
-        adapted by TTA when ``tta`` and ``tta_steps`` > 0."""
+        adapted by TTA when ``tta`` and ``tta_steps`` > 0. ``mesh`` (vertices, faces) in the same
+        frame is the surface ``tta_anchors="mesh"`` moves the anchors to; TTA refuses to run without it."""
         codec = self.model.codec
         object_global, object_local = codec.encode_object(points[None])
         condition = self._condition(batch, object_global.expand(batch, -1), object_local.expand(batch, -1, -1))
         x = self._sample("grasp", condition, generator)
         poses, anchors = codec.decode_hand(x.hand), codec.decode_anchors(x.anchors)
         if tta and self.params.tta_steps > 0:
+            if self.params.tta_anchors == "mesh":
+                if mesh is None:
+                    raise ValueError("tta_anchors=mesh moves the anchors onto the object's mesh: pass mesh=(vertices, faces)")
+                anchors = closest_on_mesh(anchors, *mesh)
             poses = adapt(poses, points, anchors, self.params.tta())
         return poses, anchors
 
@@ -160,7 +179,7 @@ class UGGGenerator(Generator):
             points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
             for block, start in enumerate(range(0, n, size)):
                 count = min(size, n - start)
-                pose, anchor = self.grasps(points, _block_generator(seed, block), size)
+                pose, anchor = self.grasps(points, _block_generator(seed, block), size, mesh=(obj.vertices, obj.faces))
                 poses.append(pose[:count].numpy().astype(np.float32))
                 anchors.append(anchor[:count].numpy().astype(np.float32))
         return Candidates(hand_poses=np.concatenate(poses), contact_anchors=np.concatenate(anchors))

@@ -29,6 +29,7 @@ import functools
 from dataclasses import asdict, dataclass
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from ugg.conventions import POSE_JOINTS
@@ -126,6 +127,16 @@ def exact_tta_terms(pose: torch.Tensor, object_points: torch.Tensor, anchors: to
         joint=joint_limit_violation(pose[:, POSE_JOINTS]),
         cont=anchor_distance(pose, anchors).sum(dim=-1),
     )
+
+
+def closest_on_mesh(anchors: torch.Tensor, vertices: np.ndarray, faces: np.ndarray) -> torch.Tensor:
+    """The closest points (..., 3) of the mesh (vertices (V, 3), faces (F, 3)) to ``anchors`` (..., 3),
+    in the anchors' dtype: trimesh's exact point-to-triangle query, in float64."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), process=False)
+    closest, _, _ = trimesh.proximity.closest_point(mesh, anchors.detach().reshape(-1, 3).double().numpy())
+    return torch.as_tensor(closest, dtype=anchors.dtype).reshape(anchors.shape)
 
 
 def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor, params: TTAParams) -> torch.Tensor:

@@ -79,7 +79,9 @@ def _ugg(argument: str | None) -> Generator:
     ``ugg:DIR,sampler=ddpm,steps=200,tta_steps=0`` or ``ugg:,sampler=ddim`` for the shipped one.
     Keys: ``sampler`` (ddpm|ddim; alone it brings that sampler's default steps, DDPM 200,
     DDIM 20), ``steps``, ``eta``, ``tta_steps``, ``tta_learning_rate``, the TTA loss weights
-    ``tta_pen``, ``tta_spen``, ``tta_joint``, ``tta_cont``, and ``batch_size``.
+    ``tta_pen``, ``tta_spen``, ``tta_joint``, ``tta_cont``, ``tta_anchors`` (mesh|generated: what
+    TTA pulls the contacts to, the generated anchors moved onto the object's mesh or as they come),
+    and ``batch_size``.
     The folder is everything before the first comma."""
     import dataclasses
 
