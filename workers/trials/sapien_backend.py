@@ -85,11 +85,11 @@ class SapienEngine(SlotEngine):
     URDF builder about 1.5 ms, against tens of milliseconds of physics per
     direction, so every trial starts from exactly the same state and its labels
     depend on nothing but its inputs. The object body is the exception: cooking
-    its convex parts cost 1.6 ms a direction (a third of the time outside
-    PhysX), and a body taken out of one scene and put into another at rest and
+    its convex parts cost 1.6 ms a direction (over a quarter of the time
+    outside PhysX), and a body taken out of one scene and put into another at rest and
     awake gives the same label bytes, every column, on all 494 DexGraspNet
     sample grasps under both protocols as one built anew
-    (``tests/trials/test_sapien_reuse.py`` pins it on a few of them, in two orders).
+    (``tests/workers/trials/test_sapien_reuse.py`` pins it on a few of them, in two orders).
     SAPIEN cannot do the same for the hand: moving an articulation's links to another scene
     segfaults, and ``clone_links`` orders the links differently.
     """
@@ -118,7 +118,7 @@ class SapienEngine(SlotEngine):
         self._qpos_order = joint_permutation(joint.name for joint in hand.active_joints)
         self._parts: list[np.ndarray] = []
         # Per slot, the object's (entity, body), cooked once per object and moved into each trial's
-        # new scene: cooking its convex parts anew was a fifth of a trial's time outside PhysX.
+        # new scene: cooking its convex parts anew was over a quarter of a trial's time outside PhysX.
         self._objects: list[tuple[object, object]] = []
         self._slots: list[_Trial | None] = [None] * n_slots
 
