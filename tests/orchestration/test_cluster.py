@@ -43,13 +43,17 @@ def _free_port() -> int:
 def loopback_cluster():
     ray_bin = Path(sys.executable).with_name("ray")
     temp_dir = tempfile.mkdtemp(prefix="ugg-ray-", dir="/tmp")  # short: Ray's socket paths have a length limit
-    gcs, dashboard, client = _free_port(), _free_port(), _free_port()
+    # Every port the head listens on is a free one: Ray's defaults (the dashboard agent's 52365) are
+    # taken by any other Ray on the machine, and a job submitted to an agent that could not bind
+    # is refused with "No available agent" until the deadline below.
+    gcs, dashboard, client, agent = _free_port(), _free_port(), _free_port(), _free_port()
     env = {**os.environ, **LOOPBACK_ENV, "PATH": f"{ray_bin.parent}{os.pathsep}{os.environ['PATH']}"}
     head = subprocess.Popen(
         [
             str(ray_bin), "start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port", str(gcs),
             "--num-cpus", "2", "--temp-dir", temp_dir, "--include-dashboard", "true", "--dashboard-host", "127.0.0.1",
-            "--dashboard-port", str(dashboard), "--ray-client-server-port", str(client), "--disable-usage-stats",
+            "--dashboard-port", str(dashboard), "--ray-client-server-port", str(client),
+            "--dashboard-agent-listen-port", str(agent), "--disable-usage-stats",
         ],
         env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )
