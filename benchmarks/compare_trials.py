@@ -5,8 +5,9 @@ process whose imports come from one tree (``PYTHONPATH``), one torch thread,
 and reports trials per CPU second of that process (sampling aside: the sample's
 grasps are given). Runs alternate baseline, this tree, baseline, ... so that a
 drift of the machine's speed falls on both; the ratio is taken per pair and its
-median printed. Every label column except ``sim_time_s`` of every run is
-compared byte for byte with the first baseline run.
+median printed. Every label column (``workers.trials.labels.LABEL_COLUMNS`` of
+each tree, timing aside) of every run is compared byte for byte with the first
+baseline run.
 
     git archive REV | tar -x -C /tmp/trials-base
     UGG_DEXGRASPNET_SAMPLE=DIR python benchmarks/compare_trials.py --baseline /tmp/trials-base \\
@@ -27,8 +28,6 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent.parent
-COLUMNS = ("squeezed_qpos", "dir_contact", "dir_held", "dir_displacement_m", "dir_rotation_deg",
-           "max_penetration_m", "pen_sum_m", "success", "success_all6", "status")
 
 
 def child(out: str, backend_name: str, every: int) -> None:
@@ -37,25 +36,28 @@ def child(out: str, backend_name: str, every: int) -> None:
 
     import torch
 
+    from schemas import GRASPS_TIMING_COLUMNS
     from ugg.reference_data import DEXGRASPNET_SAMPLE
     from workers.trials import make_backend
     from workers.trials.calibration import load_dexgraspnet_sample
+    from workers.trials.labels import LABEL_COLUMNS
 
     torch.set_num_threads(1)
     sets = load_dexgraspnet_sample(DEXGRASPNET_SAMPLE)
     backend = make_backend(backend_name)
-    columns: dict[str, list] = {name: [] for name in COLUMNS}
+    # That tree's own label columns, per candidate (the one-value-per-run ones stacked per call).
+    columns: dict[str, list] = {name: [] for name in LABEL_COLUMNS if name not in GRASPS_TIMING_COLUMNS}
     n, start = 0, time.process_time()
     for calibration in sets:
         poses = calibration.poses[::every]
         labels = backend.run(calibration.obj, poses)
         n += len(poses)
-        for name in COLUMNS:
-            columns[name].append(np.asarray(getattr(labels, name)))
+        for name, parts in columns.items():
+            parts.append(np.atleast_1d(np.asarray(getattr(labels, name))))
     rate = n / (time.process_time() - start)
     backend.close()
-    arrays = {name: np.concatenate(parts) for name, parts in columns.items()}
-    arrays["status"] = arrays["status"].astype(str)
+    arrays = {f"label:{name}": np.concatenate(parts).astype(str) if parts[0].dtype.kind in "OU" else np.concatenate(parts)
+              for name, parts in columns.items()}
     np.savez(out, rate=np.array(rate), candidates=np.array(n), **arrays)
 
 
@@ -91,8 +93,9 @@ def main() -> None:
                 rates[name].append(float(result["rate"]))
                 if reference is None:
                     reference = result
-                same = all(result[c].shape == reference[c].shape and result[c].tobytes() == reference[c].tobytes()
-                           for c in COLUMNS)
+                labels = sorted(k for k in reference if k.startswith("label:"))
+                same = sorted(k for k in result if k.startswith("label:")) == labels and all(
+                    result[c].shape == reference[c].shape and result[c].tobytes() == reference[c].tobytes() for c in labels)
                 equal[name].append(same)
                 print(f"{name} repeat {repeat}: {rates[name][-1]:.2f} trials/s/core, labels = first baseline run: {same}",
                       flush=True)

@@ -150,7 +150,7 @@ def test_a_term_weighted_zero_is_skipped_and_the_adapted_poses_are_the_same_byte
         adapt(pose, points, anchors, TTAParams(steps=1))
 
 
-def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones():
+def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones(monkeypatch):
     """``tta_anchors=mesh`` (the default) adapts towards the generated anchors' closest points on the
     object's mesh and reports those; ``generated`` adapts towards, and reports, the anchors as decoded."""
     import trimesh
@@ -173,11 +173,9 @@ def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones():
 
     for choice in ("mesh", "generated"):
         gen = make_generator(f"ugg:,steps=5,tta_steps=2,batch_size=4,tta_anchors={choice}")
-        original, generator_module.adapt = generator_module.adapt, recording_adapt
-        try:
+        with monkeypatch.context() as patch:
+            patch.setattr(generator_module, "adapt", recording_adapt)
             _, reported = gen.grasps(points, torch.Generator().manual_seed(1), 4, mesh=(obj.vertices, obj.faces))
-        finally:
-            generator_module.adapt = original
         assert torch.equal(seen[-1], reported)
         if choice == "generated":
             assert torch.equal(reported, raw)

@@ -117,8 +117,7 @@ class SapienEngine(SlotEngine):
         hand = self._build_hand(probe)
         self._qpos_order = joint_permutation(joint.name for joint in hand.active_joints)
         self._parts: list[np.ndarray] = []
-        # Per slot, the object's (entity, body), cooked once per object and moved into each trial's
-        # new scene: cooking its convex parts anew was over a quarter of a trial's time outside PhysX.
+        # Per slot, the object's (entity, body), cooked once per object and moved into each trial's scene.
         self._objects: list[tuple[object, object]] = []
         self._slots: list[_Trial | None] = [None] * n_slots
 
@@ -186,7 +185,7 @@ class SapienEngine(SlotEngine):
         self._release_all()
         self._parts = [np.ascontiguousarray(vertices, np.float32) for vertices, _ in obj.parts]
         # Cooked here, once per slot, so that a part that cannot be cooked fails the object, not
-        # each trial, and no trial pays for cooking (a fifth of a trial's time outside PhysX).
+        # each trial, and no trial pays for cooking (see the class docstring).
         self._objects = []
         for _ in range(self.n_slots):
             entity, body = self._build_object()
@@ -205,11 +204,8 @@ class SapienEngine(SlotEngine):
         hand.set_qpos(start.joints[self._qpos_order].astype(np.float32))
         for joint, target in zip(hand.active_joints, start.joints[self._qpos_order]):
             joint.set_drive_target(float(target))
-        # The hand is built anew (SAPIEN crashes when an articulation's links move to another
-        # scene, and a clone orders its links otherwise); the slot's object body moves into the
-        # new scene in the state a newly built one has: at the object frame's origin, at rest,
-        # awake (PhysX's wake counter reset, as on creation). The labels of every sample grasp
-        # are the same bytes as with a body built anew.
+        # The object body enters the new scene in the state a newly built one has: at the object
+        # frame's origin, at rest, awake (PhysX's wake counter reset, as on creation).
         entity, body = self._objects[slot]
         entity.pose = sapien.Pose()
         body.linear_velocity = np.zeros(3, np.float32)

@@ -3,12 +3,14 @@
 import numpy as np
 import pytest
 
+from schemas import GRASPS_TIMING_COLUMNS
 from tests.workers.trials.conftest import moved_back
 from workers.trials import make_backend
+from workers.trials.labels import LABEL_COLUMNS
 from workers.trials.sapien_backend import SapienEngine
 
-LABEL_COLUMNS = ("squeezed_qpos", "dir_contact", "dir_held", "dir_displacement_m", "dir_rotation_deg",
-                 "max_penetration_m", "pen_sum_m", "success", "success_all6", "status")
+#: Every label a backend writes except the machine's timing.
+COMPARED = tuple(column for column in LABEL_COLUMNS if column not in GRASPS_TIMING_COLUMNS)
 
 
 @pytest.fixture(scope="module")
@@ -30,9 +32,11 @@ def _labels(name, sphere, poses, slots):
 
 
 def _assert_same(a, b, rows_a=slice(None), rows_b=slice(None)):
-    for column in LABEL_COLUMNS:
-        x, y = np.asarray(getattr(a, column))[rows_a], np.asarray(getattr(b, column))[rows_b]
-        assert x.tobytes() == y.tobytes(), column
+    for column in COMPARED:
+        x, y = np.asarray(getattr(a, column)), np.asarray(getattr(b, column))
+        if x.ndim:  # per-candidate columns; backend, protocol and protocol_params are one value per run
+            x, y = x[rows_a], y[rows_b]
+        assert x.shape == y.shape and x.tobytes() == y.tobytes(), column
 
 
 @pytest.mark.parametrize("name", ["sapien-gravity-v1", "sapien-gravity-v2"])
