@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import fcntl
+import json
 import os
 import shutil
 import subprocess
@@ -65,12 +67,39 @@ def dexgraspnet_sample() -> Path:
     return DEXGRASPNET_SAMPLE
 
 
+def _once_per_run(tmp_path_factory, name: str, build) -> tuple[Path, dict]:
+    """``build(folder) -> dict`` run once for the whole test run, its folder and result shared.
+
+    Under pytest-xdist every worker is its own session, so a session fixture would be built once
+    per worker (CoACD on builtin:8 twice, about 110 s each); the workers share the parent of their
+    base temp folders, and a file lock there lets the first build and the others wait and reuse.
+    Without xdist this is a plain session fixture folder. The folder is read-only by contract:
+    tests copy it before they write.
+    """
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        folder = tmp_path_factory.mktemp(name)
+        return folder, build(folder)
+    shared = tmp_path_factory.getbasetemp().parent
+    folder, done = shared / name, shared / f"{name}.json"
+    with open(shared / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir()
+            done.write_text(json.dumps(build(folder)))
+    return folder, json.loads(done.read_text())
+
+
 @pytest.fixture(scope="session")
 def builtin8_root(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
-    """``objects add builtin:8`` run once through the CLI on an embedded Ray (real CoACD)."""
-    root = tmp_path_factory.mktemp("builtin8")
-    result = run_cli("objects", "add", "builtin:8", "--root", str(root), "--workers", "2")
-    return root, result
+    """``objects add builtin:8`` run once through the CLI on an embedded Ray (real CoACD); read-only."""
+
+    def build(root: Path) -> dict:
+        result = run_cli("objects", "add", "builtin:8", "--root", str(root), "--workers", "2")
+        return {"args": result.args, "returncode": result.returncode, "stdout": result.stdout, "stderr": result.stderr}
+
+    root, result = _once_per_run(tmp_path_factory, "builtin8", build)
+    return root, subprocess.CompletedProcess(**result)
 
 
 @pytest.fixture

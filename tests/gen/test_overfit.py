@@ -38,7 +38,7 @@ def overfit(tmp_path_factory):
         train_hand_vae(TrainConfig(**common, steps=300, learning_rate=1e-2), batches, root / "hand")
         train_object_vae(TrainConfig(**common, steps=50, learning_rate=3e-3), batches, root / "object")
         train_diffusion(
-            TrainConfig(**common, steps=2000, learning_rate=3e-3, clean_probability=0.5),
+            TrainConfig(**common, steps=800, learning_rate=3e-3, clean_probability=0.5),
             batches,
             root / "gen",
             hand_vae_dir=root / "hand",

@@ -75,7 +75,9 @@ def loopback_cluster():
     finally:
         os.killpg(head.pid, signal.SIGTERM)
         try:
-            head.wait(30)
+            # `ray start --block` took the whole 30 s it was once given to exit on SIGTERM; nothing of the
+            # head is needed after the test, so a short grace and then SIGKILL of its group.
+            head.wait(5)
         except subprocess.TimeoutExpired:
             pass
         try:

@@ -1,4 +1,5 @@
 import json
+import shutil
 import subprocess
 import sys
 
@@ -14,8 +15,10 @@ from workers.errors import read_errors
 from workers.storage import Root
 
 
-def test_builtin8_is_catalogued_then_fully_cached(builtin8_root):
-    root, first = builtin8_root
+def test_builtin8_is_catalogued_then_fully_cached(builtin8_root, tmp_path):
+    shared, first = builtin8_root
+    root = tmp_path / "root"  # the shared catalogue is read-only: the second add runs on a copy
+    shutil.copytree(shared, root)
     assert "8 requested, 0 cached, 8 prepared" in first.stderr
     catalogue = Dataset.open(root).catalogue()
     assert catalogue.num_rows == 8 * 5  # five default scales

@@ -1,6 +1,7 @@
 """Both backends on the DexGraspNet sample (grasps validated in Isaac Gym): rates, agreement,
-determinism, early stop. SAPIEN labels the whole sample; PyBullet, slower, every EVERY-th grasp.
-Full-sample numbers of both: benchmarks/README.md."""
+determinism, early stop. SAPIEN labels every SAPIEN_EVERY-th grasp of each set (about half the
+sample: the whole sample cost this suite 110 s), PyBullet, slower, every EVERY-th. Full-sample numbers of both:
+benchmarks/README.md."""
 
 import dataclasses
 
@@ -12,6 +13,7 @@ from workers.trials import make_backend
 from workers.trials.calibration import moved_back, pushed_off
 
 EVERY = 8  # 66 of the 494 grasps
+SAPIEN_EVERY = 2  # 249 (every 2nd of each set); EVERY is a multiple, so PyBullet's grasps are among them
 SAPIEN, PYBULLET = "sapien-gravity-v2", "pybullet-gravity-v2.1"
 LABELS = ("dir_contact", "dir_held", "dir_displacement_m", "dir_rotation_deg", "max_penetration_m", "pen_sum_m",
           "squeezed_qpos", "success", "success_all6", "status")
@@ -27,7 +29,7 @@ def inputs(dexgraspnet):
     """Per backend, the (set, poses) pairs it labels; and every EVERY-th grasp pushed off."""
     subsample = dexgraspnet_subsample(dexgraspnet, EVERY)
     pushed = [(s, pushed_off(poses, seed)) for seed, (s, poses) in enumerate(subsample)]
-    return {SAPIEN: dexgraspnet_subsample(dexgraspnet, 1), PYBULLET: subsample}, subsample, pushed
+    return {SAPIEN: dexgraspnet_subsample(dexgraspnet, SAPIEN_EVERY), PYBULLET: subsample}, subsample, pushed
 
 
 @pytest.fixture(scope="module")
@@ -39,17 +41,18 @@ def labelled(inputs):
         out[name] = {"grasps": _run(backend, grasps[name]), "pushed": _run(backend, pushed)}
         backend.close()
     out[PYBULLET]["subsample"] = out[PYBULLET]["grasps"]
-    # SAPIEN's labels of the subsample are rows of its whole-sample labels.
+    # SAPIEN's labels of the subsample are rows of its labels of every SAPIEN_EVERY-th grasp.
     starts = np.cumsum([0] + [len(poses) for _, poses in grasps[SAPIEN]])[:-1]
-    rows = np.concatenate([start + np.arange(len(poses))[::EVERY] for start, (_, poses) in zip(starts, grasps[SAPIEN])])
+    rows = np.concatenate([start + np.arange(len(poses))[::EVERY // SAPIEN_EVERY]
+                           for start, (_, poses) in zip(starts, grasps[SAPIEN])])
     out[SAPIEN]["subsample"] = {column: values[rows] for column, values in out[SAPIEN]["grasps"].items()}
     return out
 
 
-def test_sapien_labels_the_validated_grasps_as_successes(labelled):
+def test_sapien_labels_the_validated_grasps_as_successes(inputs, labelled):
     # gravity-6dir-v2's targets (issue 17): grasps Isaac Gym held in all six directions hold here.
     grasps = labelled[SAPIEN]["grasps"]
-    assert len(grasps["success"]) == 494 and (grasps["status"] == "ok").all()
+    assert len(grasps["success"]) == sum(len(poses) for _, poses in inputs[0][SAPIEN]) > 240 and (grasps["status"] == "ok").all()
     assert grasps["success"].mean() >= 0.95
     assert grasps["success_all6"].mean() >= 0.85
 
@@ -94,7 +97,7 @@ def test_sapien_early_stop_keeps_every_label(inputs, labelled):
     grasps, _subsample, pushed = inputs
     full = make_backend(SAPIEN, dataclasses.replace(make_backend(SAPIEN).protocol, early_stop=False))
     first, poses = grasps[SAPIEN][0]
-    cases = [(first, poses[:16], labelled[SAPIEN]["grasps"], slice(0, 16)),
+    cases = [(first, poses[:16], labelled[SAPIEN]["grasps"], slice(0, len(poses[:16]))),
              (pushed[0][0], pushed[0][1], labelled[SAPIEN]["pushed"], slice(0, len(pushed[0][1])))]
     for obj_set, case_poses, reference, rows in cases:
         labels = full.run(obj_set.obj, case_poses)
