@@ -69,7 +69,7 @@ def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float
 
         from ugg.conventions import scale_key
         from workers.dataset import Dataset
-        from workers.labelling import load_instance, object_refs
+        from workers.labelling import load_surface, object_refs
 
         wanted = sorted({mesh.object_id for mesh in prepared})
         dataset = Dataset.open(root)
@@ -78,8 +78,7 @@ def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float
         clouds = []
         for ref in refs:
             if keys is None or ref.key[1] in keys:
-                obj = load_instance(dataset.root.uri, ref)
-                clouds.append((obj.object_id, float(obj.scale), np.asarray(obj.points), (obj.vertices, obj.faces)))
+                clouds.append((ref.object_id, float(ref.scale), np.asarray(ref.points), load_surface(dataset.root.uri, ref)))
         if not clouds:
             raise ValueError(f"{root}: the catalogue has no objects{' of ' + objects if objects else ''} at these scales")
         return sorted(clouds, key=lambda item: (item[0], item[1]))

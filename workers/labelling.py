@@ -63,20 +63,32 @@ def object_refs(catalogue: pa.Table) -> list[ObjectRef]:
     ]
 
 
+def _scaled_mesh(root: Root, ref: ObjectRef) -> tuple[np.ndarray, np.ndarray]:
+    from workers.catalogue import load_mesh_npz
+
+    vertices, faces = load_mesh_npz(root, ref.mesh_ref)
+    return vertices * ref.scale, faces
+
+
+def load_surface(root_uri: str, ref: ObjectRef) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh of a catalogue reference at its scale, (vertices (V, 3) metres, faces (F, 3)), without
+    its convex parts: what sampling needs (TTA's surface), not simulation."""
+    return _scaled_mesh(Root.open(root_uri), ref)
+
+
 def load_instance(root_uri: str, ref: ObjectRef):
     """The simulation-ready ``ObjectInstance`` of a catalogue reference (mesh and convex parts from ROOT)."""
     from ugg.objects.instance import ObjectInstance
-    from workers.catalogue import load_mesh_npz
     from workers.decompose import load_parts
 
     root = Root.open(root_uri)
-    vertices, faces = load_mesh_npz(root, ref.mesh_ref)
+    vertices, faces = _scaled_mesh(root, ref)
     parts = load_parts(root, ref.parts_ref)
     return ObjectInstance(
         object_id=ref.object_id,
         name=ref.name,
         scale=ref.scale,
-        vertices=vertices * ref.scale,
+        vertices=vertices,
         faces=faces,
         parts=tuple((v * ref.scale, f) for v, f in parts),
         points=ref.points,
