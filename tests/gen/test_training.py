@@ -159,16 +159,17 @@ def test_ugg_spec_overrides_and_seeded_blocks(trained, data):
     root, _ = trained
     obj, _ = data
     generator = make_generator(f"ugg:{root / 'gen'},sampler=ddpm,tta_steps=2,batch_size=4")
-    assert generator.id == "ugg-v1"
+    assert generator.id == "ugg-v2"
     params = generator.params_dict()
     assert params["sampler"] == "ddpm" and params["steps"] == 200 and params["tta_steps"] == 2
     assert params["checkpoint"] == json.loads((root / "gen" / "config.json").read_text())["weights_sha256"]
     fast = make_generator(f"ugg:{root / 'gen'},steps=3,tta_steps=1,batch_size=4")
-    five, three = fast.sample(obj, 5, seed=7), fast.sample(obj, 3, seed=7)
+    five, four, three = (fast.sample(obj, n, seed=7) for n in (5, 4, 3))
     assert five.hand_poses.shape == (5, POSE_DIM) and five.contact_anchors.shape == (5, N_CONTACTS, 3)
-    assert np.array_equal(five.hand_poses[:3], three.hand_poses)  # the index-th candidate does not depend on n
-    assert np.array_equal(five.contact_anchors[:3], three.contact_anchors)
-    assert not np.array_equal(fast.sample(obj, 3, seed=8).hand_poses, three.hand_poses)
+    assert three.hand_poses.shape == (3, POSE_DIM)  # a partial block is drawn at its own size (ugg-v2)
+    assert np.array_equal(five.hand_poses[:4], four.hand_poses)  # a whole block does not depend on what follows
+    assert np.array_equal(five.contact_anchors[:4], four.contact_anchors)
+    assert not np.array_equal(fast.sample(obj, 4, seed=8).hand_poses, four.hand_poses)
     for bad in (",steps=x", ",colour=3", ",sampler=euler"):
         with pytest.raises(ValueError):
             make_generator(f"ugg:{root / 'gen'}{bad}")

@@ -1,4 +1,4 @@
-"""``ugg-v1``: candidates sampled from a trained UGG checkpoint, refined by test-time adaptation.
+"""``ugg-v2``: candidates sampled from a trained UGG checkpoint, refined by test-time adaptation.
 
 For each block of ``batch_size`` candidates of an object: the object's points
 are encoded once (object VAE posterior mean), the hand and anchors are
@@ -12,9 +12,16 @@ it on the held-out objects); ``"generated"`` uses them as they come, as the
 paper does. Candidates carry the anchors TTA used, in metres.
 
 Determinism: block k of ``sample(obj, n, seed)`` draws from a torch generator
-seeded by numpy ``SeedSequence([seed, k])``; every block is computed at full
-``batch_size`` and cut, so the index-th candidate does not depend on ``n``
-(DESIGN §3), and only CPU-deterministic ops are used.
+seeded by numpy ``SeedSequence([seed, k])``, and only CPU-deterministic ops are
+used. Every block is ``batch_size`` candidates but the last, which holds what
+remains, as ``seed-v2``'s do: a whole block does not depend on what follows it,
+and DESIGN §3's "the index-th candidate does not depend on how many follow" is
+kept by the round's plan, which draws each block of ``block_size`` candidates
+by its own seeded call and continues a partial one by a draw of its own
+(``workers.plan``). Versions: ``ugg-v1`` computed the last block at full
+``batch_size`` and cut it, so a round of 4 candidates per object sampled 32 and
+kept 4 (half its rate measured at 4: 0.96 against 1.88 kept grasps per CPU s);
+whole blocks are the same bytes in both.
 """
 
 from __future__ import annotations
@@ -51,7 +58,7 @@ TTA_ANCHORS = ("mesh", "generated")
 
 @dataclass(frozen=True)
 class UGGParams:
-    """Everything that determines ``ugg-v1``'s output (recorded as ``generator_params``).
+    """Everything that determines ``ugg-v2``'s output (recorded as ``generator_params``).
 
     ``checkpoint`` is the sha256 of the checkpoint's weights; ``sampler`` is
     ``ddpm`` or ``ddim`` with ``steps`` reverse steps (DDIM with η = ``eta``);
@@ -97,7 +104,7 @@ def _block_generator(seed: int, block: int) -> torch.Generator:
 class UGGGenerator(Generator):
     """Grasps from a UGG checkpoint folder; ``num_threads`` torch threads (a resource, not a param)."""
 
-    id = "ugg-v1"
+    id = "ugg-v2"
 
     def __init__(self, directory: str | os.PathLike, *, num_threads: int = 1, **overrides):
         """Load ``directory`` (a ``ugg-generator`` checkpoint); ``overrides`` are ``UGGParams`` fields.
@@ -179,7 +186,7 @@ class UGGGenerator(Generator):
             points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
             for block, start in enumerate(range(0, n, size)):
                 count = min(size, n - start)
-                pose, anchor = self.grasps(points, _block_generator(seed, block), size, mesh=(obj.vertices, obj.faces))
-                poses.append(pose[:count].numpy().astype(np.float32))
-                anchors.append(anchor[:count].numpy().astype(np.float32))
+                pose, anchor = self.grasps(points, _block_generator(seed, block), count, mesh=(obj.vertices, obj.faces))
+                poses.append(pose.numpy().astype(np.float32))
+                anchors.append(anchor.numpy().astype(np.float32))
         return Candidates(hand_poses=np.concatenate(poses), contact_anchors=np.concatenate(anchors))
