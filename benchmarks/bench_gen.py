@@ -1,7 +1,7 @@
 """UGG generator benchmark: grasps per second of ``ugg-v2`` sampling on this CPU.
 
-For one object at one scale, times ``UGGGenerator.sample`` (grasp mode, a
-block of ``--n`` candidates) for DDPM with the full 200 steps and DDIM at its
+For one object at one scale, times ``UGGGenerator.sample`` (grasp mode, ``--n``
+candidates in blocks of ``--batch-size``, by default one block) for DDPM with the full 200 steps and DDIM at its
 50 and its default 20 steps, each without and with test-time adaptation
 (the generator's default), at ``--threads`` torch threads (1: a per-core figure, as a Ray worker
 with one CPU runs it). Prints, per configuration, the median over
@@ -97,7 +97,10 @@ def main() -> None:
     parser.add_argument("--preset", default="cpu", choices=["tiny", "cpu", "paper"])
     parser.add_argument("--object", default="duck")
     parser.add_argument("--scale", type=float, default=0.08)
-    parser.add_argument("--n", type=int, default=32, help="grasps per sample call (one block)")
+    parser.add_argument("--n", type=int, default=32, help="grasps per sample call")
+    parser.add_argument("--batch-size", type=int, default=None,
+                        help="the generators' batch_size, candidates per block (default: --n, one block a call); "
+                             "--n 4 --batch-size 32 is a label round's default draw")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
@@ -112,15 +115,16 @@ def main() -> None:
     from ugg.seed.generator import SeedGenerator
     from ugg.seed.params import SeedParams
 
+    batch_size = args.batch_size or args.n
     obj = builtin_object(args.object, args.scale)
     with tempfile.TemporaryDirectory() as scratch:
         checkpoint = Path(args.checkpoint) if args.checkpoint else untrained_checkpoint(args.preset, Path(scratch) / "gen")
         rows, preset = [], None
         for name in args.configs.split(","):
             if name == "seed":
-                generator = SeedGenerator(SeedParams(batch_size=args.n), num_threads=args.threads)
+                generator = SeedGenerator(SeedParams(batch_size=batch_size), num_threads=args.threads)
             else:
-                generator = UGGGenerator(checkpoint, num_threads=args.threads, batch_size=args.n, **config_overrides(name))
+                generator = UGGGenerator(checkpoint, num_threads=args.threads, batch_size=batch_size, **config_overrides(name))
                 preset = generator.model.config.preset
             generator.sample(obj, args.n, seed=0)  # warm-up: first-call allocations and caches
             wall, cpu = [], []
@@ -149,6 +153,7 @@ def main() -> None:
             "object": args.object,
             "scale": args.scale,
             "n": args.n,
+            "batch_size": batch_size,
             "threads": args.threads,
             "repeats": args.repeats,
             "load_average_1min": round(os.getloadavg()[0], 2),
