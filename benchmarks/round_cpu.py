@@ -1,0 +1,91 @@
+"""Where a 2-worker round's CPU goes: CPU seconds per process of one ``label`` run, against raw.
+
+Runs the throughput issue's round (``bench_label.py``'s defaults for the seed: builtin:4, scales
+0.06 and 0.1, 16 candidates each, 8 shards) on a copy of a catalogued ROOT with ``--workers``
+embedded workers, polls every process the command starts (``/proc``, every 0.2 s), and prints
+each one's CPU seconds (user + system) as last seen, grouped: the sampling/trial actors, the
+driver, and Ray's own daemons (GCS, raylet, dashboard and its agents, log monitor, autoscaler
+monitor); the ``--workers`` busiest processes besides the driver are the actors. Then measures raw (``bench_label.raw_rate``: the same candidates in this process, one
+core, first calls untimed) so the actors' CPU seconds per candidate can be set beside it.
+
+    PYTHONPATH=. python benchmarks/round_cpu.py --catalogued ROOT
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from tests.conftest import descendants
+
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _TICK
+
+
+def main() -> None:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from bench_label import raw_rate
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--catalogued", required=True, metavar="ROOT", help="a root whose catalogue holds the objects at the scales")
+    parser.add_argument("--objects", default="builtin:4")
+    parser.add_argument("--generator", default="seed")
+    parser.add_argument("--scales", default="0.06,0.1")
+    parser.add_argument("--candidates-per-object", type=int, default=16)
+    parser.add_argument("--shards", type=int, default=8)
+    parser.add_argument("--workers", type=int, default=2)
+    options = parser.parse_args()
+
+    work = Path(tempfile.mkdtemp(prefix="round-cpu-"))
+    try:
+        for part in ("objects", "cache"):
+            shutil.copytree(Path(options.catalogued) / part, work / "root" / part)
+        shutil.copytree(work / "root", work / "raw")
+        command = [sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(work / "root"),
+                   "--objects", options.objects, "--generator", options.generator, "--scales", options.scales,
+                   "--candidates-per-object", str(options.candidates_per_object), "--shards", str(options.shards),
+                   "--workers", str(options.workers)]
+        start = time.perf_counter()
+        driver = subprocess.Popen(command)
+        seen: dict[int, tuple[str, float]] = {}
+        while driver.poll() is None:
+            for pid, cmdline in [(driver.pid, "driver"), *descendants(driver.pid)]:
+                try:
+                    seen[pid] = (cmdline, _cpu_seconds(pid))
+                except OSError:
+                    pass  # it exited between the listing and the read: its last reading stands
+            time.sleep(0.2)
+        wall = time.perf_counter() - start
+        if driver.returncode:
+            raise SystemExit(f"label exited {driver.returncode}")
+        scales = tuple(float(s) for s in options.scales.split(","))
+        raw, candidates = raw_rate(work / "raw", options.objects, options.generator, scales,
+                                   options.candidates_per_object, "sapien")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+    rows = sorted(seen.items(), key=lambda item: -item[1][1])
+    # The actors are the --workers busiest processes besides the driver (their titles are Ray's, and one
+    # is sometimes read empty).
+    actors = [t for pid, (_, t) in rows if pid != driver.pid][: options.workers]
+    print(f"{candidates} candidates, {options.workers} workers: {wall:.1f} s wall, "
+          f"{sum(t for _, t in seen.values()):.1f} CPU s of {options.workers * wall:.1f} available")
+    for _pid, (cmdline, seconds) in rows:
+        if seconds >= 0.3:
+            print(f"{seconds:7.2f} CPU s  {(cmdline.strip() or '(Ray worker, title cleared)')[:100]}")
+    print(f"the {len(actors)} actors: {sum(actors):.1f} CPU s, {sum(actors) / candidates:.3f} per candidate; "
+          f"raw: {1 / raw:.3f} CPU s per candidate ({raw:.2f}/s, after the run)")
+
+
+if __name__ == "__main__":
+    main()
