@@ -20,8 +20,8 @@ kept by the round's plan, which draws each block of ``block_size`` candidates
 by its own seeded call and continues a partial one by a draw of its own
 (``workers.plan``). Versions: ``ugg-v1`` computed the last block at full
 ``batch_size`` and cut it, so a round of 4 candidates per object sampled 32 and
-kept 4 (half its rate measured at 4: 0.96 against 1.88 kept grasps per CPU s);
-whole blocks are the same bytes in both.
+kept 4 (0.77 to 0.80 kept grasps per CPU s against 1.83 to 2.17 now, side by
+side: ``benchmarks/README.md``, "Block sizes"); whole blocks are the same bytes in both.
 """
 
 from __future__ import annotations
