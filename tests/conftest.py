@@ -67,6 +67,31 @@ def dexgraspnet_sample() -> Path:
     return DEXGRASPNET_SAMPLE
 
 
+#: The test files that took longest (``--durations`` on the 2-core machine, 2026-12-20), run first:
+#: with a file per xdist worker at a time, a heavy file left for last keeps one worker busy while
+#: the other idles. The first two pair CoACD on builtin:8 (both cores) with SAPIEN on the sample.
+SLOWEST_FILES_FIRST = (
+    "tests/pipeline/test_label.py",
+    "tests/workers/trials/test_dexgraspnet.py",
+    "tests/orchestration/test_cluster.py",
+    "tests/pipeline/test_refresh.py",
+    "tests/orchestration/test_train_gen.py",
+    "tests/disc/test_train.py",
+    "tests/orchestration/test_train_disc.py",
+    "tests/orchestration/test_loop.py",
+    "tests/disc/test_train_ray.py",
+    "tests/pipeline/test_label_inputs.py",
+    "tests/gen/test_overfit.py",
+)
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """``SLOWEST_FILES_FIRST`` first, in that order; every other file after them, as collected
+    (the sort is stable, so the tests inside a file keep their order)."""
+    rank = {path: index for index, path in enumerate(SLOWEST_FILES_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::", 1)[0], len(rank)))
+
+
 def _once_per_run(tmp_path_factory, name: str, build) -> tuple[Path, dict]:
     """``build(folder) -> dict`` run once for the whole test run, its folder and result shared.
 
