@@ -76,12 +76,25 @@ def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float,
     return total / elapsed, total
 
 
+def copy_catalogue(source: Path, target: Path) -> None:
+    """``source``'s catalogue and caches only: rounds there would be resumed, not timed."""
+    for part in ("objects", "cache"):
+        shutil.copytree(source / part, target / part)
+
+
+def round_args(objects: str, generator: str, scales: str, per_object: int, backend: str, shards: int) -> list[str]:
+    """The ``label`` options of the round being timed (ROOT and workers aside)."""
+    return ["--objects", objects, "--generator", generator, "--scales", scales,
+            "--candidates-per-object", str(per_object), "--backend", backend, "--shards", str(shards)]
+
+
+def label_command(root: Path, args: list[str], workers: int) -> list[str]:
+    return [sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(root), *args, "--workers", str(workers)]
+
+
 def pipeline_rate(root: Path, args: list[str], workers: int) -> dict:
     start = time.perf_counter()
-    subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(root), *args, "--workers", str(workers)],
-        check=True,
-    )
+    subprocess.run(label_command(root, args, workers), check=True)
     wall = time.perf_counter() - start
     report = json.loads((root / "reports" / "round-0000.json").read_text())
     return {
@@ -123,18 +136,16 @@ def main() -> None:
 
     work = Path(tempfile.mkdtemp(prefix="bench-label-"))
     base = work / "catalogued"
-    if options.catalogued:  # its catalogue and caches only: rounds there would be resumed, not timed
-        for part in ("objects", "cache"):
-            shutil.copytree(Path(options.catalogued) / part, base / part)
+    if options.catalogued:
+        copy_catalogue(Path(options.catalogued), base)
     else:
         subprocess.run(
             [sys.executable, "-m", "pipeline.cli", "--quiet", "objects", "add", options.objects, "--root", str(base),
              "--executor", "inline", "--scales", ",".join(str(s) for s in scales) if not options.generator.startswith("dexgraspnet") else "0.06,0.08,0.1,0.12,0.15"],
             check=True,
         )
-    args = ["--objects", options.objects, "--generator", options.generator, "--scales", options.scales,
-            "--candidates-per-object", str(options.candidates_per_object), "--backend", options.backend,
-            "--shards", str(options.shards)]
+    args = round_args(options.objects, options.generator, options.scales, options.candidates_per_object,
+                      options.backend, options.shards)
     # Raw before and after the pipeline runs, their mean the ceiling: this shared VM's speed drifts by
     # 10 to 30 % within minutes, more than the ratios being measured.
     raw_before, trials = raw_rate(base, options.objects, options.generator, scales, options.candidates_per_object, options.backend)

@@ -3,10 +3,11 @@
 Runs the throughput issue's round (``bench_label.py``'s defaults for the seed: builtin:4, scales
 0.06 and 0.1, 16 candidates each, 8 shards) on a copy of a catalogued ROOT with ``--workers``
 embedded workers, polls every process the command starts (``/proc``, every 0.2 s), and prints
-each one's CPU seconds (user + system) as last seen, grouped: the sampling/trial actors, the
-driver, and Ray's own daemons (GCS, raylet, dashboard and its agents, log monitor, autoscaler
-monitor); the ``--workers`` busiest processes besides the driver are the actors. Then measures raw (``bench_label.raw_rate``: the same candidates in this process, one
-core, first calls untimed) so the actors' CPU seconds per candidate can be set beside it.
+each one's CPU seconds (user + system) as last seen: the sampling/trial actors (the ``--workers``
+busiest processes besides the driver), the driver, and Ray's own daemons (GCS, raylet, dashboard
+and its agents, log monitor, autoscaler monitor). Then measures raw (``bench_label.raw_rate``: the
+same candidates in this process, one core, first calls untimed, by the wall clock, which alone on
+a core is at least its CPU time) so the actors' CPU seconds per candidate can be set beside it.
 
     PYTHONPATH=. python benchmarks/round_cpu.py --catalogued ROOT
 """
@@ -34,7 +35,7 @@ def _cpu_seconds(pid: int) -> float:
 
 def main() -> None:
     sys.path.insert(0, str(Path(__file__).parent))
-    from bench_label import raw_rate
+    from bench_label import copy_catalogue, label_command, raw_rate, round_args
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--catalogued", required=True, metavar="ROOT", help="a root whose catalogue holds the objects at the scales")
@@ -42,21 +43,19 @@ def main() -> None:
     parser.add_argument("--generator", default="seed")
     parser.add_argument("--scales", default="0.06,0.1")
     parser.add_argument("--candidates-per-object", type=int, default=16)
+    parser.add_argument("--backend", default="sapien")
     parser.add_argument("--shards", type=int, default=8)
     parser.add_argument("--workers", type=int, default=2)
     options = parser.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="round-cpu-"))
     try:
-        for part in ("objects", "cache"):
-            shutil.copytree(Path(options.catalogued) / part, work / "root" / part)
-        shutil.copytree(work / "root", work / "raw")
-        command = [sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(work / "root"),
-                   "--objects", options.objects, "--generator", options.generator, "--scales", options.scales,
-                   "--candidates-per-object", str(options.candidates_per_object), "--shards", str(options.shards),
-                   "--workers", str(options.workers)]
+        copy_catalogue(Path(options.catalogued), work / "root")
+        copy_catalogue(Path(options.catalogued), work / "raw")
+        args = round_args(options.objects, options.generator, options.scales, options.candidates_per_object,
+                          options.backend, options.shards)
         start = time.perf_counter()
-        driver = subprocess.Popen(command)
+        driver = subprocess.Popen(label_command(work / "root", args, options.workers))
         seen: dict[int, tuple[str, float]] = {}
         while driver.poll() is None:
             for pid, cmdline in [(driver.pid, "driver"), *descendants(driver.pid)]:
@@ -70,7 +69,7 @@ def main() -> None:
             raise SystemExit(f"label exited {driver.returncode}")
         scales = tuple(float(s) for s in options.scales.split(","))
         raw, candidates = raw_rate(work / "raw", options.objects, options.generator, scales,
-                                   options.candidates_per_object, "sapien")
+                                   options.candidates_per_object, options.backend)
     finally:
         shutil.rmtree(work, ignore_errors=True)
 
@@ -84,7 +83,7 @@ def main() -> None:
         if seconds >= 0.3:
             print(f"{seconds:7.2f} CPU s  {(cmdline.strip() or '(Ray worker, title cleared)')[:100]}")
     print(f"the {len(actors)} actors: {sum(actors):.1f} CPU s, {sum(actors) / candidates:.3f} per candidate; "
-          f"raw: {1 / raw:.3f} CPU s per candidate ({raw:.2f}/s, after the run)")
+          f"raw: {1 / raw:.3f} s of one core per candidate ({raw:.2f}/s, wall clock of one process, after the run)")
 
 
 if __name__ == "__main__":

@@ -155,7 +155,7 @@ def test_a_safetensors_header_length_ending_in_0x80_is_not_taken_for_a_pickle():
     assert len(load_safetensors_bytes(data, "test")) == 1
 
 
-def test_ugg_spec_overrides_and_seeded_blocks(trained, data):
+def test_ugg_spec_overrides_and_seeded_blocks(trained, data, monkeypatch):
     root, _ = trained
     obj, _ = data
     generator = make_generator(f"ugg:{root / 'gen'},sampler=ddpm,tta_steps=2,batch_size=4")
@@ -164,9 +164,13 @@ def test_ugg_spec_overrides_and_seeded_blocks(trained, data):
     assert params["sampler"] == "ddpm" and params["steps"] == 200 and params["tta_steps"] == 2
     assert params["checkpoint"] == json.loads((root / "gen" / "config.json").read_text())["weights_sha256"]
     fast = make_generator(f"ugg:{root / 'gen'},steps=3,tta_steps=1,batch_size=4")
-    five, four, three = (fast.sample(obj, n, seed=7) for n in (5, 4, 3))
+    five, four = fast.sample(obj, 5, seed=7), fast.sample(obj, 4, seed=7)
     assert five.hand_poses.shape == (5, POSE_DIM) and five.contact_anchors.shape == (5, N_CONTACTS, 3)
-    assert three.hand_poses.shape == (3, POSE_DIM)  # a partial block is drawn at its own size (ugg-v2)
+    # A partial block is drawn at its own size (ugg-v2), not at batch_size and cut (ugg-v1).
+    drawn, grasps = [], type(fast).grasps
+    monkeypatch.setattr(type(fast), "grasps", lambda self, points, generator, batch, **kw: (
+        drawn.append(batch), grasps(self, points, generator, batch, **kw))[1])
+    assert fast.sample(obj, 5, seed=7).hand_poses.shape == (5, POSE_DIM) and drawn == [4, 1]
     assert np.array_equal(five.hand_poses[:4], four.hand_poses)  # a whole block does not depend on what follows
     assert np.array_equal(five.contact_anchors[:4], four.contact_anchors)
     assert not np.array_equal(fast.sample(obj, 4, seed=8).hand_poses, four.hand_poses)
