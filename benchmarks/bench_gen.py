@@ -105,7 +105,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument(
         "--configs", default=",".join(CONFIGS),
-        help=f"comma-separated SAMPLER-STEPS[+tta[N]], or seed (seed-v2 at the same block size, timed alike, so that "
+        help=f"comma-separated SAMPLER-STEPS[+tta[N]], or seed (seed-v3 at the same block size, timed alike, so that "
              f"the ratio to it comes from the same run) (default {','.join(CONFIGS)})",
     )
     args = parser.parse_args()

@@ -18,6 +18,7 @@ import pytest
 from schemas import GRASPS_TIMING_COLUMNS, validate
 from schemas.manifest import RoundManifest
 from tests.conftest import descendants, run_cli
+from ugg.seed.generator import SeedGenerator
 
 #: A round small enough for CI: 2 objects x 1 scale x 6 candidates, cheap seed optimisation in
 #: blocks of 2 (so a round has several draws per object, and shard cuts can differ).
@@ -75,7 +76,7 @@ def test_round_writes_valid_shards_a_complete_manifest_and_a_report(reference_ro
         table = validate(pq.read_table(path))
         total += table.num_rows
         assert set(table.column("backend").to_pylist()) == {"sapien-gravity-v2"}
-        assert set(table.column("generator").to_pylist()) == {"seed-v2"}
+        assert set(table.column("generator").to_pylist()) == {SeedGenerator.id}
     assert total == 2 * 6
     record = manifest(reference_round)
     assert record.status == "complete" and len(record.parts) == 1 and record.parts[0].complete

@@ -19,6 +19,7 @@ import trimesh
 
 from schemas import GRASPS_TIMING_COLUMNS
 from tests.conftest import run_cli
+from ugg.seed.generator import SeedGenerator
 from workers.dataset import Dataset
 
 pytestmark = pytest.mark.slow
@@ -71,7 +72,7 @@ def test_first_refresh_labels_the_source_and_writes_version_1(first_refresh):
     assert dataset.versions() == [1]
     version = dataset.version(1)
     assert version.parent is None and version.rows == 2 and len(version.catalogue) == 1
-    assert version.generator == "seed-v2" and version.backend.startswith("sapien") and version.protocol
+    assert version.generator == SeedGenerator.id and version.backend.startswith("sapien") and version.protocol
     assert len(version.changed["new_objects"]) == 1
     assert dataset.rounds() == [0] and dataset.grasps().num_rows == 2
 

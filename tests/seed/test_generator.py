@@ -21,7 +21,7 @@ def box():
 
 def test_spec_seed_is_seed_v2_with_default_params():
     generator = make_generator("seed")
-    assert isinstance(generator, SeedGenerator) and generator.id == "seed-v2"
+    assert isinstance(generator, SeedGenerator) and generator.id == "seed-v3"
     assert generator.params == SeedParams()
 
 

@@ -29,18 +29,31 @@ def test_each_hand_keeps_its_lowest_energy_run():
     assert torch.equal(chosen[:, 0], torch.tensor([0.0, 1.0, 0.0, 1.0]))
 
 
-def test_iterations_are_split_over_the_restarts():
+def test_iterations_are_split_over_the_restarts_which_descend_as_one_batch():
     calls = []
 
     def counting(pose, contact_index):
-        calls.append(1)
+        calls.append(len(pose))
         return _bowl(pose, contact_index)
 
     def start():
         return torch.zeros(2, POSE_DIM), torch.zeros(2, 1, dtype=torch.long)
 
     adam_with_restarts(counting, start, iterations=30, settings=AdamRestarts(restarts=3))
-    assert len(calls) == 3 * (10 + 1)  # 10 steps per run and one final evaluation
+    assert calls == [3 * 2] * (10 + 1)  # 10 steps of all three runs' hands and one final evaluation
+
+
+def test_batched_restarts_are_the_runs_one_after_another():
+    """Side by side or in turn, each run is the same descent, and each hand keeps its lower run."""
+    generator = torch.Generator().manual_seed(0)
+    indices = (torch.tensor([[0], [1], [0], [1]]), torch.tensor([[1], [0], [0], [1]]))  # hands 2 and 3: the bowl decides
+    starts = [(torch.randn(4, POSE_DIM, generator=generator), index) for index in indices]
+    runs = iter(starts)
+    chosen = adam_with_restarts(_bowl, lambda: next(runs), iterations=40, settings=AdamRestarts(restarts=2, learning_rate=0.05))
+    (first, first_energy), (second, second_energy) = (descend(_bowl, *start, steps=20, learning_rate=0.05) for start in starts)
+    expected = torch.where((second_energy < first_energy)[:, None], second, first)
+    assert not torch.equal(first, second) and (second_energy < first_energy).any() and (second_energy >= first_energy).any()
+    assert torch.equal(chosen, expected)
 
 
 def test_settings_are_validated():

@@ -14,7 +14,7 @@ paper does. Candidates carry the anchors TTA used, in metres.
 Determinism: block k of ``sample(obj, n, seed)`` draws from a torch generator
 seeded by numpy ``SeedSequence([seed, k])``, and only CPU-deterministic ops are
 used. Every block is ``batch_size`` candidates but the last, which holds what
-remains, as ``seed-v2``'s do: a whole block does not depend on what follows it,
+remains, as ``seed-v3``'s do: a whole block does not depend on what follows it,
 and DESIGN §3's "the index-th candidate does not depend on how many follow" is
 kept by the round's plan, which draws each block of ``block_size`` candidates
 by its own seeded call and continues a partial one by a draw of its own

@@ -114,7 +114,7 @@ KNOWN_SPECS: tuple[str, ...] = tuple(form for form, _ in _FACTORIES.values())
 
 
 def make_generator(spec: str) -> Generator:
-    """The generator a spec names: ``seed`` (seed-v2, default params), ``dexgraspnet:DIR`` (replay)
+    """The generator a spec names: ``seed`` (seed-v3, default params), ``dexgraspnet:DIR`` (replay)
     or ``ugg[:DIR][,KEY=VALUE...]`` (ugg-v2 from a checkpoint, see ``_ugg``).
 
     Raises ``ValueError`` naming the known spec forms for anything else.

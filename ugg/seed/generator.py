@@ -1,4 +1,4 @@
-"""``seed-v2``: DexGraspNet-style grasp synthesis, the round-0 generator.
+"""``seed-v3``: DexGraspNet-style grasp synthesis, the round-0 generator.
 
 For each batch of ``batch_size`` candidates: palms placed around the inflated
 convex hull (``initialization``), DexGraspNet's energy (``energy``) minimised
@@ -19,7 +19,12 @@ penetration terms measure only the points that can be inside a primitive and
 the contact distance finds the nearest object sample with a k-d tree. The
 floating-point sums run in another order, and the optimisation amplifies that
 rounding, so the poses are not seed-v1's bytes: hence the new id. seed-v1 is
-commit 2eb80fb's ``ugg/seed``.
+commit 2eb80fb's ``ugg/seed``. ``seed-v3`` runs ``seed-v2``'s restarts side by
+side as one batch instead of one after the other (``optimizer.adam_with_restarts``):
+the same descent of the same energy, at about half the per-step fixed cost, but
+the object points found inside the hands are padded to the widest hand of the
+larger batch, so the penetration gradient's sums (and so the poses) round
+differently from ``seed-v2``'s. seed-v2 is commit e991b39's ``ugg/seed``.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ class SeedGenerator(Generator):
     restored after): one by default, as a trial worker is given one CPU.
     """
 
-    id = "seed-v2"
+    id = "seed-v3"
 
     def __init__(self, params: SeedParams | None = None, *, num_threads: int = 1):
         if num_threads < 1:

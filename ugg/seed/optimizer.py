@@ -66,15 +66,23 @@ def descend(
 
 
 def adam_with_restarts(energy: EnergyFunction, start: StartFunction, iterations: int, settings: AdamRestarts) -> torch.Tensor:
-    """The lowest-energy final pose (B, 31) of each hand over ``settings.restarts`` runs from ``start()``."""
-    best_pose, best_energy = None, None
-    for _ in range(settings.restarts):
-        pose, final = descend(energy, *start(), iterations // settings.restarts, settings.learning_rate)
-        if best_pose is None:
-            best_pose, best_energy = pose, final
-            continue
+    """The lowest-energy final pose (B, 31) of each hand over ``settings.restarts`` runs from ``start()``.
+
+    The runs descend together, as one batch of ``restarts * B`` hands: the energy of a hand depends
+    on that hand alone, so this is the same descent as one run after another, while a step's fixed
+    cost (hundreds of small tensor ops, most of a step at B = 16) is paid once for all the runs.
+    """
+    starts = [start() for _ in range(settings.restarts)]
+    count = len(starts[0][0])
+    pose, final = descend(
+        energy, torch.cat([p for p, _ in starts]), torch.cat([i for _, i in starts]),
+        iterations // settings.restarts, settings.learning_rate,
+    )
+    best_pose, best_energy = pose[:count], final[:count]
+    for run in range(1, settings.restarts):
+        run_pose, run_energy = pose[run * count : (run + 1) * count], final[run * count : (run + 1) * count]
         # Strictly lower: a tie keeps the earlier run, so the choice is reproducible.
-        better = final < best_energy
-        best_pose = torch.where(better[:, None], pose, best_pose)
-        best_energy = torch.where(better, final, best_energy)
+        better = run_energy < best_energy
+        best_pose = torch.where(better[:, None], run_pose, best_pose)
+        best_energy = torch.where(better, run_energy, best_energy)
     return best_pose

@@ -40,7 +40,7 @@ class AdamRestarts:
 
 @dataclass(frozen=True)
 class SeedParams:
-    """Everything that determines ``seed-v2``'s output (recorded as ``generator_params``).
+    """Everything that determines ``seed-v3``'s output (recorded as ``generator_params``).
 
     Lengths in metres, angles in radians. ``iterations`` gradient steps per
     hand, split over ``optimizer.restarts``; ``n_contacts`` contact candidates
