@@ -19,7 +19,7 @@ def box():
     return box_object()
 
 
-def test_spec_seed_is_seed_v2_with_default_params():
+def test_spec_seed_is_the_seed_generator_with_default_params():
     generator = make_generator("seed")
     assert isinstance(generator, SeedGenerator) and generator.id == "seed-v3"
     assert generator.params == SeedParams()
