@@ -168,8 +168,12 @@ def test_ugg_spec_overrides_and_seeded_blocks(trained, data, monkeypatch):
     assert five.hand_poses.shape == (5, POSE_DIM) and five.contact_anchors.shape == (5, N_CONTACTS, 3)
     # A partial block is drawn at its own size (ugg-v2), not at batch_size and cut (ugg-v1).
     drawn, grasps = [], type(fast).grasps
-    monkeypatch.setattr(type(fast), "grasps", lambda self, points, generator, batch, **kw: (
-        drawn.append(batch), grasps(self, points, generator, batch, **kw))[1])
+
+    def spied(self, points, generator, batch, **kw):
+        drawn.append(batch)
+        return grasps(self, points, generator, batch, **kw)
+
+    monkeypatch.setattr(type(fast), "grasps", spied)
     assert fast.sample(obj, 5, seed=7).hand_poses.shape == (5, POSE_DIM) and drawn == [4, 1]
     assert np.array_equal(five.hand_poses[:4], four.hand_poses)  # a whole block does not depend on what follows
     assert np.array_equal(five.contact_anchors[:4], four.contact_anchors)

@@ -69,7 +69,8 @@ def adam_with_restarts(energy: EnergyFunction, start: StartFunction, iterations:
     """The lowest-energy final pose (B, 31) of each hand over ``settings.restarts`` runs from ``start()``.
 
     The runs descend together, as one batch of ``restarts * B`` hands: the energy of a hand depends
-    on that hand alone, so this is the same descent as one run after another, while a step's fixed
+    on that hand alone, so this is the same descent as one run after another (to the last bit of
+    rounding: ``ugg.seed.generator``'s versions), while a step's fixed
     cost (thousands of small tensor ops: about 5 ms of a step's 8 at B = 16) is paid once for all the runs.
     """
     starts = [start() for _ in range(settings.restarts)]
@@ -78,9 +79,9 @@ def adam_with_restarts(energy: EnergyFunction, start: StartFunction, iterations:
         energy, torch.cat([p for p, _ in starts]), torch.cat([i for _, i in starts]),
         iterations // settings.restarts, settings.learning_rate,
     )
-    best_pose, best_energy = pose[:count], final[:count]
-    for run in range(1, settings.restarts):
-        run_pose, run_energy = pose[run * count : (run + 1) * count], final[run * count : (run + 1) * count]
+    runs = zip(pose.split(count), final.split(count))
+    best_pose, best_energy = next(runs)
+    for run_pose, run_energy in runs:
         # Strictly lower: a tie keeps the earlier run, so the choice is reproducible.
         better = run_energy < best_energy
         best_pose = torch.where(better[:, None], run_pose, best_pose)
