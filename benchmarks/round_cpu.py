@@ -2,7 +2,7 @@
 
 Runs the throughput issue's round (``bench_label.py``'s defaults for the seed: builtin:4, scales
 0.06 and 0.1, 16 candidates each, 8 shards) on a copy of a catalogued ROOT with ``--workers``
-embedded workers, polls every process the command starts (``/proc``, every 0.2 s), and prints
+embedded workers, polls every process the command starts (psutil, every 0.2 s), and prints
 each one's CPU seconds (user + system) as last seen: the sampling/trial actors (the ``--workers``
 busiest processes besides the driver), the driver, and Ray's own daemons (GCS, raylet, dashboard
 and its agents, log monitor, autoscaler monitor). Then measures raw (``bench_label.raw_rate``: the
@@ -15,7 +15,6 @@ a core is at least its CPU time) so the actors' CPU seconds per candidate can be
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import subprocess
 import sys
@@ -23,14 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from tests.conftest import descendants
-
-_TICK = os.sysconf("SC_CLK_TCK")
-
-
-def _cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / _TICK
+import psutil
 
 
 def main() -> None:
@@ -56,12 +48,19 @@ def main() -> None:
                           options.backend, options.shards)
         start = time.perf_counter()
         driver = subprocess.Popen(label_command(work / "root", args, options.workers))
+        driver_process = psutil.Process(driver.pid)
         seen: dict[int, tuple[str, float]] = {}
         while driver.poll() is None:
-            for pid, cmdline in [(driver.pid, "driver"), *descendants(driver.pid)]:
+            try:
+                processes = [driver_process, *driver_process.children(recursive=True)]
+            except psutil.NoSuchProcess:
+                break
+            for process in processes:
                 try:
-                    seen[pid] = (cmdline, _cpu_seconds(pid))
-                except OSError:
+                    cmdline = "driver" if process.pid == driver.pid else " ".join(process.cmdline())
+                    times = process.cpu_times()
+                    seen[process.pid] = (cmdline, times.user + times.system)
+                except psutil.Error:
                     pass  # it exited between the listing and the read: its last reading stands
             time.sleep(0.2)
         wall = time.perf_counter() - start

@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import psutil
 import pytest
 
 # Tests run from a checkout: where the variable is unset, use the development machines' copy beside
@@ -37,26 +38,18 @@ def run_cli(*args: str, check: bool = True, timeout: float = 900, env: dict | No
 
 
 def descendants(pid: int) -> list[tuple[int, str]]:
-    """(pid, command line) of every live descendant of ``pid``, read from /proc: a test kills only
-    processes it started, never others' by name."""
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
+    """(pid, command line) of every live descendant of ``pid``: a test kills only processes it
+    started, never others' by name."""
+    try:
+        children = psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        return []
+    found = []
+    for child in children:
         try:
-            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            children.setdefault(int(fields[1]), []).append(int(entry.name))
-        except (OSError, IndexError, ValueError):
-            continue
-    found, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            try:
-                cmdline = (Path("/proc") / str(child) / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-            except OSError:
-                continue
-            found.append((child, cmdline))
-            todo.append(child)
+            found.append((child.pid, " ".join(child.cmdline())))
+        except psutil.Error:
+            continue  # it exited (or became a zombie) between the listing and the read
     return found
 
 
