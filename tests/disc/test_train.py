@@ -77,6 +77,26 @@ def test_trained_checkpoint_loads_back_and_scores_identically(tmp_path):
     assert score(loaded, *inputs, normals=validation["normals"]).tobytes() == expected.tobytes()
 
 
+def test_training_runs_on_its_configured_threads_and_gives_the_callers_count_back(tmp_path):
+    train = synthetic_rows(4, 16, 128, seed=3)
+    validation = synthetic_rows(2, 16, 128, seed=4, first_object=100)
+    train_batches, validation_batches = batch_sources(train, validation, batch_size=16, seed=0)
+    seen = []
+
+    def counting_batches(epoch, rank, world_size):
+        seen.append(torch.get_num_threads())
+        yield from train_batches(epoch, rank, world_size)
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        config = {"model": TINY_MODEL, "epochs": 1, "torch_threads": 1}
+        train_discriminator(config, counting_batches, validation_batches, tmp_path / "out")
+        assert seen == [1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
 _KILLED_RUN = """
 import os, signal, sys
 from tests.disc.synthetic import batch_sources, synthetic_rows

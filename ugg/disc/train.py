@@ -37,7 +37,9 @@ train state as the checkpoint, and a restarted run resumes from
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -62,6 +64,7 @@ from ugg.disc.model import (
 )
 from ugg.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ugg.models.pointcloud import GroupingCache
+from ugg.torch_threads import torch_threads
 
 STATE_KIND = "physics-discriminator-train-state"
 STATE_FOLDER = "train-state"
@@ -243,29 +246,18 @@ def train_loop_per_worker(loop_config: dict[str, Any]) -> None:
     )
 
 
+def _with_config_threads(train: Callable[..., TrainResult]) -> Callable[..., TrainResult]:
+    """``train(config, ...)`` run with ``config.torch_threads`` torch threads when set (the caller's count is put back)."""
+    @functools.wraps(train)
+    def run(config: TrainConfig, *args, **kwargs) -> TrainResult:
+        with torch_threads(config.torch_threads) if config.torch_threads is not None else contextlib.nullcontext():
+            return train(config, *args, **kwargs)
+
+    return run
+
+
+@_with_config_threads
 def _train(
-    config: TrainConfig,
-    train_batches: TrainBatches,
-    validation_batches: ValidationBatches,
-    out_dir: Path,
-    data_digests: dict[str, Any],
-    extra: dict[str, Any],
-    log: Callable[[str], None],
-    ray_context,
-    init_from: str | os.PathLike | None = None,
-) -> TrainResult:
-    threads_before = torch.get_num_threads()
-    if config.torch_threads is not None:
-        torch.set_num_threads(config.torch_threads)
-    try:
-        return _train_with_threads(
-            config, train_batches, validation_batches, out_dir, data_digests, extra, log, ray_context, init_from
-        )
-    finally:
-        torch.set_num_threads(threads_before)
-
-
-def _train_with_threads(
     config: TrainConfig,
     train_batches: TrainBatches,
     validation_batches: ValidationBatches,
