@@ -121,7 +121,7 @@ def draw_timesteps(
     With ``grasp_probability`` an example is instead drawn at grasp mode's own condition: the object
     clean, hand and anchors at one t uniform on 1..T, as ``sample`` meets them. The unified draw
     reaches that condition in ``clean_probability`` · (1 − ``clean_probability``)² of the examples
-    (14 % at 0.25) and never with the two timesteps equal. At 0 nothing more is drawn, so the
+    (14 % at 0.25), with the two timesteps equal only by chance (1 in T). At 0 nothing more is drawn, so the
     random stream, and every run trained without it, stays as it was.
     """
     t = torch.randint(1, timesteps + 1, (batch, 3), generator=generator)
