@@ -55,8 +55,6 @@ class GenTrainRequest:
     #: Warm start: a generator checkpoint folder of the same preset.
     init_from: str | None = None
     batch_size: int = 32
-    #: The diffusion stage's share of examples drawn at grasp mode's condition (``TrainConfig``).
-    grasp_probability: float = 0.0
     #: torch threads of a local run. One by default: on a shared 2-core machine two threads made a
     #: diffusion step 8x slower (16 s against 2 s), each small op waiting at OpenMP's barrier for a
     #: descheduled thread. Results are reproducible for one thread count.
@@ -235,7 +233,6 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
 
     def config(stage: str) -> TrainConfig:
         return TrainConfig(preset=request.preset, steps=steps[stage], seed=request.seed, data_digests=data_digests,
-                           grasp_probability=request.grasp_probability if stage == "diffusion" else 0.0,
                            command="ugg-pipeline train-gen", init_from_sha256=init_sha,
                            checkpoint_every=max(min(200, steps[stage] // 4), 1), log_every=max(min(10, steps[stage] // 10), 1))
 

@@ -611,9 +611,6 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
               help="Share of the objects held out of every stage (split by object, as train-disc splits).")
 @click.option("--held-out", default=None, metavar="ID,ID,...", help="Hold out exactly these object ids instead.")
 @click.option("--init-from", default=None, metavar="DIR", help="Warm-start from this generator checkpoint (same preset).")
-@click.option("--grasp-probability", type=click.FloatRange(0, 1), default=0.0, show_default=True,
-              help="Share of diffusion examples drawn at grasp mode's condition (object clean, hand and anchors "
-                   "at one timestep); the rest keep the unified draw.")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="torch threads of a local run (more help only on an otherwise idle machine).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seeds the split, the batch order and the noise.")
@@ -624,8 +621,7 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
 @address_option
 @click.pass_obj
 def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps: int | None, batch_size: int,
-              validation_fraction: float, held_out: str | None, init_from: str | None, grasp_probability: float,
-              threads: int, seed: int, out: str | None,
+              validation_fraction: float, held_out: str | None, init_from: str | None, threads: int, seed: int, out: str | None,
               ray_workers: int, version_number: int | None, address: str | None) -> None:
     """Train the UGG generator (hand VAE, object VAE, diffusion) from ROOT's successful rows.
 
@@ -646,8 +642,7 @@ def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps
     request = GenTrainRequest(root=root, rounds=_parse_rounds(rounds), preset=preset, steps=steps, out=out, seed=seed,
                               validation_fraction=validation_fraction,
                               held_out=tuple(part for part in (held_out or "").split(",") if part),
-                              init_from=init_from, grasp_probability=grasp_probability, batch_size=batch_size,
-                              threads=threads, workers=ray_workers,
+                              init_from=init_from, batch_size=batch_size, threads=threads, workers=ray_workers,
                               address=cluster_address(address), version=version_number)
     session = None
     if request.address:

@@ -57,20 +57,6 @@ def test_training_timesteps_are_independent_per_modality_and_cover_clean_and_T()
     assert (t[:, OBJECT] != t[:, HAND]).float().mean() > 0.9
 
 
-
-def test_grasp_probability_draws_that_share_at_grasp_modes_condition_and_changes_nothing_at_zero():
-    unified = draw_timesteps(20000, 200, 0.25, torch.Generator().manual_seed(1))
-    assert torch.equal(draw_timesteps(20000, 200, 0.25, torch.Generator().manual_seed(1), 0.0), unified)
-    t = draw_timesteps(20000, 200, 0.25, torch.Generator().manual_seed(1), 0.5)
-    at_grasp = (t[:, OBJECT] == 0) & (t[:, HAND] == t[:, ANCHORS]) & (t[:, HAND] > 0)
-    # Half drawn at the condition, plus the unified draws that hit it by chance (t_h = t_a: 1 in 200).
-    assert abs(at_grasp.float().mean().item() - 0.5) < 0.02
-    assert t[at_grasp][:, HAND].min() == 1 and t[at_grasp][:, HAND].max() == 200
-    assert abs(t[at_grasp][:, HAND].float().mean().item() - 100.5) < 3  # uniform on 1..T
-    rest = ~at_grasp
-    assert abs((t[rest][:, OBJECT] == 0).float().mean().item() - 0.25) < 0.02  # the others keep the unified draw
-
-
 def test_presets_keep_the_paper_schedule_and_the_paper_preset_its_sizes():
     paper = preset("paper")
     assert (paper.denoiser.width, paper.denoiser.depth) == (512, 12)

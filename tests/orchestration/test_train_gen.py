@@ -29,7 +29,7 @@ def _objects(root) -> list[str]:
 @pytest.fixture(scope="module")
 def trained(gen_labelled_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("gen") / "gen"
-    args = [*TRAIN, "--held-out", _objects(gen_labelled_root)[0], "--grasp-probability", "0.5"]
+    args = [*TRAIN, "--held-out", _objects(gen_labelled_root)[0]]
     result = run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(out), *args)
     return out, result, args
 
@@ -49,7 +49,6 @@ def test_train_gen_writes_a_generator_with_its_data_split_and_stage_logs(gen_lab
     assert split["validation_objects"] == [held_out] and held_out not in split["train_objects"]
     assert split["train_objects"]
     assert document["command"] == "ugg-pipeline train-gen" and document["config"]["preset"] == "tiny"
-    assert document["training"]["grasp_probability"] == 0.5
     chamfer = document["metrics"]["object_vae"]["chamfer"]
     assert chamfer["held_out_clouds"] >= 1 and chamfer["held_out_m"] > 0
     for stage, steps in (("hand_vae", 12), ("object_vae", 6), ("diffusion", 24)):

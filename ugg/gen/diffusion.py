@@ -113,28 +113,11 @@ def prediction_target(scheduler, x0: Modalities, noise: Modalities, timesteps: t
     return target
 
 
-def draw_timesteps(
-    batch: int, timesteps: int, clean_probability: float, generator: torch.Generator | None, grasp_probability: float = 0.0,
-) -> torch.Tensor:
-    """(B, 3) long: each modality's t uniform on 1..T, then 0 (clean) with ``clean_probability``.
-
-    With ``grasp_probability`` an example is instead drawn at grasp mode's own condition: the object
-    clean, hand and anchors at one t uniform on 1..T, as ``sample`` meets them. The unified draw
-    reaches that condition in ``clean_probability`` · (1 − ``clean_probability``)² of the examples
-    (14 % at 0.25), with the two timesteps equal only by chance (1 in T). At 0 nothing more is drawn, so the
-    random stream, and every run trained without it, stays as it was.
-    """
+def draw_timesteps(batch: int, timesteps: int, clean_probability: float, generator: torch.Generator | None) -> torch.Tensor:
+    """(B, 3) long: each modality's t uniform on 1..T, then 0 (clean) with ``clean_probability``."""
     t = torch.randint(1, timesteps + 1, (batch, 3), generator=generator)
     clean = torch.rand((batch, 3), generator=generator) < clean_probability
-    t = torch.where(clean, torch.zeros_like(t), t)
-    if grasp_probability > 0:
-        grasp = torch.rand(batch, generator=generator) < grasp_probability
-        shared = torch.randint(1, timesteps + 1, (batch,), generator=generator)
-        at_grasp = torch.zeros_like(t)
-        at_grasp[:, HAND] = shared
-        at_grasp[:, ANCHORS] = shared
-        t = torch.where(grasp[:, None], at_grasp, t)
-    return t
+    return torch.where(clean, torch.zeros_like(t), t)
 
 
 @dataclass(frozen=True)
@@ -155,7 +138,6 @@ def diffusion_loss(
     generator: torch.Generator | None,
     clean_probability: float = 0.25,
     total_timesteps: int | None = None,
-    grasp_probability: float = 0.0,
 ) -> LossParts:
     """Algorithm 1's loss ‖ε_ξ(x_t, t) − ε‖² with asynchronous timesteps, with the target of the
     scheduler's ``prediction_type`` in place of ε (``prediction_target``).
@@ -163,10 +145,10 @@ def diffusion_loss(
     Each of the four parts (object global code, object local latents, hand,
     anchors) is a mean over its entries and over the examples where that
     modality is noised, so the 8 192 local-latent floats do not drown the hand's
-    73; the total is their sum. ``grasp_probability`` is ``draw_timesteps``'.
+    73; the total is their sum.
     """
     batch = x0.hand.shape[0]
-    timesteps = draw_timesteps(batch, total_timesteps or model.config.timesteps, clean_probability, generator, grasp_probability)
+    timesteps = draw_timesteps(batch, total_timesteps or model.config.timesteps, clean_probability, generator)
     noisy, noise = add_noise(scheduler, x0, timesteps, generator)
     target = prediction_target(scheduler, x0, noise, timesteps)
     predicted = model(noisy, timesteps)

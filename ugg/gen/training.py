@@ -85,8 +85,7 @@ class TrainConfig:
     Adam with a cosine learning rate from ``learning_rate`` to
     ``min_learning_rate`` over ``steps`` (Table 3: Adam, 2e-4, cosine to 2e-6).
     ``clean_probability`` is the diffusion stage's chance that a modality is
-    kept clean and ``grasp_probability`` its share of examples drawn at grasp
-    mode's condition (``ugg.gen.diffusion.draw_timesteps``). ``data_digests`` (e.g. the training
+    kept clean (``ugg.gen.diffusion``). ``data_digests`` (e.g. the training
     shards' sha256) and ``command`` are recorded in the checkpoint's config.
     """
 
@@ -98,7 +97,6 @@ class TrainConfig:
     log_every: int = 10
     seed: int = 0
     clean_probability: float = 0.25
-    grasp_probability: float = 0.0
     device: str = "cpu"
     data_digests: tuple[tuple[str, str], ...] = ()
     command: str = ""
@@ -106,8 +104,7 @@ class TrainConfig:
     init_from_sha256: str = ""
 
     def __post_init__(self) -> None:
-        if (self.steps < 1 or self.checkpoint_every < 1 or self.log_every < 1
-                or not 0 <= self.clean_probability <= 1 or not 0 <= self.grasp_probability <= 1):
+        if self.steps < 1 or self.checkpoint_every < 1 or self.log_every < 1:
             raise ValueError(f"invalid training config: {self}")
         preset(self.preset)
 
@@ -190,13 +187,11 @@ class _ObjectVAEStage(_Stage):
 class _DiffusionStage(_Stage):
     kind = GENERATOR_KIND
 
-    def __init__(self, generator_config, device, codec: LatentCodec, clean_probability: float, vae_sources: dict,
-                 grasp_probability: float = 0.0):
+    def __init__(self, generator_config, device, codec: LatentCodec, clean_probability: float, vae_sources: dict):
         super().__init__(generator_config, device)
         self.codec = codec.to(device).eval()
         self.scheduler = make_scheduler(generator_config.schedule)
         self.clean_probability = clean_probability
-        self.grasp_probability = grasp_probability
         self.vae_sources = vae_sources
         self._latents: dict[bytes, tuple[torch.Tensor, torch.Tensor]] = {}
 
@@ -243,7 +238,6 @@ class _DiffusionStage(_Stage):
             generator,
             self.clean_probability,
             total_timesteps=self.generator_config.denoiser.timesteps,
-            grasp_probability=self.grasp_probability,
         )
         return parts.total, {
             "object_global": parts.object_global,
@@ -330,8 +324,7 @@ def train_diffusion(
             raise CheckpointError(str(directory), f"{name} config {document['config']} is not preset {config.preset!r}'s")
         module.load_state_dict({key: value.float() if value.is_floating_point() else value for key, value in tensors.items()})
         sources[name] = document["weights_sha256"]
-    stage = _DiffusionStage(generator_config, torch.device(config.device), codec, config.clean_probability, sources,
-                            config.grasp_probability)
+    stage = _DiffusionStage(generator_config, torch.device(config.device), codec, config.clean_probability, sources)
     # The latent scales come from the first batches of the source, so a resumed run measures the same ones.
     calibration = [batch for _, batch in zip(range(CALIBRATION_BATCHES), batches(0))]
     unscaled = [stage.encode(batch) for batch in calibration]
