@@ -54,7 +54,7 @@ def main() -> None:
             try:
                 processes = [driver_process, *driver_process.children(recursive=True)]
             except psutil.NoSuchProcess:
-                break
+                processes = []  # it exited after the poll: the next poll reaps it and sets its return code
             for process in processes:
                 try:
                     cmdline = "driver" if process.pid == driver.pid else " ".join(process.cmdline())

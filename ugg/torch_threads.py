@@ -8,8 +8,11 @@ import torch
 
 
 @contextlib.contextmanager
-def torch_threads(count: int):
-    """Run the block with ``count`` torch threads, then put back the previous count."""
+def torch_threads(count: int | None):
+    """Run the block with ``count`` torch threads, then put back the previous count (``None``: leave it)."""
+    if count is None:
+        yield
+        return
     previous = torch.get_num_threads()
     torch.set_num_threads(count)
     try:

@@ -37,7 +37,6 @@ train state as the checkpoint, and a restarted run resumes from
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import json
@@ -250,7 +249,7 @@ def _with_config_threads(train: Callable[..., TrainResult]) -> Callable[..., Tra
     """``train(config, ...)`` run with ``config.torch_threads`` torch threads when set (the caller's count is put back)."""
     @functools.wraps(train)
     def run(config: TrainConfig, *args, **kwargs) -> TrainResult:
-        with torch_threads(config.torch_threads) if config.torch_threads is not None else contextlib.nullcontext():
+        with torch_threads(config.torch_threads):
             return train(config, *args, **kwargs)
 
     return run

@@ -70,8 +70,8 @@ def adam_with_restarts(energy: EnergyFunction, start: StartFunction, iterations:
 
     The runs descend together, as one batch of ``restarts * B`` hands: the energy of a hand depends
     on that hand alone, so this is the same descent as one run after another (to the last bit of
-    rounding: ``ugg.seed.generator``'s versions), while a step's fixed
-    cost (thousands of small tensor ops: about 5 ms of a step's 8 at B = 16) is paid once for all the runs.
+    rounding: ``ugg.seed.generator``'s versions), while a step's fixed cost (thousands of small
+    tensor ops, most of a step at the round's draws of 16) is paid once for all the runs.
     """
     starts = [start() for _ in range(settings.restarts)]
     count = len(starts[0][0])
