@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -103,6 +104,8 @@ def test_label_samples_from_the_trained_generator_and_generate_writes_each_mode(
     out, _, _ = trained
     spec = f"ugg:{out},steps=4,tta_steps=2,batch_size=2"
     root = tmp_path / "root"
+    for part in ("objects", "cache"):  # the catalogue only, so CoACD is not run again; no rounds
+        shutil.copytree(gen_labelled_root / part, root / part)
     run_cli("label", "--root", str(root), "--objects", "builtin:1", "--generator", spec, "--scales", "0.1",
             "--candidates-per-object", "2", "--shards", "1", "--executor", "inline")
     table = Dataset.open(root).grasps(None, ["generator", "generator_params", "contact_anchors", "status"])
