@@ -2,6 +2,7 @@
 long option of a command is named in that command's section (an option added without its
 documentation fails here)."""
 
+import re
 from pathlib import Path
 
 import click
@@ -29,6 +30,11 @@ def section(text: str, name: str) -> str | None:
     return text[start: end if end >= 0 else None]
 
 
+def names(body: str, option: str) -> bool:
+    """Whether ``body`` names ``option`` itself, not only a longer one (``--round`` in ``--rounds``)."""
+    return re.search(re.escape(option) + r"(?![\w-])", body) is not None
+
+
 def test_every_command_and_option_is_in_the_reference():
     text = DOCS.read_text()
     missing = []
@@ -38,12 +44,13 @@ def test_every_command_and_option_is_in_the_reference():
             missing.append(f"{name}: no section")
             continue
         missing += [f"{name} {opt}" for param in command.params for opt in param.opts
-                    if opt.startswith("--") and opt != "--help" and opt not in body]
+                    if opt.startswith("--") and not names(body, opt)]
     assert not missing, f"{DOCS.name} lacks: {', '.join(missing)}"
 
 
 def test_the_check_sees_a_missing_option():
     text = DOCS.read_text()
     body = section(text, "label")
-    assert body is not None and "--max-in-flight" in body
-    assert "--max-in-flight" not in section(text.replace("--max-in-flight", "--elsewhere"), "label")
+    assert body is not None and names(body, "--max-in-flight")
+    assert not names(section(text.replace("--max-in-flight", "--elsewhere"), "label"), "--max-in-flight")
+    assert not names("--rounds 0,1", "--round") and names("[--round K]", "--round")
