@@ -13,15 +13,21 @@ One run measures, on the same objects and candidates:
 The default inputs replay the DexGraspNet sample, so the generator costs
 nothing and the ratio shows the pipeline's own overhead.
 
+``--concurrent-raw`` also runs raw in two processes at once, each on its own
+core: what this machine gives two workers with no pipeline at all (shared
+caches and memory bandwidth, the VM's own scaling), so the round's share of
+that sum is the pipeline's overhead alone, next to the share of 2 x raw.
+
     python benchmarks/bench_label.py
     python benchmarks/bench_label.py --objects builtin:4 --generator seed:iterations=60 --scales 0.1
-    python benchmarks/bench_label.py --objects builtin:4 --generator seed --catalogued ROOT --workers 2
+    python benchmarks/bench_label.py --objects builtin:4 --generator seed --catalogued ROOT --workers 2 --concurrent-raw
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import shutil
 import subprocess
 import sys
@@ -74,6 +80,25 @@ def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float,
         elapsed += time.perf_counter() - start
         total += count
     return total / elapsed, total
+
+
+def _raw_in_own_copy(args: tuple) -> float:
+    """``raw_rate`` in a child process, on its own copy of the catalogue (no shared files)."""
+    base, objects, generator_spec, scales, per_object, backend_name = args
+    work = Path(tempfile.mkdtemp(prefix="bench-label-raw-"))
+    try:
+        copy_catalogue(Path(base), work / "root")
+        return raw_rate(work / "root", objects, generator_spec, scales, per_object, backend_name)[0]
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def concurrent_raw(base: Path, objects: str, generator_spec: str, scales: tuple[float, ...], per_object: int,
+                   backend_name: str, processes: int = 2) -> list[float]:
+    """Raw rates of ``processes`` fresh processes running at once (spawned: nothing shared with this one)."""
+    args = (str(base), objects, generator_spec, scales, per_object, backend_name)
+    with multiprocessing.get_context("spawn").Pool(processes) as pool:
+        return pool.map(_raw_in_own_copy, [args] * processes)
 
 
 def copy_catalogue(source: Path, target: Path) -> None:
@@ -131,6 +156,8 @@ def main() -> None:
     parser.add_argument("--workers", default="1,2", help="worker counts to run the pipeline with, comma-separated")
     parser.add_argument("--catalogued", default=None, metavar="ROOT",
                         help="copy this root's catalogue (it must hold the objects at the scales) instead of building one")
+    parser.add_argument("--concurrent-raw", action="store_true",
+                        help="also run raw in two processes at once (after the pipeline runs): the machine's own two-core ceiling")
     options = parser.parse_args()
     scales = tuple(round(float(s), 6) for s in options.scales.split(","))
 
@@ -154,6 +181,8 @@ def main() -> None:
         root = work / f"workers-{workers}"
         shutil.copytree(base, root)
         results[workers] = pipeline_rate(root, args, workers)
+    together = (concurrent_raw(base, options.objects, options.generator, scales, options.candidates_per_object, options.backend)
+                if options.concurrent_raw else None)
     raw_after, _ = raw_rate(base, options.objects, options.generator, scales, options.candidates_per_object, options.backend)
     raw = (raw_before + raw_after) / 2
     shutil.rmtree(work, ignore_errors=True)
@@ -161,7 +190,13 @@ def main() -> None:
     print(f"backend {options.backend}, {trials} candidates, objects {options.objects}, generator {options.generator}")
     print(f"raw rate, sampling + trials (1 core, in process): {raw:.2f} candidates/s "
           f"(mean of {raw_before:.2f} before and {raw_after:.2f} after the pipeline runs)")
+    if together:
+        print(f"raw in {len(together)} processes at once: {' and '.join(f'{r:.2f}' for r in together)}/s, "
+              f"together {sum(together):.2f}/s ({sum(together) / (len(together) * raw):.0%} of {len(together)} x raw)")
     for workers, r in results.items():
+        if together and workers == len(together):
+            print(f"pipeline, {workers} workers, against raw in {workers} processes at once: {r['phase_rate'] / sum(together):.0%} "
+                  f"in the round phase" + (f", {r['steady_rate'] / sum(together):.0%} after each worker's first shard" if r["steady_rate"] else ""))
         print(
             f"pipeline, {workers} worker(s): {r['phase_rate']:.2f} candidates/s in the round phase "
             f"({r['phase_rate'] / (workers * raw):.0%} of {workers} x raw), "
