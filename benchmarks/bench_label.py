@@ -82,23 +82,13 @@ def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float,
     return total / elapsed, total
 
 
-def _raw_in_own_copy(args: tuple) -> float:
-    """``raw_rate`` in a child process, on its own copy of the catalogue (no shared files)."""
-    base, objects, generator_spec, scales, per_object, backend_name = args
-    work = Path(tempfile.mkdtemp(prefix="bench-label-raw-"))
-    try:
-        copy_catalogue(Path(base), work / "root")
-        return raw_rate(work / "root", objects, generator_spec, scales, per_object, backend_name)[0]
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-
-
 def concurrent_raw(base: Path, objects: str, generator_spec: str, scales: tuple[float, ...], per_object: int,
                    backend_name: str, processes: int = 2) -> list[float]:
-    """Raw rates of ``processes`` fresh processes running at once (spawned: nothing shared with this one)."""
-    args = (str(base), objects, generator_spec, scales, per_object, backend_name)
+    """Raw rates of ``processes`` fresh processes running at once (spawned: nothing shared with this
+    one; ``raw_rate`` only reads ``base``, so they can share it)."""
+    args = (base, objects, generator_spec, scales, per_object, backend_name)
     with multiprocessing.get_context("spawn").Pool(processes) as pool:
-        return pool.map(_raw_in_own_copy, [args] * processes)
+        return [rate for rate, _ in pool.starmap(raw_rate, [args] * processes)]
 
 
 def copy_catalogue(source: Path, target: Path) -> None:
