@@ -48,8 +48,8 @@ def raw_rate(root: Path, objects: str, generator_spec: str, scales: tuple[float,
     from ugg.conventions import scale_key
     from ugg.generators import make_generator
     from ugg.objects.sources import resolve_objects
+    from workers.catalogue import load_instance, object_refs
     from workers.dataset import Dataset
-    from workers.labelling import load_instance, object_refs
     from workers.storage import Root
     from workers.trials import make_backend
 

@@ -62,8 +62,8 @@ def catalogued_instances(root_uri: str, source_uri: str, scales: list[float]) ->
     import pyarrow.compute as pc
 
     from ugg.conventions import scale_key
+    from workers.catalogue import load_instance, object_refs
     from workers.dataset import Dataset
-    from workers.labelling import load_instance, object_refs
 
     wanted = {scale_key(scale) for scale in scales}
     refs = [ref for ref in object_refs(Dataset.open(root_uri).catalogue(None, pc.field("source") == source_uri))

@@ -38,7 +38,6 @@ Outputs, under ``ROOT/reports/eval-<name>/``: ``eval.json``, ``eval.md`` and
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import re
 from collections.abc import Callable
@@ -46,16 +45,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from schemas.layout import EVAL_REPORT, EVAL_ROOT, Q1_CACHE
 from ugg.conventions import scale_key
 from ugg.metrics.q1 import Q1Params
 from workers.storage import Root
 
 #: The paper's protocol: the discriminator keeps 30 of 40 candidates (75 %).
 PAPER_CANDIDATES, PAPER_KEEP = 40, 30
-EVALS_DIR = "evals"
-REPORT_DIR = "reports/eval-{name}"
-#: Q1 of a round's candidates, keyed by grasp id, so a rerun does not compute it again.
-Q1_CACHE = "metrics/q1-round-{round:04d}-{params}.parquet"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
 TABLE_KEYS = ("success", "success_all6", "q1", "pen_mm", "h_mean", "h_std", "h_mean_bits", "h_std_bits", "candidates")
 
@@ -101,10 +97,9 @@ def raw_variant(spec: str, params: dict) -> str | None:
     (``ugg:DIR,k=v`` → ``ugg:DIR,k=v,tta_steps=0``)."""
     if int(params.get("tta_steps", 0) or 0) <= 0:
         return None
-    name, _, argument = spec.partition(":")
-    directory, *items = argument.split(",") if argument else [""]
-    items = [item for item in items if not item.startswith("tta_steps=")] + ["tta_steps=0"]
-    return f"{name}:{','.join([directory, *items])}"
+    from ugg.generators import parse_spec
+
+    return parse_spec(spec)[1].with_overrides(tta_steps=0).format()
 
 
 def plan_rows(request: EvalRequest) -> list[BreakdownRow]:
@@ -143,7 +138,7 @@ def eval_name(request: EvalRequest, rows: list[BreakdownRow]) -> str:
 
 
 def eval_root_uri(root_uri: str, name: str) -> str:
-    return f"{root_uri.rstrip('/')}/{EVALS_DIR}/{name}"
+    return f"{root_uri.rstrip('/')}/{EVAL_ROOT.format(name=name)}"
 
 
 def seed_cache(root: Root, eval_root: Root, source_uris: set[str]) -> int:
@@ -208,9 +203,11 @@ def run_eval(
     from orchestration.report_html import render_report
     from workers.scorers import disc_location
 
-    page = render_report(root.path(f"{REPORT_DIR.format(name=name)}/eval.html"), f"eval {name}", tables, eval_root.uri,
+    page = render_report(root.path(EVAL_REPORT.format(name=name, kind="html")), f"eval {name}", tables, eval_root.uri,
                          [r.round for r in rows], held_out_objects=document["held_out_objects"] or (),
-                         disc_dir=disc_location(request.disc) if request.disc else None)
+                         disc_dir=disc_location(request.disc) if request.disc else None, page="eval",
+                         per_row={"per_scale": document["per_scale"], "per_object": document["per_object"]},
+                         name_roots=[root.uri] if root.list("objects", ".parquet") else [])
     log(f"eval {name}: report {page}")
     return document
 
@@ -239,15 +236,12 @@ def requested_rows(dataset, row: BreakdownRow, request: EvalRequest, object_ids:
             last = d.first + d.count if identity.decides_counts else min(d.first + d.count, request.candidates_per_object)
             for i in range(d.first, last):
                 index_of[grasp_id(d.object_id, d.scale, identity.key, row.round, d.seed, i)] = i
-    params = manifest.inputs.catalogue_params
-    catalogue_filter = (
-        (pc.field("prepare_params") == json.dumps(params["prepare"], sort_keys=True))
-        & (pc.field("decompose_params") == json.dumps(params["decompose"], sort_keys=True))
-    )
+    from workers.dataset import catalogue_filter
+
     columns = ["grasp_id", "object_id", "object_name", "scale", "hand_pose", "disc_score", "success", "success_all6",
                "max_penetration_m", "status"]
     table = dataset.grasps_with_objects([row.round], columns, ("points", "normals"),
-                                        filter=pc.field("grasp_id").isin(list(index_of)), catalogue_filter=catalogue_filter)
+                                        filter=pc.field("grasp_id").isin(list(index_of)), catalogue_filter=catalogue_filter(manifest.inputs.catalogue_params))
     table = table.append_column("candidate", pa.array([index_of[g] for g in table.column("grasp_id").to_pylist()], pa.int64()))
     table = table.append_column("scale_key", pa.array([scale_key(s) for s in table.column("scale").to_pylist()]))
     return table.sort_by([("object_id", "ascending"), ("scale_key", "ascending"), ("candidate", "ascending")])
@@ -365,12 +359,13 @@ def _config_of(location: str) -> dict | None:
 
 def generator_checkpoint(spec: str) -> str | None:
     """The checkpoint folder a generator spec loads (``ugg[:DIR][,...]``), or ``None`` for one without."""
-    name, _, argument = spec.partition(":")
-    if name != "ugg":
+    from ugg.generators import parse_spec
+
+    parsed = parse_spec(spec)[1]
+    if parsed.name != "ugg":
         return None
-    directory = (argument or "").split(",")[0]
-    if directory:
-        return directory
+    if parsed.directory:
+        return parsed.directory
     from ugg.gen.generator import SHIPPED_CHECKPOINT
 
     return SHIPPED_CHECKPOINT
@@ -410,7 +405,7 @@ def _document(request, rows, name, eval_root, tables, details, keep, sources) ->
         "name": name,
         "breakdown": tables,
         "generator": {"spec": request.generator, "id": identity.id, "params": json.loads(identity.params_json),
-                      # ugg-v2 records its weights hash in its params (``checkpoint``), not in the identity's field.
+                      # ugg-v3 records its weights hash in its params (``checkpoint``), not in the identity's field.
                       "checkpoint_sha256": identity.checkpoint_sha256 or json.loads(identity.params_json).get("checkpoint"),
                       "checkpoint": gen_location},
         "disc": disc_identity,
@@ -461,15 +456,14 @@ def _held_out_text(held_out: list[str] | None) -> str:
 
 def bar_chart(document: dict) -> bytes:
     """PNG bytes: success and success_all6, Q1 and entropy per breakdown row."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ugg.plots import figure as new_figure
+    from ugg.plots import png_bytes
 
     names = list(document["breakdown"])
     tables = [document["breakdown"][n] for n in names]
     value = lambda t, k, s=1.0: 0.0 if t[k] is None else s * t[k]  # noqa: E731
-    figure, axes = plt.subplots(1, 3, figsize=(10, 3.2))
+    figure = new_figure(10, 3.2)
+    axes = figure.subplots(1, 3)
     x = np.arange(len(names))
     axes[0].bar(x - 0.2, [value(t, "success", 100) for t in tables], 0.4, label="success")
     axes[0].bar(x + 0.2, [value(t, "success_all6", 100) for t in tables], 0.4, label="all six")
@@ -484,22 +478,16 @@ def bar_chart(document: dict) -> bytes:
         axis.set_xticks(x, names)
     figure.suptitle(f"eval {document['name']}: {document['generator']['spec']}", fontsize=9)
     figure.tight_layout()
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=100, metadata={"Software": None})
-    plt.close(figure)
-    return buffer.getvalue()
+    return png_bytes(figure)
 
 
 def write_reports(root: Root, name: str, document: dict) -> None:
     """eval.json, eval.md and eval.png under ROOT/reports/eval-<name>/, each written atomically."""
-    folder = REPORT_DIR.format(name=name)
-    root.write_bytes_atomic(f"{folder}/eval.json", (json.dumps(document, indent=2, sort_keys=False) + "\n").encode())
-    root.write_bytes_atomic(f"{folder}/eval.md", markdown_table(document).encode())
-    root.write_bytes_atomic(f"{folder}/eval.png", bar_chart(document))
+    for kind, data in (("json", (json.dumps(document, indent=2, sort_keys=False) + "\n").encode()),
+                       ("md", markdown_table(document).encode()), ("png", bar_chart(document))):
+        root.write_bytes_atomic(EVAL_REPORT.format(name=name, kind=kind), data)
 
 
 def report_paths(root_uri: str, name: str) -> dict[str, str]:
     root = Root.open(root_uri)
-    folder = REPORT_DIR.format(name=name)
-    return {kind: root.path(f"{folder}/eval.{kind}") for kind in ("json", "md", "png")}
-
+    return {kind: root.path(EVAL_REPORT.format(name=name, kind=kind)) for kind in ("json", "md", "png")}

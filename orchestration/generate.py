@@ -23,7 +23,7 @@ MODES = ("grasp", "object", "joint")
 
 
 def _write(path: Path, data: bytes) -> None:
-    from ugg.models.checkpoint import atomic_write_bytes
+    from ugg.files import atomic_write_bytes
 
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, data)
@@ -68,8 +68,8 @@ def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float
         import pyarrow.compute as pc
 
         from ugg.conventions import scale_key
+        from workers.catalogue import load_surface, object_refs
         from workers.dataset import Dataset
-        from workers.labelling import load_surface, object_refs
 
         wanted = sorted({mesh.object_id for mesh in prepared})
         dataset = Dataset.open(root)

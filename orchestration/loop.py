@@ -2,7 +2,7 @@
 
 Loop round k labels into dataset round ``first_round + k`` (the first free
 round when the loop began, recorded in the loop manifest) and runs four
-stages, each recorded in ``loops/<name>/_loop.json``
+steps, each recorded in ``loops/<name>/_loop.json``
 (``schemas.loop_manifest``):
 
 ``label``
@@ -28,9 +28,9 @@ has catalogued the loop's objects, recorded in the manifest, labelled every
 round (so success on them is measured) and passed to both trainers as
 ``held_out``, so they never train.
 
-Resume: each stage is itself resumable (the round engine skips written
+Resume: each step is itself resumable (the round engine skips written
 shards; the trainers continue from their last train state), so a killed
-driver reruns the stage it was in and skips every stage marked ``done``
+driver reruns the step it was in and skips every step marked ``done``
 whose checkpoint is still there with its recorded weights hash. A finished
 loop's rerun does nothing and says so; a rerun with other inputs is refused
 in one line unless ``force``, which starts the loop over into the same
@@ -50,12 +50,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from schemas.layout import LOOP_CHECKPOINT, LOOP_DIR, LOOP_LEASE, LOOP_MANIFEST, LOOP_REPORT, LOOP_ROUND_REPORT
-from schemas.loop_manifest import LOOP_STAGES, LoopManifest, LoopRound, StageRecord, digest_of
+from schemas.layout import (
+    LOOP_CHECKPOINT,
+    LOOP_LEASE,
+    LOOP_MANIFEST,
+    LOOP_REPORT,
+    LOOP_ROUND_REPORT,
+    LOOP_ROUND_SUMMARY,
+)
+from schemas.loop_manifest import LOOP_STEPS, LoopManifest, LoopRound, StepRecord, digest_of
 from workers.storage import Root
-
-#: Round summaries written by the report stage, beside the HTML page.
-ROUND_SUMMARY = "loops/{name}/round-{round:04d}/summary.json"
 
 #: Discriminator metrics copied into the loop manifest (the rest stay in the checkpoint's config.json).
 _DISC_METRICS = ("rows", "positive_rate", "roc_auc", "accuracy", "expected_calibration_error")
@@ -112,15 +116,15 @@ class LoopRequest:
 
 @dataclass
 class LoopOutcome:
-    """What a call did: the manifest as it ended, how many stages ran, and the line that says so."""
+    """What a call did: the manifest as it ended, how many steps ran, and the line that says so."""
 
     manifest: LoopManifest
-    stages_run: int
+    steps_run: int
     line: str
 
     @property
     def nothing_to_do(self) -> bool:
-        return self.stages_run == 0
+        return self.steps_run == 0
 
 
 def _now() -> str:
@@ -164,27 +168,35 @@ def check_held_out(objects: str, held_out: tuple[str, ...]) -> None:
                              f"({', '.join(sorted(names)[:8])}{', ...' if len(names) > 8 else ''})")
 
 
+def sampling_spec(directory: str, sampling: str) -> str:
+    """The spec that samples the generator checkpointed in ``directory`` with the loop's ``sampling``
+    overrides (``KEY=VALUE,...``)."""
+    from ugg.generators import GeneratorSpec
+
+    overrides = GeneratorSpec.parse(f"ugg:,{sampling}").overrides if sampling else ()
+    return GeneratorSpec("ugg", directory, overrides).format()
+
+
 def check_sampling(sampling: str) -> None:
     """``sampling`` parses as the trained generators' overrides (``ugg:DIR,KEY=VALUE``), checked without a checkpoint."""
     if not sampling:
         return
     from ugg.gen.generator import UGGParams
+    from ugg.generators import GeneratorSpec
+    from ugg.generators.registry import ugg_overrides
 
-    fields = {f.name: f.type for f in dataclasses.fields(UGGParams) if f.name != "checkpoint"}
-    parse = {"int": int, "float": float, "str": str}
-    values: dict[str, Any] = {}
-    for item in sampling.split(","):
-        key, sep, text = item.partition("=")
-        if not sep or key not in fields:
-            raise ValueError(f"{sampling!r}: expected KEY=VALUE,... with KEY one of {', '.join(sorted(fields))}")
-        try:
-            values[key] = parse[str(fields[key])](text)
-        except ValueError:
-            raise ValueError(f"{key} needs a {fields[key]}, got {text!r}") from None
+    values = ugg_overrides(GeneratorSpec.parse(sampling_spec("DIR", sampling)), quoted=sampling)
     try:
         UGGParams(checkpoint="-", **values)
     except ValueError as exc:
         raise ValueError(f"{sampling!r}: {exc}") from None
+
+
+def loop_lease(root: Root, name: str):
+    """The lease a loop's driver holds (one driver per loop name)."""
+    from workers.lease import Lease
+
+    return Lease(root, LOOP_LEASE.format(name=name), what=f"loop {name}")
 
 
 def run_loop(
@@ -197,14 +209,12 @@ def run_loop(
     """Run (or resume) the loop of ``request`` up to ``request.rounds`` rounds; see the module docstring.
 
     Raises ``LoopConflict`` for other inputs without ``force`` and ``LeaseHeld`` while another driver runs it."""
-    from workers.lease import Lease
-
     check_loop_name(request.name)
     check_sampling(request.sampling)
     if request.keep is not None and request.keep > request.candidates_per_object:
         raise ValueError(f"--keep {request.keep} is more than --candidates-per-object {request.candidates_per_object}")
     root = Root.open(request.root)
-    with Lease(root, LOOP_LEASE.format(name=request.name), what=f"loop {request.name}"):
+    with loop_lease(root, request.name):
         return _Loop(request, root, runner, log, on_event).run()
 
 
@@ -212,7 +222,7 @@ class _Loop:
     def __init__(self, request: LoopRequest, root: Root, runner, log, on_event) -> None:
         self.request, self.root, self.runner, self.log, self.on_event = request, root, runner, log, on_event
         self.name = request.name
-        self.stages_run = 0
+        self.steps_run = 0
 
     # --- the manifest ---------------------------------------------------------------
     def _open_manifest(self) -> LoopManifest:
@@ -260,21 +270,21 @@ class _Loop:
         self.manifest = self._open_manifest()
         wanted = self.request.rounds
         for index in range(wanted):
-            for stage in LOOP_STAGES:
-                self._stage(index, stage)
+            for step in LOOP_STEPS:
+                self._step(index, step)
             reason = self._stop_reason(index)
             if reason is not None:
                 self._set_status("stopped", reason)
                 where = self.manifest.rounds[index].round
                 return self._outcome(f"loop {self.name} stopped early after dataset round {where}: {reason}"
-                                     + ("; nothing to do" if not self.stages_run else ""))
+                                     + ("; nothing to do" if not self.steps_run else ""))
         if all(r.done for r in self.manifest.rounds):
             self._set_status("complete", None)
         first = self.manifest.first_round
-        if not self.stages_run:
+        if not self.steps_run:
             return self._outcome(f"loop {self.name}: all {_count(wanted, 'round')} done (dataset rounds "
                                  f"{first}..{first + wanted - 1}); nothing to do")
-        return self._outcome(f"loop {self.name}: {_count(wanted, 'round')} done; {_count(self.stages_run, 'stage')} "
+        return self._outcome(f"loop {self.name}: {_count(wanted, 'round')} done; {_count(self.steps_run, 'step')} "
                              f"run this time")
 
     def _set_status(self, status: str, stop_reason: str | None) -> None:
@@ -283,10 +293,10 @@ class _Loop:
             self._save(dataclasses.replace(self.manifest, status=status, stop_reason=stop_reason))
 
     def _outcome(self, line: str) -> LoopOutcome:
-        return LoopOutcome(self.manifest, self.stages_run, line)
+        return LoopOutcome(self.manifest, self.steps_run, line)
 
-    def _verified(self, record: StageRecord) -> bool:
-        """A ``done`` stage whose outputs are still there: a checkpoint with its recorded weights hash."""
+    def _verified(self, record: StepRecord) -> bool:
+        """A ``done`` step whose outputs are still there: a checkpoint with its recorded weights hash."""
         if record.status != "done":
             return False
         folder = record.outputs.get("dir")
@@ -299,21 +309,22 @@ class _Loop:
             return False
         return recorded == record.outputs.get("weights_sha256") and (config.parent / "model.safetensors").is_file()
 
-    def _stage(self, index: int, stage: str) -> None:
+    def _step(self, index: int, step: str) -> None:
         loop_round = self.manifest.round_of(index)
-        record = loop_round.stage(stage)
+        record = loop_round.step(step)
         total = self.request.rounds
-        where = f"loop {self.name} round {index + 1}/{total} (dataset round {loop_round.round}) {stage}"
+        where = f"loop {self.name} round {index + 1}/{total} (dataset round {loop_round.round}) {step}"
         if self._verified(record):
             return
         if record.status == "done":
             self.log(f"{where}: its checkpoint is gone or changed; running it again")
-        run = getattr(self, "_" + stage.replace("-", "_"))
-        inputs = self._stage_inputs(loop_round, stage)
+        run = {"label": self._label, "train-disc": self._train_disc, "train-gen": self._train_gen,
+               "report": self._report}[step]
+        inputs = self._step_inputs(loop_round, step)
         resumed = record.status == "running"
         record = dataclasses.replace(record, status="running", inputs_digest=digest_of(inputs), started_at=_now(),
                                      finished_at=None)
-        manifest = self.manifest.with_round(loop_round.with_stage(record))
+        manifest = self.manifest.with_round(loop_round.with_step(record))
         self._save(dataclasses.replace(manifest, status="running", stop_reason=None))
         self.log(f"{where}: {'resuming' if resumed else 'starting'}")
         started = time.perf_counter()
@@ -321,29 +332,30 @@ class _Loop:
         seconds = time.perf_counter() - started
         record = dataclasses.replace(record, status="done", outputs=outputs, finished_at=_now(),
                                      seconds=record.seconds + seconds)
-        self._save(self.manifest.with_round(self.manifest.round_of(index).with_stage(record)))
-        self.stages_run += 1
-        self.log(f"{where}: done in {seconds:.1f} s{_describe(stage, outputs)}")
+        self._save(self.manifest.with_round(self.manifest.round_of(index).with_step(record)))
+        self.steps_run += 1
+        self.log(f"{where}: done in {seconds:.1f} s{_describe(step, outputs)}")
 
-    # --- what each stage is made from --------------------------------------------------
+    # --- what each step is made from --------------------------------------------------
     def _loop_rounds(self, loop_round: LoopRound) -> list[int]:
         return list(range(self.manifest.first_round, loop_round.round + 1))
 
-    def _stage_inputs(self, loop_round: LoopRound, stage: str) -> dict[str, Any]:
-        """The digestible inputs of a stage: the loop's inputs, the round, and what earlier stages made."""
+    def _step_inputs(self, loop_round: LoopRound, step: str) -> dict[str, Any]:
+        """The digestible inputs of a step: the loop's inputs, the round, and what earlier steps made."""
         previous = self.manifest.round_of(loop_round.index - 1) if loop_round.index > 0 else None
-        inputs: dict[str, Any] = {"loop": self.manifest.inputs_digest, "round": loop_round.round, "stage": stage}
-        if stage == "label" and previous is not None:
-            inputs["generator"] = previous.stage("train-gen").outputs.get("weights_sha256")
-            inputs["disc"] = previous.stage("train-disc").outputs.get("weights_sha256")
-        elif stage in ("train-disc", "train-gen"):
+        # "stage" and "stages" are the v1 keys, kept so that recorded digests stay valid.
+        inputs: dict[str, Any] = {"loop": self.manifest.inputs_digest, "round": loop_round.round, "stage": step}
+        if step == "label" and previous is not None:
+            inputs["generator"] = previous.step("train-gen").outputs.get("weights_sha256")
+            inputs["disc"] = previous.step("train-disc").outputs.get("weights_sha256")
+        elif step in ("train-disc", "train-gen"):
             inputs["held_out"] = list(self.manifest.held_out_objects or ())
-            inputs["rows"] = [self.manifest.round_of(i).stage("label").outputs.get("round_inputs_digest")
+            inputs["rows"] = [self.manifest.round_of(i).step("label").outputs.get("round_inputs_digest")
                               for i in range(loop_round.index + 1)]
             if previous is not None:
-                inputs["init_from"] = previous.stage(stage).outputs.get("weights_sha256")
-        elif stage == "report":
-            inputs["stages"] = [loop_round.stage(s).outputs for s in LOOP_STAGES[:-1]]
+                inputs["init_from"] = previous.step(step).outputs.get("weights_sha256")
+        elif step == "report":
+            inputs["stages"] = [loop_round.step(s).outputs for s in LOOP_STEPS[:-1]]
         return inputs
 
     def _checkpoint(self, round_index: int, kind: str) -> str:
@@ -355,7 +367,7 @@ class _Loop:
             return None
         return self._path(self._checkpoint(loop_round.round - 1, kind))
 
-    # --- the stages -------------------------------------------------------------------
+    # --- the steps -------------------------------------------------------------------
     def _label(self, loop_round: LoopRound) -> dict[str, Any]:
         from orchestration.rounds import RoundConflict, RoundRequest, round_inputs, run_round
 
@@ -363,7 +375,7 @@ class _Loop:
         generator = request.generator
         disc = keep = None
         if loop_round.index > 0:
-            generator = "ugg:" + self._previous(loop_round, "gen") + (f",{request.sampling}" if request.sampling else "")
+            generator = sampling_spec(self._previous(loop_round, "gen"), request.sampling)
             if request.keep is not None:
                 disc, keep = self._previous(loop_round, "disc"), request.keep
         round_request = RoundRequest(
@@ -474,7 +486,7 @@ class _Loop:
 
     def _report(self, loop_round: LoopRound) -> dict[str, Any]:
         per_round = self.per_round(upto=loop_round.index)
-        summary_path = ROUND_SUMMARY.format(name=self.name, round=loop_round.round)
+        summary_path = LOOP_ROUND_SUMMARY.format(name=self.name, round=loop_round.round)
         summary = {"loop": self.name, "held_out_objects": list(self.manifest.held_out_objects or ()),
                    "round": per_round[-1], "rounds": per_round}
         self.root.write_bytes_atomic(summary_path, (json.dumps(summary, indent=1, sort_keys=True) + "\n").encode())
@@ -482,7 +494,7 @@ class _Loop:
 
     def _html(self, loop_round: LoopRound, per_round: list[dict]) -> dict[str, Any]:
         """The round's page (its rows, its discriminator's Fig. 8) and the loop's page (every round so far)."""
-        from orchestration.report_html import render_report, render_round_report
+        from orchestration.report_html import render_report, render_round_report, round_tables
 
         held_out = tuple(self.manifest.held_out_objects or ())
         disc_dir = self._path(self._checkpoint(loop_round.round, "disc"))
@@ -494,18 +506,22 @@ class _Loop:
                  f"{self.request.rounds}", "preset": self.request.preset, "round 0 generator": self.request.generator,
                  "keep": self.request.keep if self.request.keep is not None else "all"}
         plotted = [{key: value for key, value in row.items() if not isinstance(value, str)} for row in per_round]
-        render_report(self._path(loop_page), f"Loop {self.name}", {}, self.root.uri, self._loop_rounds(loop_round),
-                      held_out_objects=held_out, disc_dir=disc_dir, per_round=plotted, facts=facts,
+        from workers.dataset import Dataset
+
+        latest = round_tables(Dataset(self.root), loop_round.round, held_out)
+        render_report(self._path(loop_page), f"Loop {self.name}", latest, self.root.uri, self._loop_rounds(loop_round),
+                      held_out_objects=held_out, disc_dir=disc_dir, per_round=plotted, facts=facts, page="loop",
+                      numbers_heading=f"Numbers of the latest round (dataset round {loop_round.round})",
                       seed=self.request.seed)
         return {"round_html": round_page, "loop_html": loop_page}
 
     def per_round(self, upto: int | None = None) -> list[dict[str, Any]]:
         """One flat row per loop round so far: success (all, held-out and training objects), the
-        discriminator's validation AUC, the checkpoints' hashes and the seconds of each stage."""
+        discriminator's validation AUC, the checkpoints' hashes and the seconds of each step."""
         rows = []
         for loop_round in self.manifest.rounds[: None if upto is None else upto + 1]:
-            label = loop_round.stage("label").outputs
-            disc = loop_round.stage("train-disc").outputs
+            label = loop_round.step("label").outputs
+            disc = loop_round.step("train-disc").outputs
             rows.append({
                 "round": loop_round.round, "loop_round": loop_round.index, "generator": label.get("generator"),
                 "rows": label.get("rows"), "success": label.get("success"),
@@ -513,15 +529,18 @@ class _Loop:
                 "success_held_out": (label.get("held_out") or {}).get("success"),
                 "success_train": (label.get("train") or {}).get("success"),
                 "disc_roc_auc": (disc.get("metrics") or {}).get("roc_auc"),
+                # What the AUC was measured on, so that the page can say when it is too little to mean much.
+                "disc_rows": (disc.get("metrics") or {}).get("rows"),
+                "disc_positive_rate": (disc.get("metrics") or {}).get("positive_rate"),
                 "disc_sha256": disc.get("weights_sha256"),
-                "gen_sha256": loop_round.stage("train-gen").outputs.get("weights_sha256"),
-                **{f"{s.stage}_s": round(s.seconds, 1) for s in loop_round.stages if s.status == "done"},
+                "gen_sha256": loop_round.step("train-gen").outputs.get("weights_sha256"),
+                **{f"{s.step}_s": round(s.seconds, 1) for s in loop_round.steps if s.status == "done"},
             })
         return rows
 
     def _stop_reason(self, index: int) -> str | None:
         rounds = self.manifest.rounds[: index + 1]
-        return early_stop_reason([r.stage("label").outputs.get("success") for r in rounds], self.request.patience,
+        return early_stop_reason([r.step("label").outputs.get("success") for r in rounds], self.request.patience,
                                  [r.round for r in rounds])
 
     def _indented(self, message: str) -> None:
@@ -558,22 +577,17 @@ def early_stop_reason(success_by_round: list[float | None], patience: int | None
             f"{labels[best]}; round {labels[last]}: {100 * rates[last]:.1f} %)")
 
 
-def _describe(stage: str, outputs: dict[str, Any]) -> str:
-    """The one-line gist of a stage's outputs for the progress line."""
+def _describe(step: str, outputs: dict[str, Any]) -> str:
+    """The one-line gist of a step's outputs for the progress line."""
     def pct(value) -> str:
         return "-" if value is None else f"{100 * value:.1f} %"
 
-    if stage == "label":
+    if step == "label":
         return (f": {outputs['rows']} rows, success {pct(outputs['success'])} (held-out "
                 f"{pct(outputs['held_out']['success'])}, train {pct(outputs['train']['success'])})")
-    if stage == "train-disc":
+    if step == "train-disc":
         auc = outputs["metrics"].get("roc_auc")
         return f": validation AUC {'-' if auc is None else f'{auc:.3f}'}, weights {outputs['weights_sha256'][:12]}"
-    if stage == "train-gen":
+    if step == "train-gen":
         return f": weights {outputs['weights_sha256'][:12]}"
     return f": {outputs.get('loop_html') or outputs['summary']}"
-
-
-def loop_dir(root: Root, name: str) -> str:
-    """The local folder of a loop's manifest, checkpoints and reports."""
-    return root.path(LOOP_DIR.format(name=name))

@@ -30,13 +30,13 @@ changes, and a changed input starts a new round instead of being refused.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from schemas.dataset_version import SourceRecord
-from schemas.layout import REFRESH_LEASE
+from schemas.layout import REFRESH_DISC_MARKER, REFRESH_LEASE
 from ugg.conventions import scale_key
+from ugg.files import file_sha256
 from workers.storage import Root
 
 #: Exit codes for schedulers (README "Nightly refresh").
@@ -101,14 +101,6 @@ class RefreshOutcome:
         partial = f"; {len(self.quarantined)} quarantined (partial)" if self.quarantined else ""
         return (f"refreshed round {self.round}: {len(self.new_objects)} new and {len(self.changed_objects)} changed "
                 f"object(s), {self.new_candidates} candidates in {self.shards_written} shard(s); {version}{partial}")
-
-
-def file_sha256(path: str) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        while chunk := handle.read(1 << 20):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def choose_round(dataset, digest: str, explicit: int | None, backend_package: str, relabel: bool) -> int:
@@ -306,7 +298,7 @@ def _retrain_disc_if_due(dataset, after_rows: int) -> str | None:
     from orchestration.train_disc import DiscTrainRequest, train_disc
 
     rows = sum(dataset.manifest(k).rows for k in dataset.rounds())
-    marker = "checkpoints/disc/refresh/trained_rows.json"
+    marker = REFRESH_DISC_MARKER
     trained = json.loads(dataset.root.read_bytes(marker))["rows"] if dataset.root.exists(marker) else 0
     if rows - trained < after_rows:
         return None
@@ -317,12 +309,8 @@ def _retrain_disc_if_due(dataset, after_rows: int) -> str | None:
 
 def _catalogued(dataset, catalogue_params: dict) -> set[tuple[str, float]]:
     """``(object_id, scale_key)`` catalogued under the round's catalogue parameters."""
-    import json
+    from workers.dataset import catalogue_filter
 
-    import pyarrow.compute as pc
-
-    wanted = ((pc.field("prepare_params") == json.dumps(catalogue_params["prepare"], sort_keys=True))
-              & (pc.field("decompose_params") == json.dumps(catalogue_params["decompose"], sort_keys=True)))
-    table = dataset.catalogue(["object_id", "scale"], wanted)
+    table = dataset.catalogue(["object_id", "scale"], catalogue_filter(catalogue_params))
     return {(oid, scale_key(sc)) for oid, sc in zip(table.column("object_id").to_pylist(), table.column("scale").to_pylist())}
 

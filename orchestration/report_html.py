@@ -1,5 +1,9 @@
 """Reports for people: one self-contained HTML page per round, eval or loop.
 
+Each page is a Jinja2 template under ``orchestration/templates`` (``round.html``, ``eval.html``,
+``loop.html``, extending ``base.html`` and made of the shared ``_*.html`` partials), rendered with
+autoescaping from the data this module reads and draws; figures come from ``ugg.plots``.
+
 A page holds the numbers (the caller's tables), plots drawn with matplotlib
 and inlined as base64 PNG (success and entropy per round, the discriminator's
 Fig. 8 curves, success per scale and per object), and interactive 3D views of
@@ -21,7 +25,6 @@ inside the functions, so importing this module from the CLI costs nothing.
 from __future__ import annotations
 
 import base64
-import html
 import json
 import math
 import os
@@ -59,6 +62,10 @@ _GRASP_COLUMNS = ("grasp_id", "object_id", "object_name", "scale", "round", "suc
 # --------------------------------------------------------------------------- public API
 
 
+#: The pages, one template each under ``orchestration/templates``; a new page is one template and one entry.
+PAGES = ("round", "eval", "loop")
+
+
 def render_report(
     out_html: str | os.PathLike,
     title: str,
@@ -69,12 +76,16 @@ def render_report(
     disc_dir: str | os.PathLike | None = None,
     per_round: Sequence[Mapping[str, Any]] | None = None,
     *,
+    page: str = "round",
     facts: Mapping[str, Any] | None = None,
+    per_row: Mapping[str, Mapping[str, Mapping[str, float]]] | None = None,
+    name_roots: Sequence[str] = (),
+    numbers_heading: str = "Numbers",
     max_objects: int = DEFAULT_MAX_OBJECTS,
     grasps_per_object: int = DEFAULT_GRASPS_PER_OBJECT,
     seed: int = 0,
 ) -> Path:
-    """Write one self-contained HTML report to ``out_html`` and return its path.
+    """Write one self-contained HTML report to ``out_html`` from the template of ``page`` and return its path.
 
     ``tables``: row name -> {metric -> number}, shown as one table (e.g. eval's
     breakdown rows ``raw``/``tta``/``disc``). ``dataset_root`` and ``rounds``
@@ -82,45 +93,68 @@ def render_report(
     success and the 3D views: at most ``max_objects`` objects, held-out ones
     first, with ``grasps_per_object`` grasps each, successes and failures
     mixed, drawn with ``seed`` (``dataset_root=None``: a page of the tables,
-    per-round plot and discriminator only). ``held_out_objects`` (object ids, or names
+    per-round plot and discriminator only). ``per_row`` ({"per_scale"|"per_object":
+    {row: {scale or object name: success}}}) charts each table row on its own instead
+    of pooling the rounds' rows (eval). ``held_out_objects`` (object ids, or names
     of catalogued objects) are listed at the top and marked wherever objects
     appear. ``disc_dir`` is a discriminator checkpoint folder (its metrics,
-    Fig. 8 curves and validation objects are shown); ``per_round`` a list of
+    Fig. 8 curves and validation objects are shown, named from the catalogues
+    of ``dataset_root`` and ``name_roots``); ``per_round`` a list of
     {round, success, success_all6, h_mean, h_std, ...} for the per-round
     plot. ``facts`` are short name/value lines shown under the title.
     """
     from workers.dataset import Dataset
 
+    if page not in PAGES:
+        raise ValueError(f"unknown report page {page!r}; known: {', '.join(PAGES)}")
     dataset = None if dataset_root is None else Dataset.open(str(dataset_root))
     chosen_rounds = None if rounds is None else [int(k) for k in rounds]
     names = {} if dataset is None else _object_names(dataset)
     held_out = _resolve_objects(held_out_objects, names)
+    known_names = {**{k: v for uri in name_roots for k, v in _object_names(Dataset.open(uri)).items()}, **names}
 
-    sections = [
-        _facts_section(dataset, chosen_rounds, facts),
-        _held_out_section(held_out, names),
-        _tables_section(tables),
-    ]
-    if per_round:
-        sections.append(_per_round_section(per_round))
+    context: dict[str, Any] = {
+        "title": title,
+        "colours": {"success": SUCCESS_COLOUR, "failure": FAILURE_COLOUR, "held_out": HELD_OUT_COLOUR},
+        "facts": _facts(dataset, chosen_rounds, facts),
+        "held_out": [{"name": names.get(i, "(not catalogued)"), "id": i}
+                     for i in sorted(held_out, key=lambda i: (names.get(i, "~"), i))],
+        "numbers": _numbers(tables, numbers_heading),
+        "per_round": _per_round(per_round) if per_round else None,
+        "per_scale": None, "per_object": None, "views": None, "plotly_js": None,
+        "disc": None if disc_dir is None else _disc(Path(disc_dir), known_names),
+    }
+    if per_row is not None:
+        context["per_scale"] = _per_row_scale(per_row.get("per_scale") or {})
+        context["per_object"] = _per_row_object(per_row.get("per_object") or {}, {names.get(i, i) for i in held_out})
     if dataset is not None:
         rows = _read_rows(dataset, chosen_rounds)
-        sections.append(_scale_section(rows))
-        sections.append(_object_section(rows, held_out))
-    if disc_dir is not None:
-        sections.append(_disc_section(Path(disc_dir), names))
-    views = _Views("", 0)
-    if dataset is not None:
-        views = _grasp_views(dataset, chosen_rounds, rows, held_out, max_objects, grasps_per_object, seed)
-        sections.append(views.html)
-    page = _page(title, sections, include_plotly=views.figures > 0)
+        if per_row is None:
+            context["per_scale"] = _per_scale(rows)
+            context["per_object"] = _per_object(rows, held_out)
+        context["views"] = _grasp_views(dataset, chosen_rounds, rows, held_out, max_objects, grasps_per_object, seed)
+        if context["views"]["blocks"]:
+            from markupsafe import Markup
+            from plotly.offline import get_plotlyjs
 
-    from ugg.models.checkpoint import atomic_write_bytes
+            # plotly's own bundle, inlined as plotly's to_html(include_plotlyjs=True) does: no network needed.
+            context["plotly_js"] = Markup(get_plotlyjs())
+    text = _templates().get_template(f"{page}.html").render(context)
+
+    from ugg.files import atomic_write_bytes
 
     out = Path(out_html)
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out, page.encode())
+    atomic_write_bytes(out, (text.rstrip("\n") + "\n").encode())
     return out
+
+
+def _templates():
+    """The report templates, autoescaping every ``.html`` (a name or a spec with ``<`` stays text)."""
+    from jinja2 import Environment, PackageLoader, StrictUndefined, select_autoescape
+
+    return Environment(loader=PackageLoader("orchestration", "templates"), autoescape=select_autoescape(["html"]),
+                       undefined=StrictUndefined, keep_trailing_newline=False)
 
 
 def round_tables(dataset: Dataset, round_index: int, held_out_objects: Sequence[str] = ()) -> dict[str, dict[str, Any]]:
@@ -252,11 +286,7 @@ def _mean_or_none(values: np.ndarray) -> float | None:
     return float(values.astype(float).mean()) if len(values) else None
 
 
-# --------------------------------------------------------------------------- HTML pieces
-
-
-def _e(value: Any) -> str:
-    return html.escape(str(value), quote=True)
+# --------------------------------------------------------------------------- what the pages show
 
 
 def _format(metric: str, value: Any) -> str:
@@ -275,92 +305,84 @@ def _format(metric: str, value: Any) -> str:
             return f"{100 * value:.1f} %"
         return f"{value:.4g}"
     if isinstance(value, Mapping | list | tuple):
-        return _e(json.dumps(value, default=str)[:200])
-    return _e(value)
+        return json.dumps(value, default=str)[:200]
+    return str(value)
 
 
-def _table(header: Sequence[str], body: Sequence[Sequence[str]], row_classes: Sequence[str] | None = None) -> str:
-    """An HTML table of already escaped/format()ed cells."""
-    head = "".join(f"<th>{_e(h)}</th>" for h in header)
-    lines = []
-    for index, cells in enumerate(body):
-        css = f' class="{row_classes[index]}"' if row_classes and row_classes[index] else ""
-        lines.append(f"<tr{css}>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    return f'<table><thead><tr>{head}</tr></thead><tbody>{"".join(lines)}</tbody></table>'
+def _image(figure=None, data: bytes | None = None, alt: str = "plot") -> dict[str, str]:
+    """An inline PNG for the ``png`` macro: a matplotlib figure (drawn here) or PNG bytes as they are."""
+    if data is None:
+        from ugg.plots import png_bytes
+
+        data = png_bytes(figure)
+    return {"alt": alt, "data": base64.b64encode(data).decode()}
 
 
-def _section(heading: str, body: str, section_id: str) -> str:
-    return f'<section id="{section_id}"><h2>{_e(heading)}</h2>{body}</section>'
-
-
-def _facts_section(dataset: Dataset | None, rounds: Sequence[int] | None, facts: Mapping[str, Any] | None) -> str:
+def _facts(dataset: Dataset | None, rounds: Sequence[int] | None, facts: Mapping[str, Any] | None) -> list:
     shown = {}
     if dataset is not None:
         shown = {"dataset root": dataset.root.uri,
                  "rounds": "all" if rounds is None else ", ".join(map(str, rounds)) or "none"}
-    shown |= dict(facts or {})
-    items = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in shown.items())
-    return f'<section id="facts"><dl class="facts">{items}</dl></section>'
+    return list((shown | dict(facts or {})).items())
 
 
-def _held_out_section(held_out: frozenset[str], names: Mapping[str, str]) -> str:
-    if not held_out:
-        body = '<p class="held-out-list">No objects are held out: every object may have been used in training.</p>'
-    else:
-        entries = sorted(held_out, key=lambda i: (names.get(i, "~"), i))
-        items = "".join(f'<li><span class="tag">held out</span> {_e(names.get(i, "(not catalogued)"))} '
-                        f"<code>{_e(i)}</code></li>" for i in entries)
-        body = (f"<p>{len(entries)} object(s) never enter training; their rows measure generalisation.</p>"
-                f'<ul class="held-out-list">{items}</ul>')
-    return _section("Held-out objects", body, "held-out")
-
-
-def _tables_section(tables: Mapping[str, Mapping[str, Any]]) -> str:
-    if not tables:
-        return _section("Numbers", "<p>No numbers were given.</p>", "numbers")
+def _numbers(tables: Mapping[str, Mapping[str, Any]], heading: str) -> dict[str, Any]:
     metrics: list[str] = []
     for values in tables.values():
         metrics.extend(m for m in values if m not in metrics)
-    body = [[_e(row), *(_format(m, values.get(m)) for m in metrics)] for row, values in tables.items()]
-    return _section("Numbers", _table(["", *metrics], body), "numbers")
+    rows = [[row, *(_format(m, values.get(m)) for m in metrics)] for row, values in tables.items()]
+    return {"heading": heading, "metrics": metrics, "rows": rows, "note": _auc_note(tables)}
 
 
-def _png(figure) -> str:
-    """A matplotlib figure as an inline <img> (PNG without a timestamp, so equal inputs give equal bytes)."""
-    import io
-
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", metadata={"Software": None})
-    return _png_bytes(buffer.getvalue())
+#: Below this many validation rows of either class a ROC-AUC says little (one row can move it from 1 to 0).
+FEW_ROWS_FOR_AUC = 10
 
 
-def _png_bytes(data: bytes, alt: str = "plot") -> str:
-    return f'<img alt="{_e(alt)}" src="data:image/png;base64,{base64.b64encode(data).decode()}">'
+def _auc_note(tables: Mapping[str, Mapping[str, Any]]) -> str | None:
+    """Why a ROC-AUC on a tiny validation split reads 0.000 or 1.000, where the numbers hold one."""
+    for values in tables.values():
+        rows, rate, auc = values.get("rows"), values.get("positive_rate"), values.get("roc_auc")
+        if _is_number(auc) and _is_number(rows) and _is_number(rate):
+            return _few_rows_text(int(rows), float(rate), float(auc), "the validation split")
+    return None
 
 
-def _figure(width: float, height: float):
-    import matplotlib
+def _few_rows_text(rows: int, positive_rate: float, auc: float, where: str) -> str | None:
+    positives = round(rows * positive_rate)
+    if min(positives, rows - positives) >= FEW_ROWS_FOR_AUC:
+        return None
+    return (f"ROC-AUC {auc:.3f} comes from {where} of {rows} rows, {positives} successful and {rows - positives} "
+            f"not: with fewer than {FEW_ROWS_FOR_AUC} of a class it says little (0.000 only means every successful "
+            f"row scored below every failed one, which one or two rows can do).")
 
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
 
-    return Figure(figsize=(width, height), dpi=100)
+def _per_round(per_round: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Success (left axis, %) and entropy (right axis, with ±std bars) per round, and the values as a table.
 
-
-def _per_round_section(per_round: Sequence[Mapping[str, Any]]) -> str:
-    """Success (left axis, %) and entropy (right axis, with ±std bars) per round, and the values as a table."""
+    A success series equal to an earlier one in every round (``success_train`` without held-out objects)
+    is not drawn over it; the page says which it stands for."""
     records = sorted(per_round, key=lambda r: r.get("round", 0))
     keys: list[str] = []
     for record in records:
         keys.extend(k for k in record if k not in keys)
     rounds = [r.get("round") for r in records]
-    success_keys = [k for k in keys if k.startswith("success")]
-    figure = _figure(6.5, 3.6)
+    figure = _new_figure(6.5, 3.6)
     axes = figure.subplots()
-    for key in success_keys:
+    lines: dict[str, list] = {}  # first key of each distinct series -> its points
+    same_as: dict[str, list[str]] = {}
+    merged: list[str] = []
+    for key in (k for k in keys if k.startswith("success")):
         points = [(k, 100 * r[key]) for k, r in zip(rounds, records) if _is_number(r.get(key))]
-        if points:
-            axes.plot(*zip(*points), marker="o", label=key)
+        same = next((other for other, seen in lines.items() if seen == points), None)
+        if same is not None:
+            same_as[same].append(key)
+            merged.append(f"{key} equals {same} in every round, so it is drawn as {same}'s line.")
+        elif points:
+            lines[key], same_as[key] = points, [key]
+    styles = [("o", "-"), ("s", "--"), ("^", ":"), ("v", "-.")]
+    for number, (key, points) in enumerate(lines.items()):
+        marker, line = styles[number % len(styles)]
+        axes.plot(*zip(*points), marker=marker, linestyle=line, label=" = ".join(same_as[key]))
     axes.set_xlabel("round")
     axes.set_ylabel("success (%)")
     axes.grid(alpha=0.3)
@@ -380,48 +402,97 @@ def _per_round_section(per_round: Sequence[Mapping[str, Any]]) -> str:
     axes.xaxis.get_major_locator().set_params(integer=True)
     figure.tight_layout()
     columns = [k for k in keys if k != "round"]
-    table = _table(["round", *columns], [[_format("round", r.get("round")), *(_format(k, r.get(k)) for k in columns)]
-                                         for r in records])
-    return _section("Per round", _png(figure) + table, "per-round")
+    notes = [note for r in records if _is_number(r.get("disc_roc_auc")) and _is_number(r.get("disc_rows"))
+             and _is_number(r.get("disc_positive_rate"))
+             for note in [_few_rows_text(int(r["disc_rows"]), float(r["disc_positive_rate"]), float(r["disc_roc_auc"]),
+                                         f"round {r.get('round')}'s validation split")] if note]
+    return {"image": _image(figure), "merged": " ".join(merged) or None, "header": ["round", *columns],
+            "rows": [[_format("round", r.get("round")), *(_format(k, r.get(k)) for k in columns)] for r in records],
+            "notes": notes}
 
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _scale_section(rows: _Rows) -> str:
+def _new_figure(width: float, height: float):
+    from ugg.plots import figure
+
+    return figure(width, height)
+
+
+def _per_scale(rows: _Rows) -> dict[str, Any]:
     import numpy as np
 
     if not len(rows.scale):
-        return _section("Success per scale", "<p>No labelled rows.</p>", "per-scale")
+        return {"rows": []}
     scales, inverse = np.unique(rows.scale, return_inverse=True)
     counts = np.bincount(inverse)
     success = np.bincount(inverse, weights=rows.success) / counts
     all6 = np.bincount(inverse, weights=rows.success_all6) / counts
-    figure = _figure(5.5, 3.2)
+    figure = _grouped_bars([f"{s:g}" for s in scales], {"success": 100 * success, "success_all6": 100 * all6},
+                           "object scale (m)", colours=[SUCCESS_COLOUR, "#17becf"])
+    body = [[f"{s:g}", _format("rows", int(n)), _format("success", float(a)), _format("success_all6", float(b))]
+            for s, n, a, b in zip(scales, counts, success, all6)]
+    return {"image": _image(figure), "header": ["scale", "rows", "success", "success_all6"], "rows": body,
+            "caption": None}
+
+
+def _grouped_bars(groups: Sequence[str], series: Mapping[str, Sequence[float]], xlabel: str, colours=None):
+    """Vertical bars, one group per label and one bar per series (success in %)."""
+    import numpy as np
+
+    figure = _new_figure(max(5.5, 0.6 + 0.45 * len(groups) * len(series)), 3.2)
     axes = figure.subplots()
-    positions = np.arange(len(scales))
-    axes.bar(positions - 0.2, 100 * success, width=0.4, label="success", color=SUCCESS_COLOUR)
-    axes.bar(positions + 0.2, 100 * all6, width=0.4, label="success_all6", color="#17becf")
-    axes.set_xticks(positions, [f"{s:g}" for s in scales])
-    axes.set_xlabel("object scale (m)")
+    positions = np.arange(len(groups))
+    width = 0.8 / max(1, len(series))
+    for number, (label, values) in enumerate(series.items()):
+        offset = (number - (len(series) - 1) / 2) * width
+        colour = None if colours is None else colours[number % len(colours)]
+        axes.bar(positions + offset, values, width=width, label=label, color=colour)
+    axes.set_xticks(positions, list(groups), rotation=0 if len(groups) < 8 else 60, fontsize=8)
+    axes.set_xlabel(xlabel)
     axes.set_ylabel("success (%)")
     axes.set_ylim(0, 100)
     axes.legend(fontsize=8)
     axes.grid(axis="y", alpha=0.3)
     figure.tight_layout()
-    body = [[f"{s:g}", _format("rows", int(n)), _format("success", float(a)), _format("success_all6", float(b))]
-            for s, n, a, b in zip(scales, counts, success, all6)]
-    return _section("Success per scale", _png(figure) + _table(["scale", "rows", "success", "success_all6"], body),
-                    "per-scale")
+    return figure
 
 
-def _object_section(rows: _Rows, held_out: frozenset[str]) -> str:
+def _per_row_scale(per_scale: Mapping[str, Mapping[str, float]]) -> dict[str, Any]:
+    """Success per scale of each breakdown row (raw, + TTA, + disc), as the eval's table counts them."""
+    names = list(per_scale)
+    scales = sorted({s for values in per_scale.values() for s in values}, key=float)
+    if not scales:
+        return {"rows": []}
+    series = {name: [100 * per_scale[name].get(s, float("nan")) for s in scales] for name in names}
+    body = [[s, *(_format("success", per_scale[name].get(s)) for name in names)] for s in scales]
+    return {"image": _image(_grouped_bars(scales, series, "object scale (m)")), "header": ["scale", *names],
+            "rows": body, "caption": f"success of each row of the table above ({', '.join(names)}), per scale."}
+
+
+def _per_row_object(per_object: Mapping[str, Mapping[str, float]], held_out_names: set[str]) -> dict[str, Any]:
+    """Success per object of each breakdown row; held-out objects (by name, as the eval records them) first."""
+    names = list(per_object)
+    objects = sorted({o for values in per_object.values() for o in values}, key=lambda o: (o not in held_out_names, o))
+    if not objects:
+        return {"rows": []}
+    series = {name: [100 * per_object[name].get(o, float("nan")) for o in objects] for name in names}
+    figure = _grouped_bars([f"{o}{' (held out)' if o in held_out_names else ''}" for o in objects], series, "object")
+    rows = [{"name": o, "id": None, "held_out": o in held_out_names,
+             "cells": [_format("success", per_object[name].get(o)) for name in names]} for o in objects]
+    held = sum(o in held_out_names for o in objects)
+    return {"image": _image(figure), "header": ["object", *names], "rows": rows,
+            "caption": f"{len(objects)} objects, {held} held out, success of each row of the table above"}
+
+
+def _per_object(rows: _Rows, held_out: frozenset[str]) -> dict[str, Any]:
     """Per-object success: a plot (bars, or a histogram when there are many objects) and a table; held-out marked."""
     import numpy as np
 
     if not len(rows.object_id):
-        return _section("Success per object", "<p>No labelled rows.</p>", "per-object")
+        return {"rows": []}
     objects, first, inverse = np.unique(rows.object_id, return_index=True, return_inverse=True)
     counts = np.bincount(inverse)
     success = np.bincount(inverse, weights=rows.success) / counts
@@ -435,7 +506,7 @@ def _object_section(rows: _Rows, held_out: frozenset[str]) -> str:
 
     if len(objects) <= MAX_OBJECT_BARS:
         by_success = np.lexsort((names, success))
-        figure = _figure(6.5, 0.6 + 0.18 * len(objects))
+        figure = _new_figure(6.5, 0.6 + 0.18 * len(objects))
         axes = figure.subplots()
         colours = [HELD_OUT_COLOUR if is_held_out[i] else OTHER_COLOUR for i in by_success]
         axes.barh(np.arange(len(objects)), 100 * success[by_success], color=colours)
@@ -445,7 +516,7 @@ def _object_section(rows: _Rows, held_out: frozenset[str]) -> str:
         axes.set_xlim(0, 100)
         axes.set_xlabel("success (%)")
     else:
-        figure = _figure(6.0, 3.2)
+        figure = _new_figure(6.0, 3.2)
         axes = figure.subplots()
         bins = np.linspace(0, 100, 21)
         axes.hist([100 * success[~is_held_out], 100 * success[is_held_out]], bins=bins, stacked=True,
@@ -455,21 +526,20 @@ def _object_section(rows: _Rows, held_out: frozenset[str]) -> str:
         axes.legend(fontsize=8)
     axes.grid(axis="x", alpha=0.3)
     figure.tight_layout()
-    body = [[_e(names[i]) + (' <span class="tag">held out</span>' if is_held_out[i] else ""),
-             f"<code>{_e(objects[i])}</code>", _format("rows", int(counts[i])), _format("success", float(success[i])),
-             _format("success_all6", float(all6[i])), _format("pen", None if np.isnan(pen_mm[i]) else float(pen_mm[i]))]
-            for i in order]
-    classes = ["held-out" if is_held_out[i] else "" for i in order]
-    caption = (f"<p>{len(objects)} objects, {int(is_held_out.sum())} held out "
-               f'(<span class="swatch" style="background:{HELD_OUT_COLOUR}"></span> in the plot).</p>')
-    table = _table(["object", "object_id", "rows", "success", "success_all6", "mean pen (mm)"], body, classes)
-    return _section("Success per object", caption + _png(figure) + f'<div class="scroll">{table}</div>', "per-object")
+    table = [{"name": str(names[i]), "id": str(objects[i]), "held_out": bool(is_held_out[i]),
+              "cells": [_format("rows", int(counts[i])), _format("success", float(success[i])),
+                        _format("success_all6", float(all6[i])),
+                        _format("pen", None if np.isnan(pen_mm[i]) else float(pen_mm[i]))]}
+             for i in order]
+    return {"image": _image(figure), "rows": table,
+            "header": ["object", "object_id", "rows", "success", "success_all6", "mean pen (mm)"],
+            "caption": f"{len(objects)} objects, {int(is_held_out.sum())} held out"}
 
 
 # --------------------------------------------------------------------------- discriminator
 
 
-def _disc_section(disc_dir: Path, names: Mapping[str, str]) -> str:
+def _disc(disc_dir: Path, names: Mapping[str, str]) -> dict[str, Any]:
     """A discriminator checkpoint: its validation numbers, Fig. 8 curves and the objects it never trained on."""
     from ugg.disc.metrics import METRICS_FILE, THRESHOLD_PLOT, TOP_N_PLOT, plot_curves
 
@@ -479,7 +549,6 @@ def _disc_section(disc_dir: Path, names: Mapping[str, str]) -> str:
     metrics = json.loads(metrics_path.read_text()) if metrics_path.is_file() else config.get("metrics") or {}
     if not config and not metrics:
         raise FileNotFoundError(f"{disc_dir}: no config.json or {METRICS_FILE}: not a discriminator checkpoint folder")
-    images = []
     missing = [name for name in (THRESHOLD_PLOT, TOP_N_PLOT) if not (disc_dir / name).is_file()]
     drawn: dict[str, bytes] = {}
     if missing and metrics:
@@ -489,34 +558,25 @@ def _disc_section(disc_dir: Path, names: Mapping[str, str]) -> str:
         with tempfile.TemporaryDirectory(prefix="ugg-report-disc-") as scratch:
             for path in plot_curves(metrics, scratch):
                 drawn[path.name] = path.read_bytes()
+    images = []
     for name in (THRESHOLD_PLOT, TOP_N_PLOT):
         data = (disc_dir / name).read_bytes() if (disc_dir / name).is_file() else drawn.get(name)
         if data is not None:
-            images.append(_png_bytes(data, alt=name))
+            images.append(_image(data=data, alt=name))
     summary_keys = ("rows", "positive_rate", "roc_auc", "accuracy", "expected_calibration_error", "log_loss")
     data = config.get("data_digests") or {}
     facts = {"checkpoint": str(disc_dir), "label": data.get("label"), "rounds trained on": data.get("rounds"),
              "epochs": config.get("epochs_done")}
-    facts_html = "".join(f"<dt>{_e(k)}</dt><dd>{_e(v)}</dd>" for k, v in facts.items() if v is not None)
-    numbers = _table(["validation metric", "value"], [[_e(k), _format(k, metrics.get(k))] for k in summary_keys])
-    split = data.get("split") or {}
-    validation = split.get("validation_objects") or []
-    held = "".join(f"<li>{_e(names.get(i, '(not catalogued here)'))} <code>{_e(i)}</code></li>" for i in validation)
-    held_html = (f"<h3>Objects held out of the discriminator's training ({len(validation)}, its validation split)</h3>"
-                 f'<ul class="held-out-list disc-held-out">{held}</ul>' if validation else
-                 "<p>The checkpoint records no validation split.</p>")
-    body = (f'<dl class="facts">{facts_html}</dl>{numbers}<h3>Fig. 8: success of the kept candidates</h3>'
-            f'<div class="row">{"".join(images) or "<p>No curves in the checkpoint.</p>"}</div>{held_html}')
-    return _section("Discriminator", body, "discriminator")
+    validation = (data.get("split") or {}).get("validation_objects") or []
+    entries = sorted(({"name": names.get(i), "id": i} for i in validation), key=lambda e: (e["name"] is None,
+                                                                                          e["name"] or "", e["id"]))
+    return {"facts": [(k, v) for k, v in facts.items() if v is not None],
+            "metrics": [[k, _format(k, metrics.get(k))] for k in summary_keys],
+            "note": _auc_note({"disc": metrics}), "images": images, "validation": entries,
+            "unnamed": sum(e["name"] is None for e in entries)}
 
 
 # --------------------------------------------------------------------------- 3D views
-
-
-@dataclass(frozen=True)
-class _Views:
-    html: str
-    figures: int
 
 
 def _pick_grasps(rows: _Rows, held_out: frozenset[str], max_objects: int, per_object: int,
@@ -628,19 +688,22 @@ def _object_geometry(dataset: Dataset, object_id: str, scale: float):
 
 
 def _grasp_views(dataset: Dataset, rounds: Sequence[int] | None, rows: _Rows, held_out: frozenset[str],
-                 max_objects: int, per_object: int, seed: int) -> _Views:
+                 max_objects: int, per_object: int, seed: int) -> dict[str, Any]:
     """One interactive figure per object: the object and, one at a time (buttons), its sample grasps' hands."""
     import numpy as np
     import pyarrow.compute as pc
 
     picked = _pick_grasps(rows, held_out, max_objects, per_object, seed)
+    total = len(set(rows.object_id[rows.ok].tolist()))
+    views: dict[str, Any] = {"blocks": [], "objects": total, "per_object": per_object}
     if not picked:
-        return _Views(_section("Sample grasps in 3D", "<p>No completed trials to show.</p>", "grasps-3d"), 0)
+        return views
+    from markupsafe import Markup
+
     wanted = sorted(str(rows.grasp_id[i]) for _, _, indices in picked for i in indices)
     poses_table = dataset.grasps(rounds, ["grasp_id", "hand_pose"], pc.field("grasp_id").isin(wanted))
     pose_of = {gid: np.asarray(pose, np.float64) for gid, pose in zip(poses_table.column("grasp_id").to_pylist(),
                                                                        poses_table.column("hand_pose").to_pylist())}
-    blocks = []
     for number, (object_id, scale, indices) in enumerate(picked):
         hands, hand_faces = _hand_meshes(np.stack([pose_of[str(rows.grasp_id[i])] for i in indices]))
         figure = _grasp_figure(_object_geometry(dataset, object_id, scale),
@@ -648,21 +711,12 @@ def _grasp_views(dataset: Dataset, rounds: Sequence[int] | None, rows: _Rows, he
         div = figure.to_html(full_html=False, include_plotlyjs=False, div_id=f"grasp3d-{number}",
                              default_height="440px", default_width="100%",
                              config={"displaylogo": False, "responsive": True})
-        tag = ' <span class="tag">held out</span>' if object_id in held_out else ""
-        labels = ", ".join(("success" if rows.success[i] else "failure") for i in indices)
-        name = str(rows.object_name[indices[0]])
-        blocks.append(f'<div class="view"><h3>{_e(name)}{tag} <code>{_e(object_id)}</code> at scale {scale:g}</h3>'
-                      f"<p>{len(indices)} grasp(s): {labels}.</p>{div}</div>")
-    shown = len(picked)
-    total = len(set(rows.object_id[rows.ok].tolist()))
-    intro = (f"<p>{shown} of {total} objects, up to {per_object} grasps each (held-out objects first). The hand is "
-             f"its collision geometry at the row's <code>hand_pose</code> (before the squeeze), "
-             f'<span style="color:{SUCCESS_COLOUR}">green</span> where the grasp succeeded, '
-             f'<span style="color:{FAILURE_COLOUR}">red</span> where it failed; the buttons switch grasps. '
-             f"Drag to turn, scroll to zoom; hover a hand for its <code>grasp_id</code> "
-             f"(<code>ugg-pipeline replay --grasp-id ID</code> re-runs its trial).</p>")
-    return _Views(_section("Sample grasps in 3D", intro + f'<div class="views">{"".join(blocks)}</div>', "grasps-3d"),
-                  shown)
+        views["blocks"].append({
+            "name": str(rows.object_name[indices[0]]), "id": object_id, "held_out": object_id in held_out,
+            "scale": f"{scale:g}", "labels": [("success" if rows.success[i] else "failure") for i in indices],
+            "figure": Markup(div),  # plotly's own markup and script, built from numbers
+        })
+    return views
 
 
 def _compact_indices(faces: np.ndarray) -> np.ndarray:
@@ -714,37 +768,3 @@ def _grasp_figure(geometry, hands):
         if len(buttons) > 1 else [],
     )
     return figure
-
-
-# --------------------------------------------------------------------------- page
-
-_CSS = """
-body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1200px; color: #222; padding: 0 1em; }
-h1 { margin-bottom: 0.2em; } h2 { border-bottom: 1px solid #ddd; padding-bottom: 0.2em; margin-top: 1.6em; }
-table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.92em; }
-th, td { border: 1px solid #ddd; padding: 0.25em 0.6em; text-align: right; }
-th { background: #f4f4f4; } td:first-child, th:first-child { text-align: left; }
-tr.held-out td { background: #fff3e6; }
-.tag { background: #ff7f0e; color: white; border-radius: 3px; padding: 0 0.35em; font-size: 0.8em; }
-.swatch { display: inline-block; width: 0.9em; height: 0.9em; vertical-align: middle; }
-dl.facts { display: grid; grid-template-columns: max-content auto; gap: 0.15em 1em; }
-dl.facts dt { font-weight: 600; } dl.facts dd { margin: 0; font-family: monospace; }
-.scroll { max-height: 28em; overflow-y: auto; display: inline-block; }
-.row { display: flex; flex-wrap: wrap; gap: 1em; }
-.views { display: grid; grid-template-columns: repeat(auto-fill, minmax(520px, 1fr)); gap: 1em; }
-.view { border: 1px solid #ddd; border-radius: 4px; padding: 0 0.6em; }
-.view h3 { font-size: 1em; margin: 0.6em 0 0.2em; } .view p { margin: 0.2em 0; font-size: 0.88em; }
-img { max-width: 100%; }
-"""
-
-
-def _page(title: str, sections: Sequence[str], include_plotly: bool) -> str:
-    script = ""
-    if include_plotly:
-        from plotly.offline import get_plotlyjs
-
-        # plotly's own bundle, inlined as plotly's to_html(include_plotlyjs=True) does: no network needed.
-        script = f'<script type="text/javascript">{get_plotlyjs()}</script>'
-    return (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{_e(title)}</title>'
-            f'<meta name="viewport" content="width=device-width, initial-scale=1"><style>{_CSS}</style>{script}</head>'
-            f'<body><h1>{_e(title)}</h1>{"".join(sections)}</body></html>\n')

@@ -127,12 +127,13 @@ def write_manifest(root: Root, manifest: RoundManifest) -> None:
 
 def remove_round(root: Root, round_index: int) -> None:
     """Delete a round's shards, manifest, quarantine, report and recordings (``--force``)."""
-    from schemas.layout import ERRORS_DIR
+    from schemas.layout import ERRORS_DIR, MCAP_DIR, ROUND_LEASE
 
+    lease = ROUND_LEASE.format(round=round_index).rsplit("/", 1)[1]
     for folder in (ROUND_DIR.format(round=round_index), ERRORS_DIR.format(scope=round_scope(round_index)),
-                   f"mcap/{round_scope(round_index)}"):
+                   MCAP_DIR.format(round=round_index)):
         for path in root.list(folder):
-            if not path.endswith("/_lease.json"):
+            if not path.endswith("/" + lease):
                 root.delete(path)
     root.delete(REPORT.format(round=round_index))
 
@@ -279,25 +280,20 @@ def _catalogue_rows(dataset, object_ids: list[str], catalogue_params: dict) -> l
 
     if not object_ids:
         return []
-    wanted = (
-        pc.field("object_id").isin(object_ids)
-        & (pc.field("prepare_params") == json.dumps(catalogue_params["prepare"], sort_keys=True))
-        & (pc.field("decompose_params") == json.dumps(catalogue_params["decompose"], sort_keys=True))
-    )
+    from workers.dataset import catalogue_filter
+
+    wanted = pc.field("object_id").isin(object_ids) & catalogue_filter(catalogue_params)
     return dataset.catalogue(["object_id", "name", "scale"], wanted).to_pylist()
 
 
 def _object_refs(dataset, keys: set[tuple[str, float]], catalogue_params: dict):
     import pyarrow.compute as pc
 
-    from workers.labelling import object_refs
+    from workers.catalogue import object_refs
+    from workers.dataset import catalogue_filter
 
     ids = sorted({k[0] for k in keys})
-    wanted = (
-        pc.field("object_id").isin(ids)
-        & (pc.field("prepare_params") == json.dumps(catalogue_params["prepare"], sort_keys=True))
-        & (pc.field("decompose_params") == json.dumps(catalogue_params["decompose"], sort_keys=True))
-    )
+    wanted = pc.field("object_id").isin(ids) & catalogue_filter(catalogue_params)
     refs = {ref.key: ref for ref in object_refs(dataset.catalogue(None, wanted)) if ref.key in keys}
     missing = keys - set(refs)
     if missing:
@@ -400,11 +396,9 @@ def _isolate(job, chain, runner):
 
 def _sample_gpus(runner, identity) -> float:
     """A sampling worker's GPUs: what the generator asks for, where the cluster has GPUs at all."""
-    if identity.gpus <= 0 or getattr(runner, "name", "") != "ray":
+    if identity.gpus <= 0:
         return 0.0
-    import ray
-
-    return identity.gpus if ray.cluster_resources().get("GPU", 0) >= identity.gpus else 0.0
+    return identity.gpus if runner.gpus() >= identity.gpus else 0.0
 
 
 def _fill_statistics(dataset, manifest: RoundManifest, summary: RoundSummary) -> None:

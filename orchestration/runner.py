@@ -24,47 +24,70 @@ one by one to isolate the one that kills its worker). An item whose stage
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
-from workers.stages import Chain, Stage, StageFailure, run_stages, setup_stage
+from workers.stages import Chain, Stage, StageFailure, failure_from_exception, run_stages, setup_stage
 
 
-@dataclass
-class InlineRunner:
-    """Every item in this process, in order."""
+class Runner(ABC):
+    """What runs a :class:`~workers.stages.Chain` over items (datatrove's ``PipelineExecutor`` is the model):
+    :meth:`run` is the one thing a runner implements; callers ask it, rather than its type, what it offers."""
 
-    name: str = "inline"
+    #: What ``executor:`` lines and manifests call it.
+    name: ClassVar[str]
 
-    def run(self, chain: Chain, items: Sequence[Any], on_retry=None) -> Iterator[tuple[int, Any, int]]:
-        set_up = False
-        for index, item in enumerate(items):
-            if not set_up:
-                for stage in chain.stages:
-                    try:
-                        setup_stage(stage)
-                    except Exception:  # reported per item by run_stages, which calls process → setup again
-                        pass
-                set_up = True
-            yield index, run_stages(chain.stages, item), 1
+    @abstractmethod
+    def run(self, chain: Chain, items: Sequence[Any],
+            on_retry: Callable[[int, int, str], None] | None = None) -> Iterator[tuple[int, Any, int]]:
+        """Yield ``(index, outcome, attempts)`` per item as it finishes; ``on_retry(index, attempt, reason)``
+        hears each resubmission of an item whose worker died."""
 
     def map(self, stage: Stage, items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        """One stage over ``items``: ``(index, outcome)`` as they finish."""
         for index, outcome, _ in self.run(Chain((stage,)), items):
             yield index, outcome
 
+    def gpus(self) -> float:
+        """GPUs its workers can be given (0: every stage runs on CPUs)."""
+        return 0.0
+
 
 class _StageWorker:
-    """A Ray actor that holds one fused group of stages and applies them to each item it is given."""
+    """One fused group of stages as a worker holds it: set up on the first item, then applied to each.
+
+    A ``setup()`` that raises becomes that item's :class:`StageFailure` (named after the stage, with its
+    traceback digest) and is tried again on the next item, on every runner alike."""
 
     def __init__(self, stages: tuple[Stage, ...]):
         self.stages = stages
+        self._set_up = False
 
     def process(self, work: Any) -> Any:
+        if not self._set_up and not isinstance(work, StageFailure):
+            for stage in self.stages:
+                try:
+                    setup_stage(stage)
+                except Exception as exc:  # a worker that cannot set up fails its item, as a stage that raises does
+                    return failure_from_exception(stage.name, exc)
+            self._set_up = True
         return run_stages(self.stages, work)
 
     def ping(self) -> bool:
         return True
+
+
+class InlineRunner(Runner):
+    """Every item in this process, in order, one fused worker for the whole chain."""
+
+    name = "inline"
+
+    def run(self, chain: Chain, items: Sequence[Any], on_retry=None) -> Iterator[tuple[int, Any, int]]:
+        worker = _StageWorker(chain.stages)
+        for index, item in enumerate(items):
+            yield index, worker.process(item), 1
 
 
 @dataclass
@@ -99,7 +122,7 @@ class _Pool:
 
 
 @dataclass
-class RayRunner:
+class RayRunner(Runner):
     """Fused stage groups as pools of Ray actors, with a bound on items in flight and one retry rule."""
 
     max_attempts: int = 3
@@ -107,7 +130,12 @@ class RayRunner:
     #: each worker takes its next item when it finishes (none waits behind another worker's last
     #: item at the end of a round); twice the first pool's workers where later pools need feeding.
     max_in_flight: int | None = None
-    name: str = "ray"
+    name: ClassVar[str] = "ray"
+
+    def gpus(self) -> float:
+        import ray
+
+        return float(ray.cluster_resources().get("GPU", 0.0))
 
     def pool_sizes(self, chain: Chain, items: int) -> list[int]:
         """Actors per fused group: GPU groups get the cluster's GPUs, CPU groups share the CPUs left."""
@@ -192,11 +220,6 @@ class RayRunner:
             for pool in pools:
                 for actor in pool.actors:
                     ray.kill(actor, no_restart=True)
-
-    def map(self, stage: Stage, items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
-        for index, outcome, _ in self.run(Chain((stage,)), items):
-            yield index, outcome
-
 
 def _reason(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()

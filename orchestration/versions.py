@@ -10,7 +10,6 @@ overwrite a version, only fail to create it.
 from __future__ import annotations
 
 import datetime as dt
-import hashlib
 
 from schemas.dataset_version import DatasetVersion, FileRecord, SourceRecord
 from schemas.layout import OBJECTS_DIR, VERSION
@@ -19,12 +18,7 @@ from workers.storage import Root
 
 
 def _sha256_and_size(root: Root, path: str) -> tuple[str, int]:
-    digest, size = hashlib.sha256(), 0
-    with root.fs.open_input_stream(root.path(path)) as stream:
-        while chunk := stream.read(1 << 20):
-            digest.update(chunk)
-            size += len(chunk)
-    return digest.hexdigest(), size
+    return root.sha256(path), root.fs.get_file_info(root.path(path)).size
 
 
 def current_state(dataset: Dataset, previous: DatasetVersion | None = None) -> tuple[list[FileRecord], list[FileRecord]]:

@@ -72,7 +72,7 @@ def check_generator(spec: str, param_hint: str = "--generator") -> None:
 
 
 def check_backend(name: str, param_hint: str = "--backend") -> str:
-    """The versioned id of a trial backend name (``sapien`` → ``sapien-gravity-v1``)."""
+    """The versioned id of a trial backend name (``sapien`` → its current id, ``sapien-gravity-v2``)."""
     from workers.trials.registry import resolve_backend
 
     try:

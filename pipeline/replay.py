@@ -51,8 +51,8 @@ def object_ref(root: Root, object_id: str, scale: float):
     import pyarrow.compute as pc
 
     from ugg.conventions import scale_key
+    from workers.catalogue import object_refs
     from workers.dataset import Dataset
-    from workers.labelling import object_refs
 
     for ref in object_refs(Dataset(root).catalogue(None, pc.field("object_id") == object_id)):
         if ref.key == (object_id, scale_key(scale)):
@@ -62,7 +62,7 @@ def object_ref(root: Root, object_id: str, scale: float):
 
 def replay_grasp(root_uri: str, grasp_id: str, out: str | Path, backend: str | None = None, direction: str | None = None):
     """Re-run one grasp and write ``out`` (.mcap); returns the recorder's ``TrialRecording``."""
-    from workers.labelling import load_instance
+    from workers.catalogue import load_instance
     from workers.mcap_recorder import default_direction, record_trial
     from workers.trials import make_backend, protocol_from_json
 

@@ -14,10 +14,10 @@ rewritten; ``dataset compact`` and ``refresh`` write new ones.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
-from schemas.version import major
+from schemas.codec import decoding, from_data, read_document, to_data
 
 #: Version of the version-file layout.
 DATASET_VERSION_FORMAT = "1.0"
@@ -79,34 +79,11 @@ class DatasetVersion:
         )
 
     def to_json(self) -> str:
-        data = asdict(self)
-        data["sources"] = {uri: asdict(record) for uri, record in sorted(self.sources.items())}
-        return json.dumps(data, indent=1, sort_keys=True) + "\n"
+        return json.dumps(to_data(self), indent=1, sort_keys=True) + "\n"
 
     @classmethod
     def from_json(cls, text: str, source: str = "version") -> DatasetVersion:
-        try:
-            data = json.loads(text)
-            if major(str(data["format"])) != major(DATASET_VERSION_FORMAT):
-                raise VersionError(f"{source}: version format {data['format']}, this code reads {DATASET_VERSION_FORMAT}")
-            return cls(
-                version=int(data["version"]),
-                parent=None if data["parent"] is None else int(data["parent"]),
-                created_at=str(data["created_at"]),
-                shards=[FileRecord(**r) for r in data["shards"]],
-                catalogue=[FileRecord(**r) for r in data["catalogue"]],
-                generator=data.get("generator"),
-                backend=data.get("backend"),
-                protocol=data.get("protocol"),
-                sources={uri: SourceRecord(**r) for uri, r in data.get("sources", {}).items()},
-                changed=dict(data.get("changed", {})),
-                format=str(data["format"]),
-            )
-        except VersionError:
-            raise
-        except json.JSONDecodeError as exc:
-            raise VersionError(f"{source}: not JSON ({exc})") from None
-        except KeyError as exc:
-            raise VersionError(f"{source}: missing field {exc}") from None
-        except (TypeError, ValueError) as exc:
-            raise VersionError(f"{source}: {exc}") from None
+        data = read_document(text, source, VersionError, version_key="format", expected=DATASET_VERSION_FORMAT,
+                             what="version format")
+        with decoding(source, VersionError):
+            return from_data(cls, data)

@@ -22,10 +22,13 @@ ERRORS_PART = "errors/{scope}/errors-{digest}.parquet"
 #: The quarantine of one shard: written by the shard's worker just before the shard itself.
 SHARD_ERRORS = "errors/round-{round:04d}/part-{part:04d}-shard-{shard:05d}-of-{shards:05d}.parquet"
 MCAP = "mcap/round-{round:04d}/{grasp_id}.mcap"
+MCAP_DIR = "mcap/round-{round:04d}"
 REPORT = "reports/round-{round:04d}.json"
 #: The round's report for people (``ugg-pipeline report``): one self-contained HTML page.
 REPORT_HTML = "reports/round-{round:04d}.html"
 CHECKPOINTS = "checkpoints/{kind}"
+#: Rows the discriminator ``refresh --retrain-disc-after`` last trained had seen.
+REFRESH_DISC_MARKER = "checkpoints/disc/refresh/trained_rows.json"
 ROUNDS_DIR = "rounds"
 #: Immutable dataset versions (``schemas.dataset_version``), written only by the holder of ``REFRESH_LEASE``.
 VERSIONS_DIR = "versions"
@@ -43,6 +46,15 @@ LOOP_LEASE = "loops/{name}/_lease.json"
 LOOP_CHECKPOINT = "loops/{name}/round-{round:04d}/{kind}"
 LOOP_ROUND_REPORT = "loops/{name}/round-{round:04d}/report.html"
 LOOP_REPORT = "loops/{name}/report.html"
+#: The numbers of a loop round's report step, beside its page.
+LOOP_ROUND_SUMMARY = "loops/{name}/round-{round:04d}/summary.json"
+
+#: An evaluation (``ugg-pipeline eval --name NAME``) labels into a root of its own, under ROOT, and
+#: reports under ROOT's reports: ``EVAL_REPORT`` with ``kind`` json, md, png or html.
+EVAL_ROOT = "evals/{name}"
+EVAL_REPORT = "reports/eval-{name}/eval.{kind}"
+#: Q1 of a round's candidates, keyed by grasp id, so a rerun does not compute it again.
+Q1_CACHE = "metrics/q1-round-{round:04d}-{params}.parquet"
 
 #: Error scope of the catalogue (``objects add``), beside the per-round scopes.
 CATALOGUE_ERROR_SCOPE = "objects"

@@ -19,7 +19,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from schemas.version import major
+from schemas.codec import decoding, read_document
 from ugg.conventions import scale_key
 
 #: Version of the manifest layout (2: parts and draws; 1 had one fixed shard plan per round).
@@ -176,19 +176,10 @@ class RoundManifest:
 
     @classmethod
     def from_json(cls, text: str, source: str = "_manifest.json") -> RoundManifest:
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ManifestError(f"{source}: not JSON ({exc})") from None
-        if not isinstance(data, dict):
-            raise ManifestError(f"{source}: expected an object at the top level")
-        try:
+        data = read_document(text, source, ManifestError, version_key="schema_version", expected=MANIFEST_VERSION,
+                             what="manifest version", advice=" (relabel the round into a new root, or with --force)")
+        with decoding(source, ManifestError):
             version = str(data["schema_version"])
-            if major(version) != major(MANIFEST_VERSION):
-                raise ManifestError(
-                    f"{source}: manifest version {version}, this code reads {MANIFEST_VERSION} "
-                    f"(relabel the round into a new root, or with --force)"
-                )
             inputs = RoundInputs(**data["inputs"])
             parts = [
                 RoundPart(
@@ -212,12 +203,6 @@ class RoundManifest:
                 updated_at=str(data.get("updated_at", "")),
                 schema_version=version,
             )
-        except KeyError as exc:
-            raise ManifestError(f"{source}: missing field {exc}") from None
-        except (TypeError, ValueError) as exc:
-            if isinstance(exc, ManifestError):
-                raise
-            raise ManifestError(f"{source}: {exc}") from None
         manifest.check(source)
         return manifest
 

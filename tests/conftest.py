@@ -37,6 +37,18 @@ def run_cli(*args: str, check: bool = True, timeout: float = 900, env: dict | No
     return result
 
 
+@pytest.fixture
+def scratch_backend_registry():
+    """The trial registry as it was before the test: what a test registers is gone after it."""
+    from workers.trials.backend import REGISTERED
+    from workers.trials.registry import registered
+
+    saved = dict(registered())
+    yield REGISTERED
+    REGISTERED.clear()
+    REGISTERED.update(saved)
+
+
 def descendants(pid: int) -> list[tuple[int, str]]:
     """(pid, command line) of every live descendant of ``pid``: a test kills only processes it
     started, never others' by name."""

@@ -1,4 +1,5 @@
-"""The object catalogue stage: mesh file → normalised mesh, convex parts, point clouds.
+"""The object catalogue: the stage that writes it (mesh file → normalised mesh, convex parts, point
+clouds) and the references a worker reads objects back through (:class:`ObjectRef`, :func:`load_instance`).
 
 ``PrepareObjectStage.process(source)`` prepares one mesh (DESIGN §3), stores the
 normalised mesh under ``cache/meshes/`` and its convex parts under
@@ -18,7 +19,7 @@ import pyarrow as pa
 
 from schemas import OBJECTS
 from schemas.layout import COACD_CACHE, MESH_CACHE, OBJECTS_PART
-from ugg.conventions import N_POINTS, SCALES
+from ugg.conventions import N_POINTS, SCALES, scale_key
 from ugg.objects.sources import MeshSource
 from workers.stages import Resources
 from workers.storage import Root, parquet_bytes
@@ -145,3 +146,77 @@ def write_catalogue_part(root: Root, rows: list[dict]) -> str:
     path = OBJECTS_PART.format(digest=hashlib.sha256(data).hexdigest()[:16])
     root.write_bytes_atomic(path, data)
     return path
+
+
+@dataclass(frozen=True)
+class ObjectRef:
+    """What a worker needs to rebuild one catalogued (object, scale) from ROOT."""
+
+    object_id: str
+    name: str
+    scale: float
+    points: np.ndarray
+    normals: np.ndarray
+    mesh_ref: str
+    parts_ref: str
+
+    @property
+    def key(self) -> tuple[str, float]:
+        return (self.object_id, scale_key(self.scale))
+
+
+def object_refs(catalogue: pa.Table) -> list[ObjectRef]:
+    """The references of catalogue rows (``Dataset.catalogue``); decodes only these rows' points."""
+    from workers.dataset import batch_points
+
+    points, normals = batch_points(catalogue, "points"), batch_points(catalogue, "normals")
+    plain = catalogue.select(["object_id", "name", "scale", "mesh_ref", "parts_ref"]).to_pylist()
+    return [
+        ObjectRef(row["object_id"], row["name"], scale_key(row["scale"]), points[i], normals[i], row["mesh_ref"], row["parts_ref"])
+        for i, row in enumerate(plain)
+    ]
+
+
+def _scaled_mesh(root: Root, ref: ObjectRef) -> tuple[np.ndarray, np.ndarray]:
+    vertices, faces = load_mesh_npz(root, ref.mesh_ref)
+    return vertices * ref.scale, faces
+
+
+def load_surface(root_uri: str, ref: ObjectRef) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh of a catalogue reference at its scale, (vertices (V, 3) metres, faces (F, 3)), without
+    its convex parts: what sampling needs (TTA's surface), not simulation."""
+    return _scaled_mesh(Root.open(root_uri), ref)
+
+
+def load_instance(root_uri: str, ref: ObjectRef):
+    """The simulation-ready ``ObjectInstance`` of a catalogue reference (mesh and convex parts from ROOT)."""
+    from ugg.objects.instance import ObjectInstance
+    from workers.decompose import load_parts
+
+    root = Root.open(root_uri)
+    vertices, faces = _scaled_mesh(root, ref)
+    parts = load_parts(root, ref.parts_ref)
+    return ObjectInstance(
+        object_id=ref.object_id,
+        name=ref.name,
+        scale=ref.scale,
+        vertices=vertices,
+        faces=faces,
+        parts=tuple((v * ref.scale, f) for v, f in parts),
+        points=ref.points,
+        normals=ref.normals,
+    )
+
+
+@dataclass
+class InstanceCache:
+    """The last object loaded: a shard's items are sorted by object, so one is enough."""
+
+    key: tuple | None = None
+    instance: object = None
+
+    def get(self, root_uri: str, ref: ObjectRef):
+        key = (root_uri, *ref.key)
+        if key != self.key:
+            self.key, self.instance = key, load_instance(root_uri, ref)
+        return self.instance

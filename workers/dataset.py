@@ -55,6 +55,15 @@ def scale_key_array(values: pa.Array | pa.ChunkedArray) -> pa.Array:
     return pc.round(pc.cast(values, pa.float64()), SCALE_KEY_DECIMALS)
 
 
+def catalogue_filter(catalogue_params: dict) -> pc.Expression:
+    """The catalogue rows made under a round's catalogue parameters (``RoundInputs.catalogue_params``:
+    its ``prepare`` and ``decompose`` settings), as they are stored (sorted-key JSON)."""
+    import json
+
+    return ((pc.field("prepare_params") == json.dumps(catalogue_params["prepare"], sort_keys=True))
+            & (pc.field("decompose_params") == json.dumps(catalogue_params["decompose"], sort_keys=True)))
+
+
 def points_of(table: pa.Table, row: int, column: str = "points") -> np.ndarray:
     """(N_POINTS, 3) float32 of one catalogue row's ``points`` or ``normals``."""
     cell = table.column(column).slice(row, 1).combine_chunks()
@@ -110,8 +119,6 @@ class Dataset:
         ``VersionError`` naming the first file that is gone or changed (e.g.
         pruned by ``dataset compact --prune``).
         """
-        import hashlib
-
         import pyarrow.fs as pafs
 
         pinned = self.version(number)
@@ -122,11 +129,7 @@ class Dataset:
             if info.size != record.bytes:
                 raise VersionError(f"version {number}: {record.path} has {info.size} bytes, the version says {record.bytes}")
             if verify:
-                digest = hashlib.sha256()
-                with self.root.fs.open_input_stream(self.root.path(record.path)) as stream:
-                    while chunk := stream.read(1 << 20):
-                        digest.update(chunk)
-                if digest.hexdigest() != record.sha256:
+                if self.root.sha256(record.path) != record.sha256:
                     raise VersionError(f"version {number}: {record.path} changed since the version was written (sha256)")
         return Dataset(self.root, pinned=pinned)
 

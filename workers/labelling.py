@@ -23,91 +23,17 @@ import pyarrow as pa
 
 from schemas import GRASPS, validate
 from schemas.layout import SHARD, SHARD_ERRORS
-from ugg.conventions import N_CONTACTS, scale_key
+from ugg.conventions import N_CONTACTS
 from ugg.generators.base import GeneratorIdentity
+from workers.catalogue import InstanceCache, ObjectRef
 from workers.errors import ErrorRecord, write_shard_errors
 from workers.plan import WorkItem, grasp_id
+from workers.scorers import ScorerIdentity
 from workers.stages import Resources
 from workers.storage import Root
 
 INPUTS_DIGEST_KEY = b"ugg.inputs_digest"
 SHARD_KEY = b"ugg.shard"
-
-
-@dataclass(frozen=True)
-class ObjectRef:
-    """What a worker needs to rebuild one catalogued (object, scale) from ROOT."""
-
-    object_id: str
-    name: str
-    scale: float
-    points: np.ndarray
-    normals: np.ndarray
-    mesh_ref: str
-    parts_ref: str
-
-    @property
-    def key(self) -> tuple[str, float]:
-        return (self.object_id, scale_key(self.scale))
-
-
-def object_refs(catalogue: pa.Table) -> list[ObjectRef]:
-    """The references of catalogue rows (``Dataset.catalogue``); decodes only these rows' points."""
-    from workers.dataset import batch_points
-
-    points, normals = batch_points(catalogue, "points"), batch_points(catalogue, "normals")
-    plain = catalogue.select(["object_id", "name", "scale", "mesh_ref", "parts_ref"]).to_pylist()
-    return [
-        ObjectRef(row["object_id"], row["name"], scale_key(row["scale"]), points[i], normals[i], row["mesh_ref"], row["parts_ref"])
-        for i, row in enumerate(plain)
-    ]
-
-
-def _scaled_mesh(root: Root, ref: ObjectRef) -> tuple[np.ndarray, np.ndarray]:
-    from workers.catalogue import load_mesh_npz
-
-    vertices, faces = load_mesh_npz(root, ref.mesh_ref)
-    return vertices * ref.scale, faces
-
-
-def load_surface(root_uri: str, ref: ObjectRef) -> tuple[np.ndarray, np.ndarray]:
-    """The mesh of a catalogue reference at its scale, (vertices (V, 3) metres, faces (F, 3)), without
-    its convex parts: what sampling needs (TTA's surface), not simulation."""
-    return _scaled_mesh(Root.open(root_uri), ref)
-
-
-def load_instance(root_uri: str, ref: ObjectRef):
-    """The simulation-ready ``ObjectInstance`` of a catalogue reference (mesh and convex parts from ROOT)."""
-    from ugg.objects.instance import ObjectInstance
-    from workers.decompose import load_parts
-
-    root = Root.open(root_uri)
-    vertices, faces = _scaled_mesh(root, ref)
-    parts = load_parts(root, ref.parts_ref)
-    return ObjectInstance(
-        object_id=ref.object_id,
-        name=ref.name,
-        scale=ref.scale,
-        vertices=vertices,
-        faces=faces,
-        parts=tuple((v * ref.scale, f) for v, f in parts),
-        points=ref.points,
-        normals=ref.normals,
-    )
-
-
-@dataclass
-class _InstanceCache:
-    """The last object loaded: a shard's items are sorted by object, so one is enough."""
-
-    key: tuple | None = None
-    instance: object = None
-
-    def get(self, root_uri: str, ref: ObjectRef):
-        key = (root_uri, *ref.key)
-        if key != self.key:
-            self.key, self.instance = key, load_instance(root_uri, ref)
-        return self.instance
 
 
 @dataclass(frozen=True)
@@ -191,7 +117,7 @@ class SampleStage:
     name: str = "sample"
     resources: Resources = field(init=False)
     _built: object = field(default=None, init=False, repr=False)
-    _objects: _InstanceCache = field(default_factory=_InstanceCache, init=False, repr=False)
+    _objects: InstanceCache = field(default_factory=InstanceCache, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.resources = Resources(cpus=self.generator.cpus, gpus=self.gpus)
@@ -218,19 +144,6 @@ class SampleStage:
             except Exception as exc:  # one bad object must not sink the shard
                 out.append(ItemCandidates(item, None, None, error=f"{type(exc).__name__}: {exc}"))
         return replace(work, sampled=tuple(out))
-
-
-@dataclass(frozen=True)
-class ScorerIdentity:
-    """A discriminator that ranks candidates before simulation, as data: where it is, its weights hash,
-    and how many of each (object, scale)'s candidates of a shard to keep (``None``: score, keep all)."""
-
-    spec: str
-    weights_sha256: str
-    keep: int | None = None
-
-    def as_inputs(self) -> dict:
-        return {"disc": self.spec, "weights_sha256": self.weights_sha256, "keep": self.keep}
 
 
 @dataclass
@@ -293,7 +206,7 @@ class SimulateStage:
     name: str = "simulate"
     resources: Resources = field(default_factory=lambda: Resources(cpus=1.0))
     _engine: object = field(default=None, init=False, repr=False)
-    _objects: _InstanceCache = field(default_factory=_InstanceCache, init=False, repr=False)
+    _objects: InstanceCache = field(default_factory=InstanceCache, init=False, repr=False)
 
     def setup(self) -> None:
         if self._engine is None:

@@ -11,12 +11,23 @@ weights no longer match that hash.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
-from workers.labelling import ScorerIdentity
+from ugg.disc.shipped import SHIPPED_DISCRIMINATOR as DEFAULT_DISC
 
-#: The discriminator shipped with the package (``--disc default``).
-DEFAULT_DISC = Path(__file__).resolve().parents[1] / "ugg" / "checkpoints" / "disc-default"
+
+@dataclass(frozen=True)
+class ScorerIdentity:
+    """A discriminator that ranks candidates before simulation, as data: where it is, its weights hash,
+    and how many of each (object, scale)'s candidates of a shard to keep (``None``: score, keep all)."""
+
+    spec: str
+    weights_sha256: str
+    keep: int | None = None
+
+    def as_inputs(self) -> dict:
+        return {"disc": self.spec, "weights_sha256": self.weights_sha256, "keep": self.keep}
 
 
 def disc_location(spec: str) -> str:

@@ -7,6 +7,7 @@ read and write goes through the ``Root`` they were given.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import uuid
 from dataclasses import dataclass
@@ -14,6 +15,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pyarrow.fs as pafs
+
+from ugg.files import atomic_write_bytes
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -58,15 +61,24 @@ class Root:
         """Write ``data`` under a temporary name in the same folder, then rename.
 
         A reader never sees a half-written file; a crash leaves at most a
-        ``.tmp-*`` file that the next writer of the same name ignores.
+        ``.tmp-*`` file that the next writer of the same name ignores. A local root is written by
+        :func:`ugg.files.atomic_write_bytes` (fsynced), the one writer of local files.
         """
         final = self.path(relative)
         folder = final.rsplit("/", 1)[0]
         self.fs.create_dir(folder, recursive=True)
+        if self.is_local:
+            atomic_write_bytes(final, data)
+            return
         tmp = f"{folder}/.tmp-{uuid.uuid4().hex}-{final.rsplit('/', 1)[1]}"
         with self.fs.open_output_stream(tmp) as out:
             out.write(data)
         self.fs.move(tmp, final)
+
+    def sha256(self, relative: str) -> str:
+        """Hex sha256 of a file of the root, streamed (``hashlib.file_digest``)."""
+        with self.fs.open_input_stream(self.path(relative)) as stream:
+            return hashlib.file_digest(stream, "sha256").hexdigest()
 
     @property
     def is_local(self) -> bool:

@@ -7,7 +7,16 @@ import numpy as np
 import pytest
 
 from ugg.conventions import N_CONTACTS, POSE_DIM
-from ugg.generators import KNOWN_SPECS, Candidates, Generator, check_generator, make_generator
+from ugg.generators import (
+    KNOWN_SPECS,
+    Candidates,
+    Generator,
+    GeneratorSpec,
+    check_generator,
+    make_generator,
+    parse_spec,
+)
+from ugg.generators.spec import field_types, parse_overrides, with_values
 
 
 def test_candidates_accept_the_contract_shapes_with_or_without_anchors():
@@ -59,7 +68,7 @@ def test_unknown_spec_names_every_known_form():
         make_generator("diffusion:latest")
     for form in KNOWN_SPECS:
         assert form in str(error.value)
-    assert set(KNOWN_SPECS) == {"seed", "dexgraspnet:DIR", "ugg[:DIR][,KEY=VALUE...]"}
+    assert set(KNOWN_SPECS) == {"seed[:KEY=VALUE...]", "dexgraspnet:DIR", "ugg[:DIR][,KEY=VALUE...]"}
 
 
 @pytest.mark.parametrize("spec", ["dexgraspnet", "dexgraspnet:", "seed:fast"])
@@ -88,7 +97,7 @@ def test_importing_the_package_and_resolving_a_replay_leaves_torch_unimported(tm
 def test_seed_spec_overrides_numeric_params_and_refuses_bad_values():
     generator = make_generator("seed:iterations=40,batch_size=8")
     assert (generator.params.iterations, generator.params.batch_size) == (40, 8)
-    with pytest.raises(ValueError, match="iterations needs a number"):
+    with pytest.raises(ValueError, match="iterations needs a whole number"):
         make_generator("seed:iterations=many")
     with pytest.raises(ValueError, match="KEY=VALUE"):
         make_generator("seed:optimizer=adam")
@@ -120,3 +129,50 @@ def test_checking_seed_specs_leaves_torch_unimported():
     )
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == "refused False"
+
+
+@dataclass(frozen=True)
+class _Inner:
+    rate: float = 0.5
+
+
+@dataclass(frozen=True)
+class _SpecParams:
+    steps: int = 3
+    sampler: str = "ddim"
+    early_stop: bool = False
+    limit: int | None = None
+    inner: _Inner = _Inner()
+    window: tuple[float, float] = (0.0, 1.0)
+
+
+def test_one_parser_types_every_field_from_the_dataclass_bool_included():
+    spec = GeneratorSpec.parse("ugg:/ckpt,steps=20,early_stop=true,limit=none,inner.rate=2,sampler=ddpm")
+    assert (spec.name, spec.directory) == ("ugg", "/ckpt")
+    assert parse_overrides(spec, _SpecParams) == {"steps": 20, "early_stop": True, "limit": None, "inner.rate": 2.0,
+                                              "sampler": "ddpm"}
+    assert field_types(_SpecParams) == {"steps": int, "sampler": str, "early_stop": bool, "limit": int,
+                                    "inner.rate": float}  # the tuple is no spec key
+    assert with_values(_SpecParams(), {"inner.rate": 2.0, "early_stop": True}) == _SpecParams(early_stop=True, inner=_Inner(2.0))
+    with pytest.raises(ValueError, match=r"unknown key 'colour'; KEY=VALUE with KEY one of early_stop, inner.rate"):
+        parse_overrides(GeneratorSpec.parse("ugg:,colour=red"), _SpecParams)
+    with pytest.raises(ValueError, match="early_stop needs true or false, got 'maybe'"):
+        parse_overrides(GeneratorSpec.parse("ugg:,early_stop=maybe"), _SpecParams)
+    with pytest.raises(ValueError, match="steps needs a whole number"):
+        parse_overrides(GeneratorSpec.parse("ugg:,steps=2.5"), _SpecParams)
+
+
+@pytest.mark.parametrize("text", ["seed", "seed:iterations=300,weights.pen=50", "ugg", "ugg:,steps=2", "ugg:/a/b",
+                                  "ugg:/a/b,steps=2,tta_steps=0", "dexgraspnet:/data"])
+def test_the_formatter_gives_back_what_the_parser_read(text):
+    spec = parse_spec(text)[1]
+    assert spec.format() == text and GeneratorSpec.parse(spec.format(), takes_directory=spec.takes_directory) == spec
+    assert parse_spec("ugg,steps=2")[1] == parse_spec("ugg:,steps=2")[1]
+
+
+def test_with_overrides_drops_the_old_value_and_appends_the_new_one():
+    spec = GeneratorSpec.parse("ugg:/ckpt,tta_steps=50,steps=4")
+    assert spec.with_overrides(tta_steps=0, early_stop=True).format() == "ugg:/ckpt,steps=4,tta_steps=0,early_stop=true"
+    assert GeneratorSpec.parse("seed:iterations=3", takes_directory=False).overrides == (("iterations", "3"),)
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        GeneratorSpec.parse("ugg:/ckpt,steps")

@@ -17,7 +17,9 @@ SHIPPED = Path(SHIPPED_CHECKPOINT)
 def test_the_shipped_generator_is_small_fp16_and_records_its_data_split_and_command():
     assert (SHIPPED / "model.safetensors").stat().st_size <= 8 * 2**20
     document = json.loads((SHIPPED / "config.json").read_text())
-    assert document["precision"] == "fp16" and document["config"]["preset"] == "cpu"
+    from ugg.gen.config import PRESETS
+
+    assert document["precision"] == "fp16" and document["config"]["preset"] in PRESETS
     assert document["command"] == "ugg-pipeline train-gen"
     split = document["data_digests"]["split"]
     assert split["validation_objects"] and not set(split["validation_objects"]) & set(split["train_objects"])
@@ -29,7 +31,7 @@ def test_the_shipped_generator_is_small_fp16_and_records_its_data_split_and_comm
 def test_a_bare_ugg_spec_names_the_shipped_weights_and_samples_grasps():
     identity = describe_generator("ugg:,steps=2,tta_steps=1,batch_size=2")
     document = json.loads((SHIPPED / "config.json").read_text())
-    assert identity.checkpoint_sha256 == document["weights_sha256"] and identity.id == "ugg-v2"
+    assert identity.checkpoint_sha256 == document["weights_sha256"] and identity.id == "ugg-v3"
     generator = make_generator("ugg:,steps=2,tta_steps=1,batch_size=2")
     from tests.seed.objects import box_object
 

@@ -25,7 +25,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from schemas import GRASPS_TIMING_COLUMNS
-from schemas.loop_manifest import LOOP_STAGES, LoopManifest
+from schemas.loop_manifest import LOOP_STEPS, LoopManifest
 from tests.conftest import run_cli
 
 pytestmark = pytest.mark.slow
@@ -85,18 +85,18 @@ def test_two_rounds_run_to_the_end_each_from_the_last_checkpoints_and_a_rerun_do
     root, result = finished_loop
     manifest = _manifest(root)
     assert manifest.status == "complete" and manifest.first_round == 0 and len(manifest.rounds) == 2
-    assert all(s.status == "done" for r in manifest.rounds for s in r.stages)
-    for stage in LOOP_STAGES:
-        assert f"round 2/2 (dataset round 1) {stage}: done" in result.stderr
+    assert all(s.status == "done" for r in manifest.rounds for s in r.steps)
+    for step in LOOP_STEPS:
+        assert f"round 2/2 (dataset round 1) {step}: done" in result.stderr
     assert "Traceback" not in result.stderr and "Warning" not in result.stderr, result.stderr
     first, second = manifest.rounds
-    label0, label1 = first.stage("label").outputs, second.stage("label").outputs
-    disc0, gen0 = first.stage("train-disc").outputs, first.stage("train-gen").outputs
-    disc1, gen1 = second.stage("train-disc").outputs, second.stage("train-gen").outputs
+    label0, label1 = first.step("label").outputs, second.step("label").outputs
+    disc0, gen0 = first.step("train-disc").outputs, first.step("train-gen").outputs
+    disc1, gen1 = second.step("train-disc").outputs, second.step("train-gen").outputs
 
     # Round 0 sampled with the seed optimiser; round 1 with generator 0, ranked by discriminator 0, top 2 of 4 kept.
     assert label0["generator"].startswith("seed") and label0["rows"] == 3 * 4 and label0["keep"] is None
-    assert label1["generator"] == "ugg-v2" and label1["generator_sha256"] == gen0["weights_sha256"]
+    assert label1["generator"] == "ugg-v3" and label1["generator_sha256"] == gen0["weights_sha256"]
     assert label1["disc_sha256"] == disc0["weights_sha256"] and label1["keep"] == 2 and label1["rows"] == 3 * 2
 
     # The held-out object is labelled every round but never trains.
@@ -113,7 +113,7 @@ def test_two_rounds_run_to_the_end_each_from_the_last_checkpoints_and_a_rerun_do
     assert _config(root, gen1["dir"])["training"]["init_from_sha256"] == gen0["weights_sha256"]
     assert _config(root, gen1["dir"])["data_digests"]["rounds"] == [0, 1]
     assert gen1["weights_sha256"] != gen0["weights_sha256"]
-    report = second.stage("report").outputs
+    report = second.step("report").outputs
     summary = json.loads((root / report["summary"]).read_text())
     assert [r["round"] for r in summary["rounds"]] == [0, 1] and summary["held_out_objects"] == [held]
     assert summary["round"]["success_held_out"] == label1["held_out"]["success"]
@@ -150,7 +150,7 @@ def test_sigkill_in_round_1_then_rerun_ends_with_the_uninterrupted_manifest_and_
             return None
         if len(manifest.rounds) < 2:
             return None
-        running = [s.stage for s in manifest.rounds[1].stages if s.status == "running"]
+        running = [s.step for s in manifest.rounds[1].steps if s.status == "running"]
         if not running or (running[0] == "label" and not list((root / "rounds" / "round-0001").glob("part-*"))):
             return None
         return running[0]
@@ -170,7 +170,7 @@ def test_sigkill_in_round_1_then_rerun_ends_with_the_uninterrupted_manifest_and_
     killed = _manifest(root)
     # The stage it was in when killed (the one polled may have finished in the instant before the kill;
     # in the moment between one stage's end and the next one's start, none is running).
-    running = [s.stage for s in killed.rounds[1].stages if s.status == "running"]
+    running = [s.step for s in killed.rounds[1].steps if s.status == "running"]
     assert killed.status == "running" and not killed.rounds[1].done and len(running) <= 1
     kept = {path: p.read_bytes() for path, p in _shards(root).items()}
 
@@ -199,7 +199,7 @@ def test_a_rerun_with_other_inputs_is_refused_in_one_line(finished_loop, catalog
 def test_patience_stops_the_loop_once_success_has_not_risen(finished_loop, catalogue, tmp_path):
     root = tmp_path / "root"
     shutil.copytree(finished_loop[0], root)
-    first, second = (r.stage("label").outputs["success"] for r in _manifest(root).rounds)
+    first, second = (r.step("label").outputs["success"] for r in _manifest(root).rounds)
     assert second <= first, "this test needs round 1 no better than round 0 (tiny generator, two training steps)"
     # Asked for a third round with patience 1: round 1 did not rise above round 0, so the loop stops
     # before round 2 (and, its first two rounds being done, runs no stage).

@@ -70,6 +70,32 @@ def test_inline_runner_applies_every_stage_and_turns_an_exception_into_a_failure
     assert chain.stages[0].setups == 1  # heavy state built once, not per item
 
 
+@dataclass
+class BrokenSetupStage:
+    """A stage whose heavy state cannot be built the first time (a checkpoint still being copied, say)."""
+
+    name: str = "broken"
+    resources: Resources = field(default_factory=Resources)
+    attempts: int = 0
+
+    def setup(self) -> None:
+        self.attempts += 1
+        if self.attempts == 1:
+            raise OSError("checkpoint not there yet")
+
+    def process(self, work):
+        return work * 2
+
+
+def test_inline_runner_reports_a_setup_failure_as_the_item_failure_and_sets_up_again():
+    stage = BrokenSetupStage()
+    results = {i: outcome for i, outcome, _ in InlineRunner().run(Chain((stage,)), [1, 2, 3])}
+    assert isinstance(results[0], StageFailure) and results[0].stage == "broken"
+    assert "checkpoint not there yet" in results[0].reason and results[0].traceback_digest
+    assert results[1] == 4 and results[2] == 6 and stage.attempts == 2
+    assert dict(InlineRunner().map(AddStage(5), [1, 2])) == {0: 6, 1: 7} and InlineRunner().gpus() == 0.0
+
+
 @pytest.mark.slow
 def test_ray_runner_gives_the_inline_results_with_fused_stages_in_one_worker_and_a_bound_in_flight():
     import ray

@@ -54,3 +54,45 @@ def test_the_check_sees_a_missing_option():
     assert body is not None and names(body, "--max-in-flight")
     assert not names(section(text.replace("--max-in-flight", "--elsewhere"), "label"), "--max-in-flight")
     assert not names("--rounds 0,1", "--round") and names("[--round K]", "--round")
+
+
+def test_every_ugg_spec_key_is_in_the_reference():
+    """The keys come from UGGParams' fields (the spec parser's own source), so a field added there
+    without its line in the Generators section fails here."""
+    from ugg.gen.generator import UGGParams
+    from ugg.generators.spec import field_types
+
+    text = DOCS.read_text()
+    generators = text[text.index("\n## Generators"):]
+    assert [key for key in field_types(UGGParams, exclude=("checkpoint",)) if not names(generators, f"`{key}")] == []
+
+
+def _documented(text: str, backend: str) -> bool:
+    # A whole id: "pybullet-gravity-v2" is not found inside "pybullet-gravity-v2.1".
+    return re.search(re.escape(f"`{backend}`"), text) is not None
+
+
+def missing_backends(text: str) -> list[str]:
+    """The backend names ``--backend`` accepts (read from the trial registry) that the reference lacks."""
+    from workers.trials.registry import backend_names
+
+    return [name for name in backend_names() if not _documented(text, name)]
+
+
+def test_every_trial_backend_is_in_the_reference():
+    assert missing_backends(section(DOCS.read_text(), "label")) == []
+
+
+def test_a_backend_registered_once_is_offered_by_every_command_and_asked_of_the_reference(scratch_backend_registry):
+    from click.testing import CliRunner
+
+    from workers.trials.backend import register_backend
+    from workers.trials.sapien_backend import SapienGravityBackend
+
+    register_backend("dummy-gravity-v2", engine="dummy", current=True)(type("Dummy", (SapienGravityBackend,), {}))
+    for command in ("label", "eval", "refresh", "loop", "replay"):
+        helped = CliRunner().invoke(cli, [command, "--help"], terminal_width=1000)
+        assert helped.exit_code == 0 and "|dummy|" in helped.output and "dummy-gravity-v2" in helped.output, command
+    assert missing_backends(section(DOCS.read_text(), "label")) == ["dummy", "dummy-gravity-v2"]
+    refused = CliRunner().invoke(cli, ["label", "--root", "r", "--backend", "mujoco"])
+    assert refused.exit_code == 2 and "'dummy-gravity-v2'" in refused.output

@@ -109,3 +109,58 @@ def test_the_checks_can_fail(tmp_path, browser):
     assert any("boom" in e for e in errors) and any("bad page" in e for e in errors)
     assert "http://127.0.0.1:9/missing.png" in browser.record.requests
     assert is_blank(rgb(browser.screenshot("#empty")))
+
+
+SHIPPED_DISC = Path(__file__).resolve().parents[2] / "ugg" / "checkpoints" / "disc-default"
+
+
+@pytest.fixture(scope="module")
+def pages(small_labelled_root, tmp_path_factory) -> dict[str, Path]:
+    """One page of each template, from the same labelled round: a round, an eval (two breakdown rows that
+    disagree per scale) and a loop (two rounds, the second's AUC from 4 validation rows)."""
+    from orchestration.report_html import render_report, round_tables
+    from workers.dataset import Dataset
+
+    folder = tmp_path_factory.mktemp("pages")
+    tables = {"raw": {"success": 0.25, "candidates": 8}, "tta": {"success": 0.75, "candidates": 8}}
+    per_row = {"per_scale": {"raw": {"0.1": 0.25}, "tta": {"0.1": 0.75}},
+               "per_object": {"raw": {"ball": 0.0, "can": 0.5}, "tta": {"ball": 1.0, "can": 0.5}}}
+    per_round = [{"round": 0, "success": 0.4, "success_train": 0.4, "disc_roc_auc": 0.8, "disc_rows": 400,
+                  "disc_positive_rate": 0.5},
+                 {"round": 1, "success": 0.5, "success_train": 0.5, "disc_roc_auc": 0.0, "disc_rows": 4,
+                  "disc_positive_rate": 0.25}]
+    return {
+        "round": render_round_report(small_labelled_root, 0, folder / "round.html", held_out_objects=["ball"],
+                                     max_objects=1),
+        "eval": render_report(folder / "eval.html", "eval e", tables, small_labelled_root, [0], page="eval",
+                              per_row=per_row, disc_dir=SHIPPED_DISC, held_out_objects=["ball"], max_objects=1),
+        "loop": render_report(folder / "loop.html", "Loop l", round_tables(Dataset.open(str(small_labelled_root)), 0),
+                              small_labelled_root, [0], page="loop", per_round=per_round, disc_dir=SHIPPED_DISC,
+                              max_objects=1),
+    }
+
+
+@pytest.mark.parametrize("page, sections", [
+    ("round", ["numbers", "per-scale", "per-object", "grasps-3d"]),
+    ("eval", ["numbers", "per-scale", "per-object", "discriminator", "grasps-3d"]),
+    ("loop", ["numbers", "per-round", "per-scale", "per-object", "discriminator", "grasps-3d"]),
+])
+def test_every_page_loads_and_shows_each_of_its_sections(pages, page, sections, browser, tmp_path):
+    browser.open(pages[page].as_uri())
+    assert browser.wait_until(PLOTS_READY) == 1
+    browser.evaluate(TWO_FRAMES, await_promise=True)
+    assert browser.record.errors() == [], browser.stderr_tail()
+    assert browser.evaluate("[...document.images].every(i => i.complete && i.naturalWidth > 0)")
+    shown = browser.evaluate("[...document.querySelectorAll('section[id]')].map(s => s.id)")
+    assert [s for s in shown if s in sections] == sections
+    for section in sections:
+        shot = browser.screenshot(f"#{section}")
+        (tmp_path / f"{page}-{section}.png").write_bytes(shot)  # kept under pytest's basetemp for a look
+        assert not is_blank(rgb(shot)), f"{page} page: section {section} is blank"
+    text = browser.evaluate("document.body.innerText")
+    if page == "eval":  # each row charted on its own: the per-scale table holds both rows' own numbers
+        assert browser.evaluate("document.querySelector('#per-scale th:nth-child(3)').innerText") == "tta"
+        assert "25.0 %" in text and "75.0 %" in text
+    if page == "loop":
+        assert "success_train equals success in every round" in text
+        assert "round 1's validation split of 4 rows" in text

@@ -180,3 +180,52 @@ def test_a_page_without_a_dataset_has_the_numbers_and_the_held_out_list(tmp_path
     assert "50.0 %" in page and "0123456789abcdef" in page and "(not catalogued)" in page
     assert len(_inline_pngs(page)) == 1  # the per-round plot
     assert 'id="per-object"' not in page and "Plotly.newPlot" not in page
+
+
+def test_the_eval_page_charts_each_row_as_its_table_counts_it(small_labelled_root, tmp_path):
+    tables = {"raw": {"success": 0.25, "candidates": 8}, "tta": {"success": 0.75, "candidates": 8}}
+    per_row = {"per_scale": {"raw": {"0.08": 0.0, "0.1": 0.5}, "tta": {"0.08": 0.5, "0.1": 1.0}},
+               "per_object": {"raw": {"ball": 0.25, "can": 0.25}, "tta": {"ball": 1.0, "can": 0.5}}}
+    ids = _ids_by_name(small_labelled_root)
+    page = render_report(tmp_path / "eval.html", "eval e", tables, small_labelled_root, [0], page="eval",
+                         per_row=per_row, held_out_objects=[ids["ball"]], max_objects=0).read_text()
+    scale = re.search(r'<section id="per-scale">(.*?)</section>', page, re.S).group(1)
+    assert "<th>scale</th><th>raw</th><th>tta</th>" in scale
+    assert "<tr><td>0.1</td><td>50.0 %</td><td>100.0 %</td></tr>" in scale  # not the two rounds pooled (75 %)
+    objects = re.search(r'<section id="per-object">(.*?)</section>', page, re.S).group(1)
+    assert re.search(r'<tr class="held-out"><td>ball <span class="tag">held out</span></td><td>25.0 %</td><td>100.0 %</td>',
+                     objects)
+    assert len(_inline_pngs(page)) == 2
+
+
+def test_the_loop_page_has_numbers_merges_equal_lines_and_explains_a_tiny_auc(tmp_path):
+    per_round = [{"round": 0, "success": 0.4, "success_train": 0.4, "disc_roc_auc": 0.0, "disc_rows": 4,
+                  "disc_positive_rate": 0.25},
+                 {"round": 1, "success": 0.5, "success_train": 0.5, "disc_roc_auc": 0.9, "disc_rows": 400,
+                  "disc_positive_rate": 0.5}]
+    page = render_report(tmp_path / "loop.html", "Loop l", {"all": {"rows": 12, "success": 0.5}}, None, None,
+                         per_round=per_round, page="loop", numbers_heading="Numbers of the latest round").read_text()
+    numbers = re.search(r'<section id="numbers">(.*?)</section>', page, re.S).group(1)
+    assert "Numbers of the latest round" in numbers and "<td>all</td><td>12</td><td>50.0 %</td>" in numbers
+    assert "success_train equals success in every round" in page
+    notes = re.findall(r'<p class="note">(ROC-AUC[^<]*)</p>', page)
+    assert len(notes) == 1 and "round 0&#39;s validation split of 4 rows, 1 successful and 3 not" in notes[0]
+
+
+def test_pages_escape_what_they_are_given_and_refuse_an_unknown_page(tmp_path):
+    page = render_report(tmp_path / "x.html", "<b>x</b>", {"<i>row</i>": {"success": 0.5}}, None, None,
+                         facts={"generator": "ugg:<dir>"}).read_text()
+    assert "<b>x</b>" not in page and "&lt;b&gt;x&lt;/b&gt;" in page and "&lt;i&gt;row&lt;/i&gt;" in page
+    assert "<dd>ugg:&lt;dir&gt;</dd>" in page
+    with pytest.raises(ValueError, match="known: round, eval, loop"):
+        render_report(tmp_path / "y.html", "y", {}, None, None, page="summary")
+    assert not (tmp_path / "y.html").exists()
+
+
+def test_disc_objects_outside_the_page_s_catalogues_are_said_to_be_so(small_labelled_root, tmp_path):
+    page = render_report(tmp_path / "d.html", "d", {}, small_labelled_root, [], disc_dir=SHIPPED_DISC).read_text()
+    validation = json.loads((SHIPPED_DISC / "config.json").read_text())["data_digests"]["split"]["validation_objects"]
+    names = _ids_by_name(small_labelled_root).values()
+    unnamed = [i for i in validation if i not in names]
+    assert unnamed and f"{len(unnamed)} of them are in none of this page's catalogues" in page
+    assert "(not catalogued here)" not in page

@@ -8,32 +8,32 @@ import json
 import pytest
 
 from orchestration.loop import early_stop_reason
-from schemas.loop_manifest import LOOP_STAGES, LoopManifest, LoopManifestError, StageRecord, digest_of
+from schemas.loop_manifest import LOOP_STEPS, LoopManifest, LoopManifestError, StepRecord, digest_of
 
 
 def _manifest() -> LoopManifest:
     inputs = {"objects": "builtin:3", "scales": [0.1], "keep": None}
     manifest = LoopManifest("demo", inputs, digest_of(inputs), first_round=2, held_out_objects=("ab", "cd"))
     first = manifest.round_of(0)
-    first = first.with_stage(StageRecord("label", "done", "0123", {"round": 2, "success": 0.5},
+    first = first.with_step(StepRecord("label", "done", "0123", {"round": 2, "success": 0.5},
                                          "2026-01-01T00:00:00+00:00", "2026-01-01T00:01:00+00:00", 60.0))
-    return manifest.with_round(first.with_stage(StageRecord("train-disc", "running", "4567")))
+    return manifest.with_round(first.with_step(StepRecord("train-disc", "running", "4567")))
 
 
 def test_round_trip_keeps_every_field():
     manifest = _manifest()
     assert LoopManifest.from_json(manifest.to_json()) == manifest
-    assert manifest.round_of(1).round == 3 and [s.status for s in manifest.round_of(1).stages] == ["pending"] * 4
-    assert tuple(s.stage for s in manifest.rounds[0].stages) == LOOP_STAGES
+    assert manifest.round_of(1).round == 3 and [s.status for s in manifest.round_of(1).steps] == ["pending"] * 4
+    assert tuple(s.step for s in manifest.rounds[0].steps) == LOOP_STEPS
 
 
 def test_without_timing_drops_only_when_and_how_long():
     manifest = _manifest()
     later = dataclasses.replace(manifest, created_at="x", updated_at="y")
-    record = later.rounds[0].stage("label")
-    later = later.with_round(later.rounds[0].with_stage(dataclasses.replace(record, seconds=1.0, started_at="z")))
+    record = later.rounds[0].step("label")
+    later = later.with_round(later.rounds[0].with_step(dataclasses.replace(record, seconds=1.0, started_at="z")))
     assert later.without_timing() == manifest.without_timing()
-    other = later.with_round(later.rounds[0].with_stage(dataclasses.replace(record, outputs={"round": 2, "success": 0.6})))
+    other = later.with_round(later.rounds[0].with_step(dataclasses.replace(record, outputs={"round": 2, "success": 0.6})))
     assert other.without_timing() != manifest.without_timing()
 
 

@@ -18,7 +18,8 @@ import numpy as np
 from sklearn.metrics import log_loss, roc_auc_score
 
 from ugg.disc.scoring import top_n_per_group
-from ugg.models.checkpoint import atomic_write_bytes, canonical_json
+from ugg.files import atomic_write_bytes
+from ugg.models.checkpoint import canonical_json
 
 #: Probability thresholds of the left panel of Fig. 8.
 DEFAULT_THRESHOLDS: tuple[float, ...] = tuple(round(0.05 * step, 2) for step in range(20))
@@ -133,10 +134,8 @@ def discriminator_metrics(
 
 def plot_curves(metrics: dict[str, Any], directory: str | os.PathLike) -> list[Path]:
     """Draw Fig. 8's panels from :func:`discriminator_metrics` output as PNGs in ``directory``; returns their paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
+    from ugg.plots import figure as new_figure
+    from ugg.plots import png_bytes
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -149,7 +148,7 @@ def plot_curves(metrics: dict[str, Any], directory: str | os.PathLike) -> list[P
         if curve is None:
             continue
         points = [(x, y) for x, y in zip(curve[x_key], curve["success_rate"]) if y is not None]
-        figure = Figure(figsize=(4.5, 3.5), dpi=100)
+        figure = new_figure(4.5, 3.5)
         axes = figure.subplots()
         axes.plot([x for x, _ in points], [100 * y for _, y in points], marker="o", markersize=3)
         axes.set_xlabel(x_label)
@@ -159,9 +158,7 @@ def plot_curves(metrics: dict[str, Any], directory: str | os.PathLike) -> list[P
         axes.grid(alpha=0.3)
         figure.tight_layout()
         path = directory / name
-        temporary = directory / f".{name}.tmp-{os.getpid()}"
-        figure.savefig(temporary, format="png", metadata={"Software": None})
-        os.replace(temporary, path)
+        atomic_write_bytes(path, png_bytes(figure))
         written.append(path)
     return written
 

@@ -11,8 +11,11 @@ from ugg.generators.registry import (
     check_generator,
     describe_generator,
     make_generator,
+    parse_spec,
 )
+from ugg.generators.spec import GeneratorSpec
 
 __all__ = [
-    "KNOWN_SPECS", "Candidates", "Generator", "GeneratorIdentity", "build_generator", "check_generator", "describe_generator", "make_generator",
+    "KNOWN_SPECS", "Candidates", "Generator", "GeneratorIdentity", "GeneratorSpec", "build_generator", "check_generator",
+    "describe_generator", "make_generator", "parse_spec",
 ]

@@ -1,143 +1,110 @@
 """Generator specs (the CLI's ``--generator``) → generator instances.
 
-A spec is ``NAME`` or ``NAME:ARGUMENT``. Each factory imports its generator
-only when called, so resolving ``dexgraspnet:DIR`` never imports torch.
+A spec is ``NAME[:DIR][,KEY=VALUE...]`` (:mod:`ugg.generators.spec` parses and
+formats it). Each factory imports its generator only when called, so resolving
+``dexgraspnet:DIR`` never imports torch.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from ugg.generators.base import Generator, GeneratorIdentity
+from ugg.generators.spec import GeneratorSpec, parse_overrides, with_values
 
 
-def _numeric_fields(params: object, prefix: str = "") -> dict[str, type]:
-    """Dotted name -> int or float of every numeric field of the dataclass ``params``,
-    nested dataclasses included (``optimizer.restarts``, ``weights.pen``)."""
-    import dataclasses
-
-    fields: dict[str, type] = {}
-    for f in dataclasses.fields(params):
-        value = getattr(params, f.name)
-        if dataclasses.is_dataclass(value):
-            fields.update(_numeric_fields(value, f"{prefix}{f.name}."))
-        elif type(value) in (int, float):
-            fields[prefix + f.name] = type(value)
-    return fields
-
-
-def _with_override(params: object, dotted: str, value: int | float) -> object:
-    import dataclasses
-
-    name, _, rest = dotted.partition(".")
-    if rest:
-        value = _with_override(getattr(params, name), rest, value)
-    return dataclasses.replace(params, **{name: value})
-
-
-def seed_params(argument: str | None):
-    """The ``SeedParams`` of ``seed`` or ``seed:iterations=100,optimizer.restarts=3``: numeric fields
+def seed_params(spec: GeneratorSpec):
+    """The ``SeedParams`` of ``seed`` or ``seed:iterations=100,optimizer.restarts=3``: scalar fields
     overridden, nested ones by dotted name. Plain data, no torch: the CLI checks a spec with it."""
     from ugg.seed.params import SeedParams
 
-    params = SeedParams()
-    if not argument:
-        return params
-    numeric = _numeric_fields(params)
-    for item in argument.split(","):
-        key, sep, text = item.partition("=")
-        if not sep or key not in numeric:
-            raise ValueError(f"'seed:{argument}': expected KEY=VALUE pairs with KEY one of {', '.join(sorted(numeric))}")
-        try:
-            value = numeric[key](text)
-        except ValueError:
-            raise ValueError(f"'seed:{argument}': {key} needs a number, got {text!r}") from None
-        try:
-            params = _with_override(params, key, value)
-        except ValueError as exc:
-            raise ValueError(f"'seed:{argument}': {exc}") from None
-    return params
+    values = parse_overrides(spec, SeedParams)
+    try:
+        return with_values(SeedParams(), values)
+    except ValueError as exc:
+        raise ValueError(f"'{spec.format()}': {exc}") from None
 
 
-def _seed(argument: str | None) -> Generator:
+def _seed(spec: GeneratorSpec) -> Generator:
     from ugg.seed.generator import SeedGenerator
 
-    return SeedGenerator(seed_params(argument))
+    return SeedGenerator(seed_params(spec))
 
 
-def _dexgraspnet(argument: str | None) -> Generator:
-    if not argument:
-        raise ValueError("the 'dexgraspnet' generator needs a folder: 'dexgraspnet:DIR'")
+def _dexgraspnet(spec: GeneratorSpec) -> Generator:
+    if not spec.directory or spec.overrides:
+        raise ValueError("the 'dexgraspnet' generator needs a folder and takes no KEY=VALUE: 'dexgraspnet:DIR'")
     from ugg.generators.dexgraspnet import DexGraspNetReplay
 
-    return DexGraspNetReplay(argument)
+    return DexGraspNetReplay(spec.directory)
 
 
-def _ugg(argument: str | None) -> Generator:
+def ugg_overrides(spec: GeneratorSpec, quoted: str | None = None) -> dict[str, object]:
+    """The typed ``UGGParams`` overrides of a ``ugg`` spec (every field but ``checkpoint``, which is the
+    folder's weights). Imports torch (the params live beside the generator)."""
+    from ugg.gen.generator import UGGParams
+
+    return parse_overrides(spec, UGGParams, exclude=("checkpoint",), quoted=quoted)
+
+
+def _ugg(spec: GeneratorSpec) -> Generator:
     """``ugg`` (the checkpoint shipped in ``ugg/checkpoints/gen-default``) or ``ugg:DIR`` (a
-    ``ugg-generator`` checkpoint folder), either with comma-separated overrides:
-    ``ugg:DIR,sampler=ddpm,steps=200,tta_steps=0`` or ``ugg:,sampler=ddim`` for the shipped one.
-    Keys: ``sampler`` (ddpm|ddim; alone it brings that sampler's default steps, DDPM 200,
-    DDIM 20), ``steps``, ``eta``, ``tta_steps``, ``tta_learning_rate``, the TTA loss weights
-    ``tta_pen``, ``tta_spen``, ``tta_joint``, ``tta_cont``, ``tta_anchors`` (mesh|generated: what
-    TTA pulls the contacts to, the generated anchors moved onto the object's mesh or as they come),
-    and ``batch_size``.
+    ``ugg-generator`` checkpoint folder), either with comma-separated overrides of ``UGGParams``:
+    ``ugg:DIR,sampler=ddpm,steps=200,tta_steps=0`` or ``ugg:,sampler=ddim`` for the shipped one
+    (``sampler`` alone brings that sampler's default steps, DDPM 200, DDIM 20).
     The folder is everything before the first comma."""
-    import dataclasses
+    from ugg.gen.generator import SHIPPED_CHECKPOINT, UGGGenerator
 
-    from ugg.gen.generator import SHIPPED_CHECKPOINT, UGGGenerator, UGGParams
-
-    directory, *items = (argument or "").split(",")
-    fields = {f.name: f.type for f in dataclasses.fields(UGGParams) if f.name != "checkpoint"}
-    parse = {"int": int, "float": float, "str": str}
-    overrides: dict[str, object] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or key not in fields:
-            raise ValueError(f"'ugg:{argument}': expected DIR,KEY=VALUE,... with KEY one of {', '.join(sorted(fields))}")
-        try:
-            overrides[key] = parse[str(fields[key])](text)
-        except ValueError:
-            raise ValueError(f"'ugg:{argument}': {key} needs a {fields[key]}, got {text!r}") from None
-    return UGGGenerator(directory or SHIPPED_CHECKPOINT, **overrides)
+    return UGGGenerator(spec.directory or SHIPPED_CHECKPOINT, **ugg_overrides(spec))
 
 
-#: name → (spec form shown to users, factory).
-_FACTORIES: dict[str, tuple[str, Callable[[str | None], Generator]]] = {
-    "seed": ("seed", _seed),
-    "dexgraspnet": ("dexgraspnet:DIR", _dexgraspnet),
-    "ugg": ("ugg[:DIR][,KEY=VALUE...]", _ugg),
+@dataclass(frozen=True)
+class GeneratorKind:
+    """One registered generator: the spec form users see, whether the spec carries a folder, the factory,
+    and, where one exists, a check cheaper than building it (no torch, no weights)."""
+
+    form: str
+    takes_directory: bool
+    factory: Callable[[GeneratorSpec], Generator]
+    check: Callable[[GeneratorSpec], object] | None = None
+
+
+#: name → how to parse, build and check it; a new generator is one entry here (its factory imports it).
+GENERATORS: dict[str, GeneratorKind] = {
+    "seed": GeneratorKind("seed[:KEY=VALUE...]", False, _seed, seed_params),
+    "dexgraspnet": GeneratorKind("dexgraspnet:DIR", True, _dexgraspnet),
+    "ugg": GeneratorKind("ugg[:DIR][,KEY=VALUE...]", True, _ugg),
 }
 
 #: The spec forms ``make_generator`` accepts, for help texts and error messages.
-KNOWN_SPECS: tuple[str, ...] = tuple(form for form, _ in _FACTORIES.values())
+KNOWN_SPECS: tuple[str, ...] = tuple(kind.form for kind in GENERATORS.values())
+
+
+def parse_spec(text: str) -> tuple[GeneratorKind, GeneratorSpec]:
+    """The registered kind and the parsed spec of ``text``; ``ValueError`` naming the known forms."""
+    name = text.split(":", 1)[0].split(",", 1)[0]
+    if name not in GENERATORS:
+        raise ValueError(f"unknown generator spec {text!r}; known: {', '.join(KNOWN_SPECS)}")
+    kind = GENERATORS[name]
+    return kind, GeneratorSpec.parse(text, takes_directory=kind.takes_directory)
 
 
 def make_generator(spec: str) -> Generator:
-    """The generator a spec names: ``seed`` (seed-v3, default params), ``dexgraspnet:DIR`` (replay)
+    """The generator a spec names: ``seed[:KEY=VALUE...]`` (seed-v3), ``dexgraspnet:DIR`` (replay)
     or ``ugg[:DIR][,KEY=VALUE...]`` (ugg-v2 from a checkpoint, see ``_ugg``).
 
     Raises ``ValueError`` naming the known spec forms for anything else.
     """
-    name, _, argument = spec.partition(":")
-    if name not in _FACTORIES:
-        raise ValueError(f"unknown generator spec {spec!r}; known: {', '.join(KNOWN_SPECS)}")
-    return _FACTORIES[name][1](argument or None)
-
-
-#: name → a check of the spec's argument that is cheaper than building the generator (no torch);
-#: a name without one is checked by building it (cheap for the replay).
-_CHECKS: dict[str, Callable[[str | None], object]] = {"seed": seed_params}
+    kind, parsed = parse_spec(spec)
+    return kind.factory(parsed)
 
 
 def check_generator(spec: str) -> None:
     """Raise ``ValueError`` (the same message ``make_generator`` would give) for an unknown or
     malformed spec, without the cost of building the generator where a cheaper check exists."""
-    name, _, argument = spec.partition(":")
-    if name in _CHECKS:
-        _CHECKS[name](argument or None)
-    else:
-        make_generator(spec)
+    kind, parsed = parse_spec(spec)
+    (kind.check or kind.factory)(parsed)
 
 
 def describe_generator(spec: str) -> GeneratorIdentity:

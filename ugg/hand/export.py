@@ -34,12 +34,12 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
+from ugg.files import atomic_write_bytes
 from ugg.hand.description import JOINT_ARMATURE, JOINT_DAMPING, JOINT_NAMES, MJCF_DIGEST, hand_description
 from ugg.hand.rotations import matrix_to_euler_sxyz, quaternion_to_matrix
 
@@ -112,9 +112,7 @@ def physics_urdf(cache_dir: str | Path | None = None) -> Path:
     path = folder / f"shadowhand-{MJCF_DIGEST[:16]}-{hashlib.sha256(text.encode()).hexdigest()[:8]}.urdf"
     if not path.is_file():
         folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile("w", dir=folder, suffix=".tmp", delete=False) as handle:
-            handle.write(text)
-        os.replace(handle.name, path)
+        atomic_write_bytes(path, text.encode())
     return path
 
 

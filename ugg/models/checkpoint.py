@@ -23,13 +23,14 @@ import hashlib
 import json
 import os
 import struct
-import uuid
 from pathlib import Path
 from typing import Any
 
 import torch
 from safetensors.torch import load as _safetensors_load
 from safetensors.torch import save as _safetensors_save
+
+from ugg.files import atomic_write_bytes  # re-exported: the checkpoint writers import it from here
 
 #: Version of the config.json layout; a loader refuses any other.
 CHECKPOINT_SCHEMA_VERSION = 1
@@ -168,20 +169,6 @@ def load_checkpoint(directory: str | os.PathLike, kind: str) -> tuple[dict[str, 
         except IsADirectoryError:
             raise CheckpointError(str(directory), f"{name} is a directory") from None
     return load_checkpoint_files(contents[WEIGHTS_FILE], contents[CONFIG_FILE], str(directory), kind)
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder, fsynced, then renamed."""
-    path = Path(path)
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-    try:
-        with open(temporary, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
 
 
 def _check_safetensors_layout(data: bytes, source: str) -> None:

@@ -24,11 +24,11 @@ from workers.trials.protocol import (
     protocol_from_json,
 )
 from workers.trials.registry import (
-    ALIASES,
-    BACKEND_PROTOCOLS,
-    BACKENDS,
-    DEFAULT_BACKEND,
+    aliases,
+    backend_ids,
+    backend_names,
     backend_protocol,
+    default_backend,
     default_protocol_json,
     make_backend,
     protocol_json_for,
@@ -36,10 +36,6 @@ from workers.trials.registry import (
 )
 
 __all__ = [
-    "ALIASES",
-    "BACKENDS",
-    "BACKEND_PROTOCOLS",
-    "DEFAULT_BACKEND",
     "LABEL_COLUMNS",
     "PROTOCOLS",
     "PROTOCOL_ID",
@@ -49,7 +45,11 @@ __all__ = [
     "GravityProtocolV1",
     "GravityProtocolV2",
     "TrialLabels",
+    "aliases",
+    "backend_ids",
+    "backend_names",
     "backend_protocol",
+    "default_backend",
     "default_protocol_json",
     "make_backend",
     "protocol_by_id",

@@ -129,24 +129,6 @@ class _Running:
     wall_s: float = 0.0
 
 
-@dataclass(frozen=True)
-class Prepared:
-    """The hand side of ``n`` candidates, from :func:`workers.trials.prepare.prepare_candidates`.
-
-    ``palm_position`` (n, 3), ``palm_quaternion`` (n, 4), ``squeezed_joints``
-    (n, 22), ``max_penetration_m``/``pen_sum_m`` (n,); ``error[i]`` is None or
-    why candidate i could not be prepared.
-    """
-
-    palm_position: np.ndarray
-    palm_quaternion: np.ndarray
-    squeezed_joints: np.ndarray
-    max_penetration_m: np.ndarray
-    pen_sum_m: np.ndarray
-    error: tuple[str | None, ...]
-    wall_s: float
-
-
 def direction_held(protocol: GravityProtocolBase, contact: bool, displacement_m: float) -> bool:
     """DESIGN §4: a direction holds when the hand touches the object at the end and it moved less
     than the threshold (a NaN displacement never holds)."""
@@ -157,6 +139,43 @@ def rotation_angle_deg(quaternion: np.ndarray) -> float:
     """Angle (degrees, 0 to 180) of the rotation given by a (w, x, y, z) quaternion."""
     w = min(abs(float(quaternion[0])) / float(np.linalg.norm(quaternion)), 1.0)
     return math.degrees(2.0 * math.acos(w))
+
+
+@dataclass(frozen=True)
+class BackendEntry:
+    """One registered backend: its versioned id, its engine's short name, the protocol id it runs, its
+    class, and whether the short name resolves to it for that protocol (``current``)."""
+
+    id: str
+    engine: str
+    protocol: str
+    backend_class: type[TrialBackend]
+    current: bool
+
+
+#: Every registered backend by id, filled by :func:`register_backend` as the backend modules are
+#: imported (``workers.trials.registry`` imports them); the one list the CLI, docs and errors read.
+REGISTERED: dict[str, BackendEntry] = {}
+
+
+def register_backend(backend_id: str, *, engine: str, current: bool = False):
+    """Class decorator: register a :class:`TrialBackend` subclass under ``backend_id`` (which becomes its
+    ``name``) for ``engine``; with ``current``, ``engine`` alone names it for its protocol version.
+
+    ManiSkill's ``@register_env`` is the model: the class says its id once, where it is defined."""
+
+    def register(backend_class: type[TrialBackend]) -> type[TrialBackend]:
+        protocol = backend_class.protocol_class.PROTOCOL_ID
+        if backend_id in REGISTERED:
+            raise ValueError(f"trial backend {backend_id!r} is registered twice "
+                             f"({REGISTERED[backend_id].backend_class.__qualname__}, {backend_class.__qualname__})")
+        if current and any(e.current and (e.engine, e.protocol) == (engine, protocol) for e in REGISTERED.values()):
+            raise ValueError(f"{engine!r} already has a current backend for {protocol!r}")
+        backend_class.name = backend_id
+        REGISTERED[backend_id] = BackendEntry(backend_id, engine, protocol, backend_class, current)
+        return backend_class
+
+    return register
 
 
 class TrialBackend(ABC):
@@ -170,8 +189,8 @@ class TrialBackend(ABC):
     other candidates are labelled as usual.
 
     The engine is built on first use and reused across calls and objects.
-    Subclasses set ``name`` (the registry id, recorded in the ``backend``
-    column), ``engine_settings`` (their fixed engine-specific settings) and
+    Subclasses are registered with :func:`register_backend` (which sets ``name``, the id recorded in
+    the ``backend`` column) and set ``engine_settings`` (their fixed engine-specific settings) and
     ``protocol_class`` (the protocol version they run; another is refused) and
     implement :meth:`_make_engine`.
     """

@@ -10,11 +10,14 @@ exactly as the schema types them.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyarrow as pa
 
 from ugg.conventions import DIRECTIONS, N_FINGER_JOINTS
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 N_DIRECTIONS = len(DIRECTIONS)
 
@@ -96,6 +99,9 @@ class TrialLabels:
 
     def arrow_columns(self) -> dict[str, pa.Array]:
         """The ``LABEL_COLUMNS`` as Arrow arrays typed as in the ``grasps`` schema."""
+        # Imported here: the trial registry (and so `label --help`) imports this module, pyarrow is for writing.
+        import pyarrow as pa
+
         from schemas import GRASPS
 
         n = len(self)

@@ -8,17 +8,35 @@ than speed), batched over candidates in chunks that bound the memory.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
 from ugg.objects.instance import ObjectInstance
-from workers.trials.backend import Prepared
 from workers.trials.protocol import GravityProtocolBase
 
 #: Candidates per torch batch: the signed distances of one batch take
 #: CHUNK × N_POINTS × 19 primitives × 3 float64 (about 60 MB at 64).
 CHUNK = 64
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """The hand side of ``n`` candidates, from :func:`prepare_candidates`.
+
+    ``palm_position`` (n, 3), ``palm_quaternion`` (n, 4), ``squeezed_joints``
+    (n, 22), ``max_penetration_m``/``pen_sum_m`` (n,); ``error[i]`` is None or
+    why candidate i could not be prepared.
+    """
+
+    palm_position: np.ndarray
+    palm_quaternion: np.ndarray
+    squeezed_joints: np.ndarray
+    max_penetration_m: np.ndarray
+    pen_sum_m: np.ndarray
+    error: tuple[str | None, ...]
+    wall_s: float
 
 
 def squeeze_params(protocol: GravityProtocolBase):

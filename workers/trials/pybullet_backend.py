@@ -29,7 +29,7 @@ import numpy as np
 
 from ugg.conventions import DIRECTIONS
 from ugg.objects.instance import ObjectInstance
-from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend
+from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend, register_backend
 from workers.trials.protocol import GravityProtocolBase, GravityProtocolV1, GravityProtocolV2
 
 #: Engine settings of ``pybullet-gravity-v1`` (beyond the protocol's).
@@ -100,6 +100,7 @@ ENGINE_SETTINGS_V2_1: dict = {**ENGINE_SETTINGS_V2, "rest_rule": REST_RULE}
 OBJECTS_PER_CLIENT = 64
 
 
+@register_backend("pybullet-gravity-v2", engine="pybullet")
 class PybulletGravityBackend(TrialBackend):
     """Six-direction gravity trials in PyBullet (DIRECT, Bullet multibody), DESIGN §4: ``pybullet-gravity-v2``.
 
@@ -120,7 +121,6 @@ class PybulletGravityBackend(TrialBackend):
     (the protocol is the task; both backends label by the same rules).
     """
 
-    name = "pybullet-gravity-v2"
     engine_settings = ENGINE_SETTINGS_V2
     protocol_class = GravityProtocolV2
 
@@ -134,6 +134,7 @@ class PybulletGravityBackend(TrialBackend):
         return PybulletEngine(self.protocol, self.slots, self.engine_settings)
 
 
+@register_backend("pybullet-gravity-v2.1", engine="pybullet", current=True)
 class PybulletGravityBackendV2_1(PybulletGravityBackend):
     """``pybullet-gravity-v2.1``, the current PyBullet backend: ``-v2`` plus the sleep rule :data:`REST_RULE`.
 
@@ -147,17 +148,16 @@ class PybulletGravityBackendV2_1(PybulletGravityBackend):
     Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`.
     """
 
-    name = "pybullet-gravity-v2.1"
     engine_settings = ENGINE_SETTINGS_V2_1
 
 
+@register_backend("pybullet-gravity-v1", engine="pybullet", current=True)
 class PybulletGravityBackendV1(PybulletGravityBackend):
     """``pybullet-gravity-v1``: Bullet running ``gravity-6dir-v1`` with :data:`ENGINE_SETTINGS`.
 
     Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`.
     """
 
-    name = "pybullet-gravity-v1"
     engine_settings = ENGINE_SETTINGS
     protocol_class = GravityProtocolV1
 

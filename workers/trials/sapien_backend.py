@@ -15,7 +15,7 @@ import numpy as np
 
 from ugg.conventions import DIRECTIONS
 from ugg.objects.instance import ObjectInstance
-from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend
+from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend, register_backend
 from workers.trials.protocol import GravityProtocolBase, GravityProtocolV1, GravityProtocolV2
 
 #: Engine settings of ``sapien-gravity-v1`` and ``-v2`` (beyond the protocol's).
@@ -37,6 +37,7 @@ ENGINE_SETTINGS: dict = {
 }
 
 
+@register_backend("sapien-gravity-v2", engine="sapien", current=True)
 class SapienGravityBackend(TrialBackend):
     """Six-direction gravity trials in SAPIEN 3 on the CPU (PhysX TGS), DESIGN §4: ``sapien-gravity-v2``.
 
@@ -56,7 +57,6 @@ class SapienGravityBackend(TrialBackend):
     (the protocol is the task; both backends label by the same rules).
     """
 
-    name = "sapien-gravity-v2"
     engine_settings = ENGINE_SETTINGS
     protocol_class = GravityProtocolV2
 
@@ -64,13 +64,13 @@ class SapienGravityBackend(TrialBackend):
         return SapienEngine(self.protocol, self.slots)
 
 
+@register_backend("sapien-gravity-v1", engine="sapien", current=True)
 class SapienGravityBackendV1(SapienGravityBackend):
     """``sapien-gravity-v1``: the same engine running ``gravity-6dir-v1`` (no joint armature, TGS 8/0).
 
     Success conditions: those of :class:`~workers.trials.protocol.GravityProtocolBase`.
     """
 
-    name = "sapien-gravity-v1"
     protocol_class = GravityProtocolV1
 
 

@@ -9,10 +9,6 @@ import pytest
 
 from schemas import GRASPS
 from workers.trials import (
-    ALIASES,
-    BACKEND_PROTOCOLS,
-    BACKENDS,
-    DEFAULT_BACKEND,
     LABEL_COLUMNS,
     PROTOCOL_ID,
     PROTOCOLS,
@@ -20,7 +16,10 @@ from workers.trials import (
     GravityProtocolV1,
     GravityProtocolV2,
     TrialLabels,
+    aliases,
+    backend_ids,
     backend_protocol,
+    default_backend,
     default_protocol_json,
     make_backend,
     protocol_by_id,
@@ -110,23 +109,32 @@ def test_protocol_is_frozen():
 
 
 def test_registry_has_versioned_ids_and_resolves_short_names():
-    assert set(BACKENDS) == {
+    assert set(backend_ids()) == {
         *(f"{engine}-gravity-v{version}" for engine in ("sapien", "pybullet") for version in (1, 2)),
         "pybullet-gravity-v2.1",  # -v2 with a sleep rule: the same protocol, a new engine revision
     }
-    assert ALIASES == {"sapien": "sapien-gravity-v2", "pybullet": "pybullet-gravity-v2.1"}
-    assert BACKEND_PROTOCOLS["pybullet-gravity-v2.1"] == BACKEND_PROTOCOLS["pybullet-gravity-v2"] == "gravity-6dir-v2"
-    assert DEFAULT_BACKEND == "sapien-gravity-v2"
+    assert aliases() == {"sapien": "sapien-gravity-v2", "pybullet": "pybullet-gravity-v2.1"}
+    assert backend_protocol("pybullet-gravity-v2.1") == backend_protocol("pybullet-gravity-v2") == "gravity-6dir-v2"
+    assert default_backend() == "sapien-gravity-v2"
     assert resolve_backend("pybullet-gravity-v1") == "pybullet-gravity-v1"
-    with pytest.raises(KeyError, match="known: sapien-gravity-v1"):
+    with pytest.raises(KeyError, match="known: sapien, pybullet, sapien-gravity-v2"):
         resolve_backend("mujoco")
-    for name in BACKENDS:
-        protocol = protocol_by_id(BACKEND_PROTOCOLS[name], steps=10)
+    for name in backend_ids():
+        protocol = protocol_by_id(backend_protocol(name), steps=10)
         backend = make_backend(name, protocol)
         assert backend.name == name and backend.protocol is protocol
         assert make_backend(name).protocol == protocol_by_id(backend_protocol(name))
         assert "Success conditions" in type(backend).__doc__
-        assert json.loads(default_protocol_json(name)) == json.loads(protocol_by_id(BACKEND_PROTOCOLS[name]).to_json())
+        assert json.loads(default_protocol_json(name)) == json.loads(protocol_by_id(backend_protocol(name)).to_json())
+
+
+def test_a_backend_registers_itself_once(scratch_backend_registry):
+    from workers.trials.backend import TrialBackend, register_backend
+
+    with pytest.raises(ValueError, match="registered twice"):
+        register_backend("sapien-gravity-v2", engine="sapien")(type("Again", (TrialBackend,), {}))
+    with pytest.raises(ValueError, match="already has a current backend"):
+        register_backend("sapien-gravity-v9", engine="sapien", current=True)(type("Rival", (TrialBackend,), {}))
 
 
 def test_short_names_follow_the_protocol_and_ids_refuse_another_version():
