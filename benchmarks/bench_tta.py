@@ -5,7 +5,9 @@ every catalogued (object, scale) of ROOT among ``--objects`` gets ``--candidates
 grasps from the same sampling seed, so the specs that differ only in their TTA
 settings adapt the very same raw samples; each grasp is labelled by the default
 SAPIEN protocol in this process. Prints success, success_all6, mean max
-penetration and CPU seconds per spec. Objects are named as in ``builtin:NAME,...``;
+penetration, CPU seconds and success by scale per spec; with two or more specs,
+each against the first slot by slot (grasps gained and lost, the two-sided
+sign test's p). ``--json`` also keeps every slot's labels. Objects are named as in ``builtin:NAME,...``;
 pass held-out ones (a generator's ``config.json`` lists its split).
 
     PYTHONPATH=. python benchmarks/bench_tta.py --root ROOT --objects 005,008 --scales 0.1 \\
@@ -35,8 +37,8 @@ def main() -> None:
     import torch
 
     from ugg.generators import make_generator
+    from workers.catalogue import load_instance, object_refs
     from workers.dataset import Dataset
-    from workers.labelling import load_instance, object_refs
     from workers.storage import Root
     from workers.trials import make_backend
 
@@ -52,22 +54,37 @@ def main() -> None:
     if missing:
         raise SystemExit(f"{args.root}: no catalogue rows at scales {args.scales} for {', '.join(sorted(missing))}")
     objects = [load_instance(store.uri, ref) for ref in refs]
+    from scipy.stats import binomtest
+
     backend = make_backend("sapien")
     results = []
+    first_success = None
     for spec in args.specs.split(";"):
         generator = make_generator(spec)
         start = time.process_time()
         labels = [backend.run(obj, generator.sample_range(obj, 0, args.candidates, seed=args.seed).hand_poses) for obj in objects]
+        success = np.concatenate([label.success for label in labels]).astype(bool)
+        slot_scales = np.concatenate([np.full(len(label.success), ref.scale) for ref, label in zip(refs, labels)])
         row = {
             "spec": spec,
-            "candidates": int(sum(len(label.success) for label in labels)),
-            "success": float(np.mean(np.concatenate([label.success for label in labels]))),
+            "candidates": len(success),
+            "success": float(np.mean(success)),
             "success_all6": float(np.mean(np.concatenate([label.success_all6 for label in labels]))),
             "mean_max_penetration_mm": 1000 * float(np.nanmean(np.concatenate([label.max_penetration_m for label in labels]))),
             "cpu_s": time.process_time() - start,
+            "success_by_scale": {f"{s:g}": float(np.mean(success[np.isclose(slot_scales, s)])) for s in scales},
         }
-        results.append(row)
+        if first_success is None:
+            first_success = success
+        else:
+            gained, lost = int(np.sum(success & ~first_success)), int(np.sum(~success & first_success))
+            row.update(gained=gained, lost=lost,
+                       sign_p=float(binomtest(gained, gained + lost).pvalue) if gained + lost else 1.0)
         print(json.dumps(row), flush=True)
+        row["slots"] = {"object": [ref.name for ref, label in zip(refs, labels) for _ in label.success],
+                        "scale": slot_scales.tolist(), "success": success.tolist(),
+                        "success_all6": np.concatenate([label.success_all6 for label in labels]).astype(bool).tolist()}
+        results.append(row)
     if args.json:
         with open(args.json, "w") as handle:
             json.dump({"root": args.root, "objects": sorted(names), "scales": scales, "results": results}, handle, indent=2)

@@ -50,8 +50,8 @@ def main() -> None:
 
     from ugg.conventions import POSE_JOINTS, POSE_TRANSLATION
     from ugg.gen.model import export_half
+    from workers.catalogue import load_instance, object_refs
     from workers.dataset import Dataset
-    from workers.labelling import load_instance, object_refs
 
     torch.set_num_threads(1)
     source_config = json.loads((Path(options.source) / "config.json").read_text())

@@ -1,9 +1,13 @@
 """``ugg-pipeline train-gen``: the UGG generator trained from a root's labelled shards.
 
 Three stages, each resumable on its own (``ugg.gen.training``), run in order
-into ``OUT/stages/``: the hand VAE on the successful grasps, the object VAE on
-every catalogued object's point clouds, then the diffusion model on the
-latents of both. The finished generator is written to ``OUT`` itself
+into ``OUT/stages/``: the hand VAE on the successful grasps (presets whose
+fingers are a VAE code only), the object VAE on every catalogued object's point
+clouds, then the diffusion model on the latents of both. A warm start
+(``--init-from``) keeps its checkpoint's VAEs and latent statistics as they are
+(written into the stage folders byte for byte) and trains the diffusion model
+only, so the denoiser goes on seeing the latent it learned; ``retrain_vaes``
+trains the VAEs again and measures new statistics. The finished generator is written to ``OUT`` itself
 (``model.safetensors`` + ``config.json``), so ``--generator ugg:OUT`` samples
 from it. A rerun of a finished request returns at once; a killed one resumes
 at the stage and step it reached.
@@ -32,7 +36,10 @@ from workers.dataset import Dataset, batch_points
 from workers.training_data import GraspSource, Split, split_objects, training_rounds
 
 #: Diffusion steps of each preset when ``--steps`` is not given.
-DEFAULT_STEPS = {"tiny": 300, "cpu": 6000, "paper": 20000}
+DEFAULT_STEPS = {"tiny": 300, "tiny-v2": 300, "cpu": 6000, "cpu-v2": 10000, "paper": 20000}
+#: Share of the diffusion steps at grasp mode's condition (``ugg.gen.diffusion``) when
+#: ``grasp_fraction`` is not given: the grasp-first presets spend most steps on the mode the pipeline samples.
+DEFAULT_GRASP_FRACTION = {"tiny-v2": 0.75, "cpu-v2": 0.75}
 #: η of the contact anchors drawn for rows that have none (the seed generator's default).
 ANCHOR_ETA_M = 0.005
 #: Point clouds per object-VAE batch (2048 points each).
@@ -64,12 +71,28 @@ class GenTrainRequest:
     address: str | None = None
     #: Train on exactly the files of this dataset version (``versions/vNNNN.json``), checked by sha256.
     version: int | None = None
+    #: Share of diffusion steps at grasp mode's condition; None: the preset's (``DEFAULT_GRASP_FRACTION``, else 0).
+    grasp_fraction: float | None = None
+    #: With ``init_from``: train the VAEs again and measure new latent statistics (default: keep the warm start's).
+    retrain_vaes: bool = False
+
+    def diffusion_grasp_fraction(self) -> float:
+        value = self.grasp_fraction if self.grasp_fraction is not None else DEFAULT_GRASP_FRACTION.get(self.preset, 0.0)
+        if not 0 <= value <= 1:
+            raise ValueError(f"--grasp-fraction must be in 0..1, got {value}")
+        return value
+
+    def stages(self) -> tuple[str, ...]:
+        """The stages this request trains, in order: no hand VAE where the fingers are the joints."""
+        from ugg.gen.config import preset
+
+        return STAGES if preset(self.preset).uses_hand_vae else STAGES[1:]
 
     def stage_steps(self) -> dict[str, int]:
         from ugg.gen.config import preset
 
         preset(self.preset)  # a clear error for an unknown preset
-        diffusion = self.steps if self.steps is not None else DEFAULT_STEPS[self.preset]
+        diffusion = self.steps if self.steps is not None else DEFAULT_STEPS.get(self.preset, 6000)
         return {"hand_vae": max(diffusion // 2, 1), "object_vae": max(diffusion // 4, 1), "diffusion": diffusion}
 
 
@@ -224,8 +247,12 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
         _, init_document = load_checkpoint(request.init_from, GENERATOR_KIND)
         init_sha = init_document["weights_sha256"]
     digests = _shard_digests(dataset, rounds)
-    data_key = hashlib.sha256(json.dumps([sorted(digests.items()), split.to_dict(), request.preset, steps,
-                                          request.seed, request.batch_size, init_sha]).encode()).hexdigest()[:12]
+    grasp_fraction = request.diffusion_grasp_fraction()
+    keep_vaes = request.init_from is not None and not request.retrain_vaes
+    key_parts = [sorted(digests.items()), split.to_dict(), request.preset, steps, request.seed, request.batch_size, init_sha]
+    if grasp_fraction or keep_vaes:  # earlier requests keep their default folder names
+        key_parts += [grasp_fraction, keep_vaes]
+    data_key = hashlib.sha256(json.dumps(key_parts).encode()).hexdigest()[:12]
     out = Path(request.out or default_out(dataset, f"{request.preset}-{data_key}"))
     stages_dir = out / "stages"
     data_digests = (("shards", hashlib.sha256(json.dumps(sorted(digests.items())).encode()).hexdigest()),
@@ -234,6 +261,7 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     def config(stage: str) -> TrainConfig:
         return TrainConfig(preset=request.preset, steps=steps[stage], seed=request.seed, data_digests=data_digests,
                            command="ugg-pipeline train-gen", init_from_sha256=init_sha,
+                           grasp_fraction=grasp_fraction if stage == "diffusion" else 0.0,
                            checkpoint_every=max(min(200, steps[stage] // 4), 1), log_every=max(min(10, steps[stage] // 10), 1))
 
     sources = {
@@ -243,8 +271,16 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     }
     kinds = {"hand_vae": HAND_VAE_KIND, "object_vae": OBJECT_VAE_KIND, "diffusion": GENERATOR_KIND}
     metrics: dict = {}
-    for stage in STAGES:
+    stages = request.stages()
+    statistics = None
+    if keep_vaes:
+        statistics = _keep_warm_start_vaes(request.init_from, stages_dir, [stage for stage in stages if stage != "diffusion"])
+        log(f"VAEs and latent statistics kept from {request.init_from}")
+    for stage in stages:
         directory = stages_dir / stage
+        if keep_vaes and stage != "diffusion":
+            metrics[stage] = {"kept_from": init_sha}
+            continue
         stage_config = config(stage)
         done = _stage_done(directory, kinds[stage], stage_config.to_dict())
         if done is not None:
@@ -254,7 +290,8 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
         log(f"{stage}: training {steps[stage]} steps into {directory}")
         extra = {"init_from": request.init_from}
         if stage == "diffusion":
-            extra.update(hand_vae_dir=str(stages_dir / "hand_vae"), object_vae_dir=str(stages_dir / "object_vae"))
+            extra.update(hand_vae_dir=str(stages_dir / "hand_vae") if "hand_vae" in stages else None,
+                         object_vae_dir=str(stages_dir / "object_vae"), statistics=statistics)
         metrics[stage] = _run_stage(stage, stage_config, sources[stage], directory, extra, request, progress)
     chamfer = {"held_out_m": chamfer_report(stages_dir / "object_vae", held_clouds),
                "train_m": chamfer_report(stages_dir / "object_vae", clouds[: max(len(held_clouds), 16)]),
@@ -270,11 +307,28 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
         "metrics": metrics,
         "data_digests": {"shards": digests, "rounds": rounds, "split": split.to_dict(), "rows": counts,
                          "catalogue_clouds": len(clouds), "dataset_version": request.version},
-        "stage_weights": {stage: load_checkpoint(stages_dir / stage, kinds[stage])[1]["weights_sha256"] for stage in STAGES},
+        "stage_weights": {stage: load_checkpoint(stages_dir / stage, kinds[stage])[1]["weights_sha256"] for stage in stages},
     })
     saved = save_checkpoint(out, tensors, final)
     log(f"generator: {out} (weights {saved['weights_sha256'][:12]})")
     return {"out": str(out), "metrics": metrics, "split": split.to_dict(), "rows": counts}
+
+
+def _keep_warm_start_vaes(init_from: str, stages_dir: Path, vae_stages: list[str]):
+    """Write the warm start's VAEs as this run's VAE stages (their tensors unchanged, so their weights hashes
+    are the warm start's parts) and return its latent statistics."""
+    from ugg.gen.model import GENERATOR_KIND, load_generator
+    from ugg.gen.training import HAND_VAE_KIND, OBJECT_VAE_KIND
+    from ugg.models.checkpoint import load_checkpoint, save_checkpoint
+
+    tensors, document = load_checkpoint(init_from, GENERATOR_KIND)
+    kinds = {"hand_vae": HAND_VAE_KIND, "object_vae": OBJECT_VAE_KIND}
+    for stage in vae_stages:
+        prefix = f"{stage}."
+        part = {name[len(prefix):]: value for name, value in tensors.items() if name.startswith(prefix)}
+        save_checkpoint(stages_dir / stage, part, {"kind": kinds[stage], "config": document["config"][stage],
+                                                   "metrics": {}, "kept_from": document["weights_sha256"]})
+    return load_generator(init_from).codec.statistics
 
 
 def _fmt(value: float | None) -> str:

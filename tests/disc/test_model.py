@@ -20,13 +20,13 @@ from ugg.disc.model import (
     discriminator_checkpoint_files,
     discriminator_from_checkpoint_files,
     discriminator_loss,
-    keypoint_features,
     load_discriminator,
     save_discriminator,
 )
 from ugg.hand import JOINT_LOWER, JOINT_UPPER, forward_kinematics
 from ugg.hand.geometry import keypoints
 from ugg.models.checkpoint import CONFIG_FILE, WEIGHTS_FILE, CheckpointError, checkpoint_files
+from ugg.models.grasp_features import keypoint_features
 
 TINY = DiscriminatorConfig(width=16, n_centres=8, group_size=8, heads=2)
 

@@ -23,25 +23,30 @@ def _pose_vectors(poses) -> torch.Tensor:
     return torch.cat([joints, rot6d, translation], dim=-1)
 
 
-@pytest.fixture(scope="module")
-def overfit(tmp_path_factory):
+@pytest.fixture(scope="module", params=["tiny", "tiny-v2"])
+def overfit(request, tmp_path_factory):
+    """Both designs: the paper's (hand VAE, pooled scales) and issue 29's grasp-first one (joints,
+    per-dimension statistics, keypoint tokens, zero terminal SNR, half the steps at grasp mode's condition)."""
     obj, poses, anchors = box_with_grasps(8)
     obj = dataclasses.replace(obj, points=obj.points[:256].copy(), normals=obj.normals[:256].copy())
     batches = repeating_batches(obj, poses, anchors, 16)
     root = tmp_path_factory.mktemp("overfit")
-    common = dict(preset="tiny", min_learning_rate=1e-4, checkpoint_every=10_000, log_every=50)
+    grasp_first = request.param == "tiny-v2"
+    common = dict(preset=request.param, min_learning_rate=1e-4, checkpoint_every=10_000, log_every=50)
     # The tiny model's ops are too small to gain from threads; on a shared 2-core machine two
     # threads ran about 1 diffusion step a second here, one thread about 25.
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        train_hand_vae(TrainConfig(**common, steps=300, learning_rate=1e-2), batches, root / "hand")
+        if not grasp_first:
+            train_hand_vae(TrainConfig(**common, steps=300, learning_rate=1e-2), batches, root / "hand")
         train_object_vae(TrainConfig(**common, steps=50, learning_rate=3e-3), batches, root / "object")
         train_diffusion(
-            TrainConfig(**common, steps=800, learning_rate=3e-3, clean_probability=0.5),
+            TrainConfig(**common, steps=800, learning_rate=3e-3, clean_probability=0.5,
+                        grasp_fraction=0.5 if grasp_first else 0.0),
             batches,
             root / "gen",
-            hand_vae_dir=root / "hand",
+            hand_vae_dir=None if grasp_first else root / "hand",
             object_vae_dir=root / "object",
         )
     finally:

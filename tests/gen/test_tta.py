@@ -187,3 +187,19 @@ def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones(monke
         make_generator("ugg:,steps=5,tta_steps=2,batch_size=4").grasps(points, torch.Generator().manual_seed(1), 4)
     with pytest.raises(ValueError, match="tta_anchors"):
         make_generator("ugg:,tta_anchors=nearest")
+
+
+def test_a_joint_step_of_one_is_the_single_step_size_and_a_larger_one_moves_the_joints_further():
+    import dataclasses
+
+    from tests.gen.fixtures import touching_grasps
+    from ugg.conventions import POSE_JOINTS
+    from ugg.gen.tta import TTAParams, adapt
+
+    points, pose, anchors = touching_grasps(4)
+    base = TTAParams(steps=5)
+    single = adapt(pose, points, anchors, base)
+    assert torch.equal(adapt(pose, points, anchors, dataclasses.replace(base, joint_step=1.0)), single)
+    further = adapt(pose, points, anchors, dataclasses.replace(base, joint_step=4.0))
+    moved = lambda adapted: (adapted[:, POSE_JOINTS] - pose[:, POSE_JOINTS]).abs().mean()  # noqa: E731
+    assert moved(further) > 2 * moved(single)

@@ -109,7 +109,7 @@ def test_label_samples_from_the_trained_generator_and_generate_writes_each_mode(
     run_cli("label", "--root", str(root), "--objects", "builtin:1", "--generator", spec, "--scales", "0.1",
             "--candidates-per-object", "2", "--shards", "1", "--executor", "inline")
     table = Dataset.open(root).grasps(None, ["generator", "generator_params", "contact_anchors", "status"])
-    assert table.num_rows == 2 and set(table.column("generator").to_pylist()) == {"ugg-v2"}
+    assert table.num_rows == 2 and set(table.column("generator").to_pylist()) == {"ugg-v3"}
     weights = json.loads((out / "config.json").read_text())["weights_sha256"]
     assert {json.loads(p)["checkpoint"] for p in table.column("generator_params").to_pylist()} == {weights}
     assert table.column("contact_anchors").null_count == 0
@@ -120,3 +120,32 @@ def test_label_samples_from_the_trained_generator_and_generate_writes_each_mode(
         grasps = pq.read_table(target / "grasps.parquet")
         assert grasps.num_rows >= 2 and len(list((target / "points").glob("*.ply"))) >= 1
         assert json.loads((target / "generate.json").read_text())["mode"] == mode
+
+
+def test_a_warm_start_keeps_its_vaes_and_latent_statistics_and_trains_the_denoiser(gen_labelled_root, trained, tmp_path):
+    from ugg.gen.model import load_generator
+    from ugg.models.checkpoint import load_checkpoint
+
+    source, _, args = trained
+    warm = tmp_path / "warm"
+    result = run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(warm), "--init-from", str(source), *args)
+    assert "VAEs and latent statistics kept" in result.stderr
+    before, _ = load_checkpoint(source, "ugg-generator")
+    after, document = load_checkpoint(warm, "ugg-generator")
+    for prefix in ("hand_vae.", "object_vae."):
+        names = sorted(name for name in before if name.startswith(prefix))
+        assert names and all(before[name].numpy().tobytes() == after[name].numpy().tobytes() for name in names)
+    assert any(not torch_equal(before[name], after[name]) for name in before if name.startswith("denoiser."))
+    old, new = load_generator(source).codec.statistics, load_generator(warm).codec.statistics
+    assert old.to_dict() == new.to_dict()
+    assert document["metrics"]["hand_vae"] == {"kept_from": load_generator(source).weights_sha256}
+    # Asked to, the VAEs train again and the statistics are measured anew.
+    retrained = tmp_path / "retrained"
+    run_cli("train-gen", "--root", str(gen_labelled_root), "--out", str(retrained), "--init-from", str(source),
+            "--retrain-vaes", *args)
+    again, _ = load_checkpoint(retrained, "ugg-generator")
+    assert any(not torch_equal(before[name], again[name]) for name in before if name.startswith("hand_vae."))
+
+
+def torch_equal(a, b) -> bool:
+    return a.shape == b.shape and a.numpy().tobytes() == b.numpy().tobytes()

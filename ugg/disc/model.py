@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,6 +70,7 @@ from ugg.models.checkpoint import (
     load_checkpoint,
     load_checkpoint_files,
 )
+from ugg.models.grasp_features import FourierPositionEncoding, keypoint_feature_count, keypoint_features
 from ugg.models.pointcloud import PointGrouping, PointTokenizer
 
 #: ``kind`` of a discriminator checkpoint (``ugg.models.checkpoint``).
@@ -162,20 +162,6 @@ class _AttentionBlock(nn.Module):
         return tokens + self.mlp(self.mlp_norm(tokens))
 
 
-class _PositionEncoding(nn.Module):
-    """Fourier features of a normalised position through an MLP: one encoder for every token that has a
-    place (object centres, the palm, anchors), so attention can compare places across token types."""
-
-    def __init__(self, width: int, n_frequencies: int) -> None:
-        super().__init__()
-        self.register_buffer("frequencies", math.pi * 2.0 ** torch.arange(n_frequencies), persistent=False)
-        self.mlp = nn.Sequential(nn.Linear(3 + 6 * n_frequencies, width), nn.GELU(), nn.Linear(width, width))
-
-    def forward(self, positions: torch.Tensor) -> torch.Tensor:
-        angles = (positions.unsqueeze(-1) * self.frequencies).flatten(-2)
-        return self.mlp(torch.cat([positions, angles.sin(), angles.cos()], dim=-1))
-
-
 class PhysicsDiscriminator(nn.Module):
     """``forward(points (B,N,3), hand_pose (B,31), anchors (B,5,3), anchor_mask (B,), normals=(B,N,3)) -> logits (B, 2)``."""
 
@@ -202,7 +188,7 @@ class PhysicsDiscriminator(nn.Module):
             self.rotation_embedding = nn.Linear(N_ROT6D, width)
             self.translation_embedding = nn.Linear(N_TRANSLATION, width)
             self.anchor_embedding = nn.Linear(3, width)
-            self.position_encoding = _PositionEncoding(width, config.position_frequencies)
+            self.position_encoding = FourierPositionEncoding(width, config.position_frequencies)
             # One learned vector per token type (object, joints, rotation, translation, anchor).
             self.type_embedding = nn.Parameter(torch.randn(5, width) * 0.02)
             self.blocks = nn.ModuleList(
@@ -217,9 +203,9 @@ class PhysicsDiscriminator(nn.Module):
 
                 # Position (3) and palmar direction (3); the nearest object point's offset (3) and distance (1);
                 # the signed distance along that point's normal (1).
-                features = 6 + {HAND_KEYPOINTS: 0, HAND_KEYPOINTS_NEAREST: 4, HAND_KEYPOINTS_SIGNED: 5}[
-                    config.hand_geometry
-                ]
+                features = keypoint_feature_count(
+                    nearest=config.hand_geometry != HAND_KEYPOINTS, signed=config.hand_geometry == HAND_KEYPOINTS_SIGNED
+                )
                 self.keypoint_embedding = nn.Linear(features, width)
                 # Which keypoint a token is (the tokens are otherwise alike): also its token type.
                 self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints().link), width) * 0.02)
@@ -309,48 +295,6 @@ class PhysicsDiscriminator(nn.Module):
     def success_probability(self, *args: Any, **kwargs: Any) -> torch.Tensor:
         """Softmax probability of class 1 (success), ``(B,)``; arguments as for ``forward``."""
         return torch.softmax(self(*args, **kwargs), dim=-1)[:, 1]
-
-
-def keypoint_features(
-    points: torch.Tensor,
-    hand_pose: torch.Tensor,
-    *,
-    nearest: bool,
-    normals: torch.Tensor | None = None,
-    position_scale_m: float = TRANSLATION_RANGE_M,
-    local_scale_m: float = 0.02,
-) -> torch.Tensor:
-    """Features ``(B, K, F)`` (F = 6, 10 with ``nearest``, 11 with ``normals``) of the
-    :func:`ugg.hand.geometry.keypoints` of hand poses ``(B, 31)``.
-
-    Per keypoint: its position placed by forward kinematics, divided by
-    ``position_scale_m`` (3); its part's palmar direction (3); with ``nearest``,
-    the offset from it to the nearest of ``points`` ``(B, N, 3)`` and that
-    offset's length, both divided by ``local_scale_m`` (4); with ``normals``
-    ``(B, N, 3)`` (outward, at ``points``; needs ``nearest``), the keypoint's
-    height above that nearest point along its normal, ``(keypoint - point) .
-    normal``, divided by ``local_scale_m`` (1): negative where the keypoint is
-    locally inside the surface.
-    """
-    if normals is not None and not nearest:
-        raise ValueError("the signed distance (normals) is measured to the nearest point: pass nearest=True")
-    from ugg.hand.geometry import keypoints, points_in_world
-    from ugg.hand.kinematics import forward_kinematics
-
-    positions, facing = points_in_world(forward_kinematics(hand_pose), keypoints())
-    features = [positions / position_scale_m, facing]
-    if nearest:
-        # Exact differences, not the matrix-product shortcut: its rounding at millimetres could
-        # pick another nearest point depending on the batch.
-        distances = torch.cdist(positions, points, compute_mode="donot_use_mm_for_euclid_dist")
-        closest = distances.argmin(dim=-1, keepdim=True).expand(-1, -1, 3)
-        offsets = (torch.gather(points, 1, closest) - positions) / local_scale_m
-        features += [offsets, offsets.norm(dim=-1, keepdim=True)]
-        if normals is not None:
-            # The offset points from the keypoint to the surface: its negation is the keypoint's height.
-            heights = -(offsets * torch.gather(normals, 1, closest)).sum(dim=-1, keepdim=True)
-            features.append(heights)
-    return torch.cat(features, dim=-1)
 
 
 def discriminator_loss(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:

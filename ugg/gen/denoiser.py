@@ -15,7 +15,12 @@ timesteps (asynchronous timesteps, paper eq. 3):
   kNN (``ugg.models.pointcloud.PointTokenizer``, the project's one tokeniser) and
   the per-point prediction comes back up through ``PointUpsampler`` at the output;
 - the hand x_h = g_h ‖ rot6d ‖ t: one token each;
-- each of the N_c contact anchors is a token (a shared embedding: the anchors are a set).
+- each of the N_c contact anchors is a token (a shared embedding: the anchors are a set);
+- with ``hand_geometry`` (issue 29), the hand also enters as geometry: one token per hand keypoint
+  of the current estimate (``ugg.gen.geometry``: placed by forward kinematics, with its palmar
+  direction and its offset to the nearest object point, the discriminator's features from
+  ``ugg.models.grasp_features`` and its Fourier position encoding), and one token of the object's
+  size, so the denoiser need not learn forward kinematics or the object's extent from the latents.
 
 Blocks are pre-norm transformer layers; U-ViT's long skips join block i of the
 first half to the mirror block of the second half through a linear layer on
@@ -68,6 +73,13 @@ class DenoiserConfig:
     object_global: int = ObjectVAEConfig().global_dim
     object_local: int = ObjectVAEConfig().local_dim
     anchors: int = N_CONTACTS
+    #: Keypoint and object-size tokens (``GeometryInputs``); needs the joints as the hand code.
+    hand_geometry: bool = False
+    #: The hand's keypoints are pooled into this many tokens by attention with learned queries: the
+    #: transformer's cost grows with the sequence, and 24 keypoint tokens made a grasp step 1.8x as long.
+    keypoint_tokens: int = 6
+    #: Octaves of the keypoints' Fourier position encoding (the discriminator's default).
+    position_frequencies: int = 4
 
     @property
     def hand_dim(self) -> int:
@@ -94,6 +106,14 @@ class ObjectTokens(NamedTuple):
 
     centres: torch.Tensor
     tokens: torch.Tensor
+
+
+class GeometryInputs(NamedTuple):
+    """What ``hand_geometry`` tokens are made of (``ugg.gen.geometry.EstimateGeometry``): keypoint features
+    (B, K, 10) of the current estimate and the object's size features (B, 2)."""
+
+    keypoints: torch.Tensor
+    object_size: torch.Tensor
 
 
 class UViTDenoiser(nn.Module):
@@ -138,6 +158,18 @@ class UViTDenoiser(nn.Module):
         self.rotation_out = nn.Linear(d, N_ROT6D)
         self.translation_out = nn.Linear(d, N_TRANSLATION)
         self.anchor_out = nn.Linear(d, 3)
+        # Created last and only when used: a model without them draws the same initial weights as before.
+        if c.hand_geometry:
+            from ugg.hand.geometry import keypoints
+            from ugg.models.grasp_features import FourierPositionEncoding, keypoint_feature_count
+
+            self.keypoint_in = nn.Linear(keypoint_feature_count(nearest=True, signed=False), d)
+            self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints().link), d) * 0.02)
+            self.position_encoding = FourierPositionEncoding(d, c.position_frequencies)
+            self.keypoint_queries = nn.Parameter(torch.randn(c.keypoint_tokens, d) * 0.02)
+            self.keypoint_pool = nn.MultiheadAttention(d, c.heads, batch_first=True)
+            self.keypoint_norm = nn.LayerNorm(d)
+            self.size_in = nn.Sequential(nn.Linear(2, d), nn.SiLU(), nn.Linear(d, d))
 
     def object_tokens(self, object_local: torch.Tensor) -> ObjectTokens:
         """FPS + kNN tokens of local latents (B, N, 3 + d_l); pass them back to ``forward`` to skip
@@ -151,13 +183,17 @@ class UViTDenoiser(nn.Module):
         timesteps: torch.Tensor,
         object_tokens: ObjectTokens | None = None,
         predict_object: bool = True,
+        geometry: GeometryInputs | None = None,
     ) -> Modalities:
         """Prediction (x_0 or ε, as the model was trained) of every modality for noisy ``x`` at ``timesteps`` (B, 3) on the 0..T scale.
 
         With ``predict_object`` False the per-point object prediction is not computed
         (returned as zeros): a mode that keeps the object fixed never uses it.
+        ``geometry`` is required by (and only read by) a ``hand_geometry`` model.
         """
         c = self.config
+        if c.hand_geometry and geometry is None:
+            raise ValueError("this denoiser has hand_geometry tokens: pass geometry= (ugg.gen.geometry.EstimateGeometry)")
         batch = timesteps.shape[0]
         from diffusers.models.embeddings import get_timestep_embedding
 
@@ -175,6 +211,7 @@ class UViTDenoiser(nn.Module):
                 (self.rotation_in(hand[:, c.hand_latent : c.hand_latent + N_ROT6D]) + types[3])[:, None],
                 (self.translation_in(hand[:, c.hand_latent + N_ROT6D :]) + types[4])[:, None],
                 self.anchor_in(x.anchors) + types[5],
+                *self._geometry_tokens(geometry),
             ],
             dim=1,
         )
@@ -209,5 +246,16 @@ class UViTDenoiser(nn.Module):
                 ],
                 dim=-1,
             ),
-            anchors=self.anchor_out(tokens[:, first_hand + 3 :]),
+            anchors=self.anchor_out(tokens[:, first_hand + 3 : first_hand + 3 + c.anchors]),
         )
+
+    def _geometry_tokens(self, geometry: GeometryInputs | None) -> list[torch.Tensor]:
+        """The pooled keypoint tokens (B, keypoint_tokens, d) and the size token (B, 1, d), after the anchors;
+        none without hand_geometry."""
+        if not self.config.hand_geometry:
+            return []
+        features = geometry.keypoints
+        keys = self.keypoint_norm(self.keypoint_in(features) + self.keypoint_identity + self.position_encoding(features[..., :3]))
+        queries = self.keypoint_queries.expand(features.shape[0], -1, -1)
+        pooled, _ = self.keypoint_pool(queries, keys, keys, need_weights=False)
+        return [pooled + queries, self.size_in(geometry.object_size)[:, None]]

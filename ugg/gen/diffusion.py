@@ -20,6 +20,13 @@ generation condition on one; UniDiffuser's sampler is in the same position,
 and showing clean conditions during training is what makes the conditional
 modes work at this model size (see the overfit test).
 
+Grasp-first training (issue 29): with ``grasp_fraction`` > 0, that share of the
+steps (drawn per step) trains grasp mode's condition alone: the whole batch
+keeps its object clean (t_o = 0) and its hand and anchors share one t, as the
+sampler meets them; the object's per-point prediction is not computed (the
+upsampler is most of a unified step's cost) and carries no loss. Grasp mode
+is what the pipeline samples; the other steps keep the object and joint modes.
+
 Modes (paper Fig. 1): ``grasp`` keeps the object at t_o = 0 and generates
 hand and anchors; ``object`` keeps the hand at t_h = 0 and generates the
 object latent and the anchors; ``joint`` generates all three.
@@ -33,7 +40,12 @@ from dataclasses import dataclass
 import torch
 
 from ugg.gen.config import ScheduleConfig
-from ugg.gen.denoiser import ANCHORS, HAND, OBJECT, Modalities, ObjectTokens, UViTDenoiser
+from ugg.gen.denoiser import ANCHORS, HAND, OBJECT, GeometryInputs, Modalities, ObjectTokens, UViTDenoiser
+
+#: (x_t, timesteps) -> the geometry tokens' inputs (``ugg.gen.geometry.EstimateGeometry``).
+Geometry = Callable[[Modalities, torch.Tensor], GeometryInputs]
+#: (predicted x_0, scheduler index) -> the x_0 the step follows instead (``ugg.gen.guidance``).
+Guidance = Callable[[Modalities, int], Modalities]
 
 MODES = ("grasp", "object", "joint")
 SAMPLERS = ("ddpm", "ddim")
@@ -120,6 +132,12 @@ def draw_timesteps(batch: int, timesteps: int, clean_probability: float, generat
     return torch.where(clean, torch.zeros_like(t), t)
 
 
+def draw_grasp_timesteps(batch: int, timesteps: int, generator: torch.Generator | None) -> torch.Tensor:
+    """(B, 3) long at grasp mode's condition: the object clean (0), hand and anchors at one t uniform on 1..T."""
+    t = torch.randint(1, timesteps + 1, (batch,), generator=generator)
+    return torch.stack([torch.zeros_like(t), t, t], dim=1)
+
+
 @dataclass(frozen=True)
 class LossParts:
     """The objective and its per-modality parts (mean squared noise error over noised examples)."""
@@ -138,6 +156,8 @@ def diffusion_loss(
     generator: torch.Generator | None,
     clean_probability: float = 0.25,
     total_timesteps: int | None = None,
+    grasp_fraction: float = 0.0,
+    geometry: Geometry | None = None,
 ) -> LossParts:
     """Algorithm 1's loss ‖ε_ξ(x_t, t) − ε‖² with asynchronous timesteps, with the target of the
     scheduler's ``prediction_type`` in place of ε (``prediction_target``).
@@ -145,13 +165,21 @@ def diffusion_loss(
     Each of the four parts (object global code, object local latents, hand,
     anchors) is a mean over its entries and over the examples where that
     modality is noised, so the 8 192 local-latent floats do not drown the hand's
-    73; the total is their sum.
+    73; the total is their sum. ``grasp_fraction``: the share of steps drawn at grasp
+    mode's condition (module docstring; 0 draws nothing more, so earlier runs keep
+    their bytes). ``geometry`` feeds a ``hand_geometry`` denoiser.
     """
     batch = x0.hand.shape[0]
-    timesteps = draw_timesteps(batch, total_timesteps or model.config.timesteps, clean_probability, generator)
+    horizon = total_timesteps or model.config.timesteps
+    grasp_step = grasp_fraction > 0 and float(torch.rand((), generator=generator)) < grasp_fraction
+    if grasp_step:
+        timesteps = draw_grasp_timesteps(batch, horizon, generator)
+    else:
+        timesteps = draw_timesteps(batch, horizon, clean_probability, generator)
     noisy, noise = add_noise(scheduler, x0, timesteps, generator)
     target = prediction_target(scheduler, x0, noise, timesteps)
-    predicted = model(noisy, timesteps)
+    predicted = model(noisy, timesteps, predict_object=not grasp_step,
+                      geometry=geometry(noisy, timesteps) if geometry is not None else None)
     parts = {}
     for name, modality in (("object_global", OBJECT), ("object_local", OBJECT), ("hand", HAND), ("anchors", ANCHORS)):
         error = (getattr(predicted, name) - getattr(target, name)).square().flatten(1).mean(dim=1)
@@ -189,6 +217,8 @@ def sample(
     steps: int | None = None,
     eta: float = 0.0,
     progress: Callable[[int], None] | None = None,
+    geometry: Geometry | None = None,
+    guidance: Guidance | None = None,
 ) -> Modalities:
     """Run the reverse process for ``mode`` and return the clean modalities (B, ...).
 
@@ -196,8 +226,12 @@ def sample(
     fixed, their clean values (the others are ignored and replaced by noise
     drawn from ``generator``). ``steps`` defaults to T for DDPM (Algorithms 2-3
     exactly) and must be given for DDIM; ``eta`` is DDIM's η (0: deterministic
-    from x_T). The fixed modalities come back bit for bit as given.
+    from x_T). The fixed modalities come back bit for bit as given. ``geometry`` feeds a
+    ``hand_geometry`` denoiser; ``guidance`` (a model that predicts x_0 only) replaces each
+    step's predicted x_0 by a guided one before the scheduler steps towards it.
     """
+    if guidance is not None and scheduler.config.prediction_type != "sample":
+        raise ValueError("guidance edits the predicted x_0: it needs a model with prediction_type 'sample'")
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; known: {', '.join(MODES)}")
     generated = GENERATED[mode]
@@ -215,7 +249,11 @@ def sample(
         t = torch.zeros(batch, 3, dtype=torch.long)
         for modality in generated:
             t[:, modality] = int(index) + 1
-        predicted = model(x, t, object_tokens=object_tokens, predict_object=not object_fixed)
+        predicted = model(x, t, object_tokens=object_tokens, predict_object=not object_fixed,
+                          geometry=geometry(x, t) if geometry is not None else None)
+        if guidance is not None:
+            with torch.enable_grad():
+                predicted = guidance(predicted, int(index))
         for modality in generated:
             stepped = []
             for value, eps in zip(_modality_tensors(x, modality), _modality_tensors(predicted, modality)):

@@ -1,4 +1,4 @@
-"""``ugg-v2``: candidates sampled from a trained UGG checkpoint, refined by test-time adaptation.
+"""``ugg-v3``: candidates sampled from a trained UGG checkpoint, refined by test-time adaptation.
 
 For each block of ``batch_size`` candidates of an object: the object's points
 are encoded once (object VAE posterior mean), the hand and anchors are
@@ -22,6 +22,9 @@ by its own seeded call and continues a partial one by a draw of its own
 ``batch_size`` and cut it, so a round of 4 candidates per object sampled 32 and
 kept 4 (0.77 to 0.80 kept grasps per CPU s against 1.83 to 2.17 now, side by
 side: ``benchmarks/README.md``, "Block sizes"); whole blocks are the same bytes in both.
+``ugg-v3`` adds guided sampling (``guide``, ``ugg.gen.guidance``) and the checkpoints of issue 29's
+design (joints instead of the hand VAE, per-dimension latent statistics, keypoint tokens); with
+``guide=none`` a checkpoint of the earlier design gives ``ugg-v2``'s bytes.
 """
 
 from __future__ import annotations
@@ -54,19 +57,26 @@ DEFAULT_STEPS = {"ddpm": 200, "ddim": 20}
 #: the object's mesh (on the held-out objects, 42.5 % SAPIEN success against 38.6 % for the same
 #: samples; benchmarks/README.md); ``generated``, the anchors as decoded (the paper).
 TTA_ANCHORS = ("mesh", "generated")
+#: What guides the reverse steps (``ugg.gen.guidance``): nothing, the TTA energy of each step's x̂_0, the
+#: shipped physics discriminator's −log p(success) (classifier guidance), or both.
+GUIDES = ("none", "energy", "disc", "both")
 
 
 @dataclass(frozen=True)
 class UGGParams:
-    """Everything that determines ``ugg-v2``'s output (recorded as ``generator_params``).
+    """Everything that determines ``ugg-v3``'s output (recorded as ``generator_params``).
 
     ``checkpoint`` is the sha256 of the checkpoint's weights; ``sampler`` is
     ``ddpm`` or ``ddim`` with ``steps`` reverse steps (DDIM with η = ``eta``);
     ``tta_steps`` Adam steps of test-time adaptation at ``tta_learning_rate``
     (0 turns it off) on the loss weighted by ``tta_pen``, ``tta_spen``,
     ``tta_joint`` and ``tta_cont`` (Table 3's ω, ``TTAParams``) towards anchors
-    ``tta_anchors`` (one of ``TTA_ANCHORS``);
-    ``batch_size`` candidates are drawn per seeded block.
+    ``tta_anchors`` (one of ``TTA_ANCHORS``), the joints stepping ``tta_joint_step`` times as far;
+    ``batch_size`` candidates are drawn per seeded block. ``guide`` (one of ``GUIDES``) moves each
+    reverse step's x̂_0 down the energy's gradient by ``guide_scale`` (latent units per unit of energy)
+    from the reverse step ``guide_from`` on (0: every step; ``ugg.gen.guidance``); the discriminator's
+    term (``guide`` disc or both) is weighted ``guide_disc_weight``, and ``guide_disc`` is the weights
+    hash of the discriminator that guides (the shipped one; set by the generator, not by a spec).
     """
 
     checkpoint: str
@@ -80,14 +90,26 @@ class UGGParams:
     tta_joint: float = TTAParams().joint
     tta_cont: float = TTAParams().cont
     tta_anchors: str = "mesh"
+    tta_joint_step: float = TTAParams().joint_step
     batch_size: int = 32
+    guide: str = "none"
+    guide_scale: float = 0.01
+    guide_from: int = 0
+    guide_disc_weight: float = 1.0
+    guide_disc: str = ""
 
     def __post_init__(self) -> None:
         if self.tta_anchors not in TTA_ANCHORS:
             raise ValueError(f"tta_anchors must be one of {', '.join(TTA_ANCHORS)}, got {self.tta_anchors!r}")
+        if self.guide not in GUIDES:
+            raise ValueError(f"guide must be one of {', '.join(GUIDES)}, got {self.guide!r}")
+        if self.guide_scale < 0 or self.guide_disc_weight < 0 or not 0 <= self.guide_from < self.steps:
+            raise ValueError(f"guide_scale must be >= 0 and guide_from in 0..steps-1, got {self.guide_scale}, {self.guide_from}")
         if self.sampler not in SAMPLERS:
             raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
         weights = (self.tta_pen, self.tta_spen, self.tta_joint, self.tta_cont)
+        if self.tta_joint_step <= 0:
+            raise ValueError(f"tta_joint_step must be positive, got {self.tta_joint_step}")
         if self.steps < 1 or self.tta_steps < 0 or self.batch_size < 1 or not 0 <= self.eta <= 1 or min(weights) < 0:
             raise ValueError(f"invalid ugg params: {self}")
 
@@ -104,7 +126,7 @@ def _block_generator(seed: int, block: int) -> torch.Generator:
 class UGGGenerator(Generator):
     """Grasps from a UGG checkpoint folder; ``num_threads`` torch threads (a resource, not a param)."""
 
-    id = "ugg-v2"
+    id = "ugg-v3"
 
     def __init__(self, directory: str | os.PathLike, *, num_threads: int = 1, **overrides):
         """Load ``directory`` (a ``ugg-generator`` checkpoint); ``overrides`` are ``UGGParams`` fields.
@@ -114,12 +136,19 @@ class UGGGenerator(Generator):
         """
         if num_threads < 1:
             raise ValueError(f"num_threads must be at least 1, got {num_threads}")
-        if "checkpoint" in overrides:
-            raise ValueError("the checkpoint hash comes from the folder, it cannot be overridden")
+        if "checkpoint" in overrides or "guide_disc" in overrides:
+            raise ValueError("the checkpoint and guide_disc hashes come from their folders, they cannot be overridden")
         if "sampler" in overrides and "steps" not in overrides:
             overrides["steps"] = DEFAULT_STEPS.get(overrides["sampler"], 1)
         self.model: UGGModel = load_generator(directory)
         self.directory = str(directory)
+        self.discriminator = None
+        if overrides.get("guide") in ("disc", "both"):
+            from ugg.disc.model import load_discriminator
+            from ugg.disc.shipped import SHIPPED_DISCRIMINATOR
+
+            self.discriminator, disc_document = load_discriminator(SHIPPED_DISCRIMINATOR)
+            overrides["guide_disc"] = disc_document["weights_sha256"]
         self.params = UGGParams(checkpoint=self.model.weights_sha256, **overrides)
         # The manifest's and grasp id's record of which weights drew the candidates.
         self.checkpoint_sha256 = self.model.weights_sha256
@@ -137,21 +166,44 @@ class UGGGenerator(Generator):
             torch.zeros(batch, c.denoiser.anchors, 3),
         )
 
-    def _sample(self, mode: str, condition: Modalities, generator: torch.Generator) -> Modalities:
+    def _sample(self, mode: str, condition: Modalities, generator: torch.Generator,
+                guide_points: torch.Tensor | None = None, guide_normals: torch.Tensor | None = None) -> Modalities:
+        """The reverse process of ``mode``; guided (``params.guide``) when ``guide_points`` (the object's
+        points, metres) are given, and their ``guide_normals`` where the discriminator guides."""
+        from ugg.gen.geometry import EstimateGeometry
+
         scheduler = make_scheduler(self.model.config.schedule, self.params.sampler)
+        geometry = EstimateGeometry(self.model.codec, scheduler) if self.model.config.denoiser.hand_geometry else None
+        guidance = None
+        params = self.params
+        if guide_points is not None and params.guide != "none":
+            from ugg.gen.guidance import DiscriminatorGuidance, EnergyGuidance
+
+            scheduler.set_timesteps(params.steps)
+            first_index = int(scheduler.timesteps[params.guide_from])
+            if params.guide == "energy":
+                guidance = EnergyGuidance(self.model.codec, guide_points, params.tta(), params.guide_scale, first_index)
+            else:
+                if guide_normals is None:
+                    raise ValueError(f"guide={params.guide} scores grasps with the discriminator: pass the object's normals")
+                guidance = DiscriminatorGuidance(self.model.codec, guide_points, guide_normals, params.tta(),
+                                                 params.guide_scale, self.discriminator, params.guide_disc_weight,
+                                                 with_energy=params.guide == "both", first_index=first_index)
         return sample(
-            self.model.denoiser, scheduler, mode, condition, generator, steps=self.params.steps, eta=self.params.eta
+            self.model.denoiser, scheduler, mode, condition, generator, steps=self.params.steps, eta=self.params.eta,
+            geometry=geometry, guidance=guidance,
         )
 
     def grasps(self, points: torch.Tensor, generator: torch.Generator, batch: int, tta: bool = True,
-               mesh: tuple[np.ndarray, np.ndarray] | None = None):
+               mesh: tuple[np.ndarray, np.ndarray] | None = None, normals: torch.Tensor | None = None):
         """Grasp mode for one object's points (N, 3): (poses (batch, 31), anchors (batch, N_c, 3)), metres,
         adapted by TTA when ``tta`` and ``tta_steps`` > 0. ``mesh`` (vertices, faces) in the same
-        frame is the surface ``tta_anchors="mesh"`` moves the anchors to; TTA refuses to run without it."""
+        frame is the surface ``tta_anchors="mesh"`` moves the anchors to; TTA refuses to run without it.
+        ``normals`` (N, 3), the outward normals at ``points``, are needed where the discriminator guides."""
         codec = self.model.codec
         object_global, object_local = codec.encode_object(points[None])
         condition = self._condition(batch, object_global.expand(batch, -1), object_local.expand(batch, -1, -1))
-        x = self._sample("grasp", condition, generator)
+        x = self._sample("grasp", condition, generator, guide_points=points, guide_normals=normals)
         poses, anchors = codec.decode_hand(x.hand), codec.decode_anchors(x.anchors)
         if tta and self.params.tta_steps > 0:
             if self.params.tta_anchors == "mesh":
@@ -184,9 +236,11 @@ class UGGGenerator(Generator):
         poses, anchors = [np.zeros((0, POSE_DIM), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
         with torch_threads(self.num_threads):
             points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
+            normals = torch.tensor(obj.normals, dtype=torch.float32)
             for block, start in enumerate(range(0, n, size)):
                 count = min(size, n - start)
-                pose, anchor = self.grasps(points, _block_generator(seed, block), count, mesh=(obj.vertices, obj.faces))
+                pose, anchor = self.grasps(points, _block_generator(seed, block), count, mesh=(obj.vertices, obj.faces),
+                                           normals=normals)
                 poses.append(pose.numpy().astype(np.float32))
                 anchors.append(anchor.numpy().astype(np.float32))
         return Candidates(hand_poses=np.concatenate(poses), contact_anchors=np.concatenate(anchors))

@@ -6,12 +6,15 @@ import os
 from dataclasses import dataclass
 from typing import Any
 
-from ugg.gen.codec import LatentCodec, LatentScales
+from ugg.gen.codec import LatentCodec, LatentScales, LatentStatistics
 from ugg.gen.config import GeneratorConfig
 from ugg.gen.denoiser import UViTDenoiser
 from ugg.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 GENERATOR_KIND = "ugg-generator"
+#: Keys of a generator checkpoint's ``config`` that are not ``GeneratorConfig`` fields: where its VAEs
+#: came from and the latent statistics (``latent_scales`` before per-dimension statistics).
+NOT_NETWORK_CONFIG = ("vae_sources", "latent_scales", "latent_statistics")
 
 
 @dataclass
@@ -35,17 +38,25 @@ def load_generator(directory: str | os.PathLike) -> UGGModel:
     the networks raises ``CheckpointError`` naming the folder.
     """
     tensors, document = load_checkpoint(directory, GENERATOR_KIND)
-    data = {key: value for key, value in document["config"].items() if key not in ("vae_sources", "latent_scales")}
+    stored = document["config"]
+    data = {key: value for key, value in stored.items() if key not in NOT_NETWORK_CONFIG}
     try:
         config = GeneratorConfig.from_dict(data)
-        scales = LatentScales(**document["config"].get("latent_scales", {}))
+        codec = LatentCodec(config.hand_vae if config.uses_hand_vae else None, config.object_vae)
+        if "latent_statistics" in stored:
+            codec.statistics = LatentStatistics.from_dict(stored["latent_statistics"])
+        else:
+            codec.statistics = LatentStatistics.from_scales(LatentScales(**stored.get("latent_scales", {})), codec.dims(),
+                                                            codec.hand_code)
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(str(directory), f"config does not describe a UGG generator ({error})") from None
-    codec = LatentCodec(config.hand_vae, config.object_vae, scales)
     denoiser = UViTDenoiser(config.denoiser)
     float32 = {name: value.float() if value.is_floating_point() else value for name, value in tensors.items()}
+    modules = [("object_vae.", codec.object_vae), ("denoiser.", denoiser)]
+    if codec.hand_vae is not None:
+        modules.insert(0, ("hand_vae.", codec.hand_vae))
     try:
-        for prefix, module in (("hand_vae.", codec.hand_vae), ("object_vae.", codec.object_vae), ("denoiser.", denoiser)):
+        for prefix, module in modules:
             module.load_state_dict({name[len(prefix) :]: value for name, value in float32.items() if name.startswith(prefix)})
     except RuntimeError as error:
         first_line = str(error).strip().splitlines()[0]

@@ -50,7 +50,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ugg.gen.codec import LatentCodec, LatentScales
+from ugg.gen.codec import LatentCodec, LatentStatistics
 from ugg.gen.config import GeneratorConfig, preset
 from ugg.gen.denoiser import Modalities, UViTDenoiser
 from ugg.gen.diffusion import diffusion_loss, make_scheduler
@@ -85,7 +85,8 @@ class TrainConfig:
     Adam with a cosine learning rate from ``learning_rate`` to
     ``min_learning_rate`` over ``steps`` (Table 3: Adam, 2e-4, cosine to 2e-6).
     ``clean_probability`` is the diffusion stage's chance that a modality is
-    kept clean (``ugg.gen.diffusion``). ``data_digests`` (e.g. the training
+    kept clean, ``grasp_fraction`` its share of steps at grasp mode's condition
+    (``ugg.gen.diffusion``). ``data_digests`` (e.g. the training
     shards' sha256) and ``command`` are recorded in the checkpoint's config.
     """
 
@@ -97,6 +98,7 @@ class TrainConfig:
     log_every: int = 10
     seed: int = 0
     clean_probability: float = 0.25
+    grasp_fraction: float = 0.0
     device: str = "cpu"
     data_digests: tuple[tuple[str, str], ...] = ()
     command: str = ""
@@ -104,7 +106,7 @@ class TrainConfig:
     init_from_sha256: str = ""
 
     def __post_init__(self) -> None:
-        if self.steps < 1 or self.checkpoint_every < 1 or self.log_every < 1:
+        if self.steps < 1 or self.checkpoint_every < 1 or self.log_every < 1 or not 0 <= self.grasp_fraction <= 1:
             raise ValueError(f"invalid training config: {self}")
         preset(self.preset)
 
@@ -115,7 +117,8 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
-        data = dict(data)
+        # A state saved before grasp_fraction existed trained without grasp steps.
+        data = {"grasp_fraction": 0.0, **data}
         data["data_digests"] = tuple(tuple(pair) for pair in data.get("data_digests", ()))
         return cls(**data)
 
@@ -187,19 +190,23 @@ class _ObjectVAEStage(_Stage):
 class _DiffusionStage(_Stage):
     kind = GENERATOR_KIND
 
-    def __init__(self, generator_config, device, codec: LatentCodec, clean_probability: float, vae_sources: dict):
+    def __init__(self, generator_config, device, codec: LatentCodec, train: TrainConfig, vae_sources: dict):
+        from ugg.gen.geometry import EstimateGeometry
+
         super().__init__(generator_config, device)
         self.codec = codec.to(device).eval()
         self.scheduler = make_scheduler(generator_config.schedule)
-        self.clean_probability = clean_probability
+        self.clean_probability = train.clean_probability
+        self.grasp_fraction = train.grasp_fraction
         self.vae_sources = vae_sources
+        self.geometry = EstimateGeometry(self.codec, self.scheduler) if generator_config.denoiser.hand_geometry else None
         self._latents: dict[bytes, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def build(self) -> nn.Module:
         return UViTDenoiser(self.generator_config.denoiser)
 
     def object_latents(self, points: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """Scaled (g_o, l_o) of each point cloud of a batch.
+        """Normalised (g_o, l_o) of each point cloud of a batch.
 
         The object VAE is frozen here, so a cloud's posterior mean is computed
         once and kept (a dataset has a few hundred (object, scale) clouds, each
@@ -212,11 +219,10 @@ class _DiffusionStage(_Stage):
                 if len(self._latents) >= OBJECT_LATENT_CACHE:
                     self._latents.pop(next(iter(self._latents)))
                 cloud = torch.as_tensor(points[index : index + 1], device=self.device)
-                with torch.no_grad():
-                    self._latents[key] = self.codec.object_vae.latent(normalize_points(cloud))
-        scales = self.codec.scales
-        object_global = torch.cat([self._latents[key][0] for key in keys]) / scales.object_global
-        object_local = torch.cat([self._latents[key][1] for key in keys]) / scales.object_local
+                self._latents[key] = self.codec.raw_object(cloud)
+        statistics = self.codec.statistics
+        object_global = statistics["object_global"].standardize(torch.cat([self._latents[key][0] for key in keys]))
+        object_local = statistics["object_local"].standardize(torch.cat([self._latents[key][1] for key in keys]))
         return object_global, object_local
 
     def encode(self, batch: Batch):
@@ -238,6 +244,8 @@ class _DiffusionStage(_Stage):
             generator,
             self.clean_probability,
             total_timesteps=self.generator_config.denoiser.timesteps,
+            grasp_fraction=self.grasp_fraction,
+            geometry=self.geometry,
         )
         return parts.total, {
             "object_global": parts.object_global,
@@ -250,7 +258,7 @@ class _DiffusionStage(_Stage):
         return {
             **self.generator_config.to_dict(),
             "vae_sources": self.vae_sources,
-            "latent_scales": self.codec.scales._asdict(),
+            "latent_statistics": self.codec.statistics.to_dict(),
         }
 
     def final_tensors(self, model):
@@ -258,8 +266,9 @@ class _DiffusionStage(_Stage):
 
 
 def generator_tensors(codec: LatentCodec, denoiser: nn.Module) -> dict[str, torch.Tensor]:
-    """The tensors of a generator checkpoint: ``hand_vae.*``, ``object_vae.*`` and ``denoiser.*``."""
-    tensors = {f"hand_vae.{name}": value for name, value in codec.hand_vae.state_dict().items()}
+    """The tensors of a generator checkpoint: ``hand_vae.*`` (where the fingers are a VAE code),
+    ``object_vae.*`` and ``denoiser.*``."""
+    tensors = {f"hand_vae.{name}": value for name, value in codec.hand_vae.state_dict().items()} if codec.hand_vae else {}
     tensors.update({f"object_vae.{name}": value for name, value in codec.object_vae.state_dict().items()})
     tensors.update({f"denoiser.{name}": value for name, value in denoiser.state_dict().items()})
     return tensors
@@ -304,33 +313,40 @@ def train_diffusion(
     batches: BatchSource,
     out_dir: str | os.PathLike,
     *,
-    hand_vae_dir: str | os.PathLike,
+    hand_vae_dir: str | os.PathLike | None,
     object_vae_dir: str | os.PathLike,
     report: Reporter | None = None,
     init_from: str | os.PathLike | None = None,
+    statistics: LatentStatistics | None = None,
 ) -> dict:
-    """Train the U-ViT on latents of the two trained VAEs (frozen), from ``init_from``'s denoiser
+    """Train the U-ViT on latents of the trained VAEs (frozen), from ``init_from``'s denoiser
     when given; the final checkpoint in ``out_dir`` is a whole generator (kind ``ugg-generator``)
-    that ``UGGGenerator`` loads."""
+    that ``UGGGenerator`` loads. ``hand_vae_dir`` is None for a preset whose fingers are the joints.
+
+    The latent statistics are measured on the first batches of the source, or taken as given
+    (``statistics``: a warm start keeps its model's, so the denoiser sees the latent it learned)."""
     generator_config = preset(config.preset)
-    codec = LatentCodec(generator_config.hand_vae, generator_config.object_vae)
+    codec = LatentCodec(generator_config.hand_vae if generator_config.uses_hand_vae else None, generator_config.object_vae)
+    vaes = [("object_vae", codec.object_vae, object_vae_dir, OBJECT_VAE_KIND, generator_config.object_vae)]
+    if codec.hand_vae is not None:
+        if hand_vae_dir is None:
+            raise ValueError(f"preset {config.preset!r} encodes the fingers with the hand VAE: pass hand_vae_dir")
+        vaes.insert(0, ("hand_vae", codec.hand_vae, hand_vae_dir, HAND_VAE_KIND, generator_config.hand_vae))
     sources = {}
-    for name, module, directory, kind, vae_config in (
-        ("hand_vae", codec.hand_vae, hand_vae_dir, HAND_VAE_KIND, generator_config.hand_vae),
-        ("object_vae", codec.object_vae, object_vae_dir, OBJECT_VAE_KIND, generator_config.object_vae),
-    ):
+    for name, module, directory, kind, vae_config in vaes:
         tensors, document = load_checkpoint(directory, kind)
         if document["config"] != vae_config.to_dict():
             raise CheckpointError(str(directory), f"{name} config {document['config']} is not preset {config.preset!r}'s")
         module.load_state_dict({key: value.float() if value.is_floating_point() else value for key, value in tensors.items()})
         sources[name] = document["weights_sha256"]
-    stage = _DiffusionStage(generator_config, torch.device(config.device), codec, config.clean_probability, sources)
-    # The latent scales come from the first batches of the source, so a resumed run measures the same ones.
-    calibration = [batch for _, batch in zip(range(CALIBRATION_BATCHES), batches(0))]
-    unscaled = [stage.encode(batch) for batch in calibration]
-    codec.scales = LatentScales.measure(
-        Modalities(*(torch.cat(parts) for parts in zip(*unscaled))), generator_config.hand_vae.latent
-    )
+    stage = _DiffusionStage(generator_config, torch.device(config.device), codec, config, sources)
+    if statistics is None:
+        # Measured on the first batches of the source, so a resumed run measures the same ones.
+        calibration = [batch for _, batch in zip(range(CALIBRATION_BATCHES), batches(0))]
+        raw = [stage.encode(batch) for batch in calibration]  # the codec's statistics are the identity here
+        statistics = LatentStatistics.measure(Modalities(*(torch.cat(parts) for parts in zip(*raw))), codec.hand_code,
+                                              per_dimension=generator_config.latent_normalization == "per-dimension")
+    codec.statistics = statistics
     return _train(stage, config, batches, Path(out_dir), report, warm_start_tensors(init_from, "denoiser.", config))
 
 
@@ -491,32 +507,32 @@ def read_loss_log(path: str | os.PathLike) -> list[dict]:
 
 
 def plot_loss(log_path: str | os.PathLike, png_path: str | os.PathLike, title: str = "") -> None:
-    """A PNG of every loss column of ``log_path`` against the step (log scale), written atomically."""
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
+    """A PNG of the loss columns of ``log_path`` against the step, written atomically: the total on top and
+    each part in its own panel below, each on its own log scale (a VAE's KL and its reconstruction differ
+    by orders of magnitude, and one shared axis made both unreadable). Entries of exactly 0 (a part no
+    example of that step trained, e.g. the object's at grasp mode's condition) are gaps, not points at a
+    floor that squashed the axis."""
+    from ugg.plots import figure, png_bytes
 
     records = read_loss_log(log_path)
-    figure = Figure(figsize=(7, 4), dpi=100)
-    axes = figure.subplots()
-    if records:
-        steps = [record["step"] for record in records]
-        for key in sorted(records[-1]):
-            if key in ("step", "lr"):
-                continue
-            values = [record.get(key, float("nan")) for record in records]
-            axes.plot(steps, np.maximum(values, 1e-12), label=key, linewidth=2 if key == "loss" else 1)
-        axes.set_yscale("log")
-        axes.legend(fontsize=8)
-    axes.set_xlabel("step")
-    axes.set_ylabel("loss")
-    axes.set_title(title)
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png")
-    atomic_write_bytes(png_path, buffer.getvalue())
+    columns = sorted({key for record in records for key in record} - {"step", "lr", "loss"})
+    panels = ["loss", *columns] if records else ["loss"]
+    drawn = figure(7, 1.6 + 1.3 * len(panels))
+    axes = drawn.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    steps = [record["step"] for record in records]
+    for axis, key in zip(axes, panels):
+        values = np.array([record.get(key, np.nan) for record in records], dtype=float)
+        values[values <= 0] = np.nan
+        # Markers as well as lines: a part logged only now and then (between gaps) is points, not nothing.
+        axis.plot(steps, values, linewidth=1.5 if key == "loss" else 0.8, marker=".", markersize=2)
+        if np.isfinite(values).any():
+            axis.set_yscale("log")
+        axis.set_ylabel(key, fontsize=8)
+        axis.tick_params(labelsize=7)
+    axes[0].set_title(title)
+    axes[-1].set_xlabel("step")
+    drawn.tight_layout()
+    atomic_write_bytes(png_path, png_bytes(drawn))
 
 
 # ---------------------------------------------------------------------------- Ray Train

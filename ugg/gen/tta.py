@@ -62,6 +62,10 @@ class TTAParams:
     spen: float = 0.01
     joint: float = 0.01
     cont: float = 10.0
+    #: The joints' step size as a multiple of ``learning_rate`` (Adam's step is about its step size in
+    #: each coordinate, so one size is 5 mm of translation and 0.29 degrees of a finger joint alike);
+    #: 1 is the paper's single step size.
+    joint_step: float = 1.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -148,7 +152,16 @@ def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor
         loss = TTALoss(object_points)
         # A term weighted 0 adds exactly nothing (0 · x = 0, and 0 to its gradient), so it is not computed.
         unweighted = frozenset(name for name in TTATerms._fields if getattr(params, name) == 0)
-        adapted, _ = descend(lambda p, a: loss.terms(p, a, unweighted).total(params), pose, anchors, params.steps,
-                             params.learning_rate)
+        if params.joint_step == 1:
+            adapted, _ = descend(lambda p, a: loss.terms(p, a, unweighted).total(params), pose, anchors, params.steps,
+                                 params.learning_rate)
+        else:
+            # Adam's step is scale-free per coordinate, so descending in joints / joint_step moves the
+            # joints joint_step times as far per step as the rest.
+            scale = torch.ones(pose.shape[-1], dtype=pose.dtype)
+            scale[POSE_JOINTS] = params.joint_step
+            adapted, _ = descend(lambda u, a: loss.terms(u * scale, a, unweighted).total(params), pose / scale, anchors,
+                                 params.steps, params.learning_rate)
+            adapted = adapted * scale
     joints, rot6d, translation = normalize_pose(adapted)
     return pose_from_normalized(joints, rot6d, translation)
