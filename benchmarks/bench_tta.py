@@ -5,7 +5,7 @@ every catalogued (object, scale) of ROOT among ``--objects`` gets ``--candidates
 grasps from the same sampling seed, so the specs that differ only in their TTA
 settings adapt the very same raw samples; each grasp is labelled by the default
 SAPIEN protocol in this process. Prints success, success_all6, mean max
-penetration, CPU seconds and success by scale per spec; with two or more specs,
+penetration, CPU seconds (all, and sampling's per grasp) and success by scale per spec; with two or more specs,
 each against the first slot by slot (grasps gained and lost, the two-sided
 sign test's p). ``--json`` also keeps every slot's labels. Objects are named as in ``builtin:NAME,...``;
 pass held-out ones (a generator's ``config.json`` lists its split).
@@ -62,7 +62,9 @@ def main() -> None:
     for spec in args.specs.split(";"):
         generator = make_generator(spec)
         start = time.process_time()
-        labels = [backend.run(obj, generator.sample_range(obj, 0, args.candidates, seed=args.seed).hand_poses) for obj in objects]
+        poses = [generator.sample_range(obj, 0, args.candidates, seed=args.seed).hand_poses for obj in objects]
+        sample_cpu_s = time.process_time() - start
+        labels = [backend.run(obj, pose) for obj, pose in zip(objects, poses)]
         success = np.concatenate([label.success for label in labels]).astype(bool)
         slot_scales = np.concatenate([np.full(len(label.success), ref.scale) for ref, label in zip(refs, labels)])
         row = {
@@ -72,6 +74,7 @@ def main() -> None:
             "success_all6": float(np.mean(np.concatenate([label.success_all6 for label in labels]))),
             "mean_max_penetration_mm": 1000 * float(np.nanmean(np.concatenate([label.max_penetration_m for label in labels]))),
             "cpu_s": time.process_time() - start,
+            "sample_cpu_s_per_grasp": sample_cpu_s / len(success),
             "success_by_scale": {f"{s:g}": float(np.mean(success[np.isclose(slot_scales, s)])) for s in scales},
         }
         if first_success is None:

@@ -167,7 +167,7 @@ def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones(monke
 
     seen = []
 
-    def recording_adapt(pose, object_points, anchors, params):
+    def recording_adapt(pose, object_points, anchors, params, normals=None):
         seen.append(anchors.clone())
         return pose
 
@@ -203,3 +203,69 @@ def test_a_joint_step_of_one_is_the_single_step_size_and_a_larger_one_moves_the_
     further = adapt(pose, points, anchors, dataclasses.replace(base, joint_step=4.0))
     moved = lambda adapted: (adapted[:, POSE_JOINTS] - pose[:, POSE_JOINTS]).abs().mean()  # noqa: E731
     assert moved(further) > 2 * moved(single)
+
+
+def _box_grasps_with_normals():
+    from tests.gen.fixtures import box_with_grasps
+
+    obj, poses, anchors = box_with_grasps(8, seed=5)
+    return (torch.tensor(obj.points), torch.tensor(obj.normals), torch.as_tensor(poses),
+            torch.as_tensor(anchors, dtype=torch.float32))
+
+
+def test_dexgraspnet_objective_lowers_the_seed_energy_within_joint_limits():
+    from ugg.gen.tta import dexgraspnet_contacts
+    from ugg.hand.geometry import contact_candidates
+    from ugg.seed.energy import SeedEnergy
+    from ugg.seed.object_surface import ObjectSurface
+    from ugg.seed.params import EnergyWeights
+
+    points, normals, pose, anchors = _box_grasps_with_normals()
+    params = TTAParams(objective="dexgraspnet", steps=60)
+    adapted = adapt(pose, points, anchors, params, normals=normals)
+    energy = SeedEnergy(ObjectSurface(points, normals), points, contact_candidates())
+    contacts = dexgraspnet_contacts(energy, pose, anchors)
+    before = energy.terms(pose, contacts).total(EnergyWeights())
+    after = energy.terms(adapted, contacts).total(EnergyWeights())
+    assert after.mean() < 0.5 * before.mean()
+    joints = adapted[:, POSE_JOINTS].double().numpy()
+    assert (joints >= JOINT_LOWER - 1e-6).all() and (joints <= JOINT_UPPER + 1e-6).all()
+    # The paper's objective from the same starts descends another loss: the two must differ.
+    assert not torch.allclose(adapted, adapt(pose, points, anchors, TTAParams(steps=60)))
+
+
+def test_dexgraspnet_contacts_are_the_candidates_the_anchors_sit_on():
+    from ugg.gen.tta import dexgraspnet_contacts
+    from ugg.hand.geometry import contact_candidates
+    from ugg.seed.energy import SeedEnergy
+    from ugg.seed.object_surface import ObjectSurface
+
+    points, normals, pose, _ = _box_grasps_with_normals()
+    energy = SeedEnergy(ObjectSurface(points, normals), points, contact_candidates())
+    chosen = torch.randint(energy.n_candidates, (len(pose), 5), generator=torch.Generator().manual_seed(0))
+    on_candidates = energy.contact_points(energy.placement(pose), chosen).detach()
+    assert torch.equal(dexgraspnet_contacts(energy, pose, on_candidates), chosen)
+
+
+def test_dexgraspnet_objective_needs_normals_and_unknown_objectives_are_refused():
+    points, _, pose, anchors = _box_grasps_with_normals()
+    with pytest.raises(ValueError, match="normals"):
+        adapt(pose, points, anchors, TTAParams(objective="dexgraspnet", steps=2))
+    with pytest.raises(ValueError, match="objective must be one of anchors, dexgraspnet"):
+        TTAParams(objective="closure")
+
+
+def test_pulled_back_hands_move_along_their_approach_and_open():
+    from ugg.gen.tta import pulled_back
+    from ugg.seed.initialization import open_hand_joints
+
+    points, _, pose, _ = _box_grasps_with_normals()  # palms facing the box from outside
+    moved = pulled_back(pose, 0.03, 1.0)
+    step = (moved - pose)[:, POSE_TRANSLATION]
+    assert torch.allclose(step.norm(dim=-1), torch.full((len(pose),), 0.03), atol=1e-6)
+    # Backwards: away from the box the palm faces, so every wrist ends farther from its centre.
+    assert (moved[:, POSE_TRANSLATION].norm(dim=-1) > pose[:, POSE_TRANSLATION].norm(dim=-1)).all()
+    assert torch.allclose(moved[:, POSE_JOINTS], torch.tensor(open_hand_joints(), dtype=torch.float32).expand(len(pose), -1))
+    half = pulled_back(pose, 0.0, 0.5)
+    assert torch.equal(half[:, POSE_TRANSLATION], pose[:, POSE_TRANSLATION])
+    assert torch.allclose(half[:, POSE_JOINTS], 0.5 * (pose[:, POSE_JOINTS] + moved[:, POSE_JOINTS]), atol=1e-6)

@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ugg.conventions import POSE_JOINTS
+from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
 from ugg.gen.normalization import normalize_pose, pose_from_normalized
 from ugg.hand.distance import (
     anchor_distance,
@@ -45,6 +45,10 @@ from ugg.hand.distance import (
 from ugg.hand.geometry import primitives, surface_points
 from ugg.seed.optimizer import descend
 from ugg.seed.proximity import HandSelfPenetration, ObjectPenetration
+
+
+#: The losses ``adapt`` can descend (``TTAParams.objective``).
+TTA_OBJECTIVES = ("anchors", "dexgraspnet")
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,23 @@ class TTAParams:
     #: each coordinate, so one size is 5 mm of translation and 0.29 degrees of a finger joint alike);
     #: 1 is the paper's single step size.
     joint_step: float = 1.0
+    #: What the descent lowers (``TTA_OBJECTIVES``): ``anchors``, the paper's loss above; ``dexgraspnet``,
+    #: the seed's energy (``ugg.seed.energy``, its weights) with the hand's contact candidates nearest the
+    #: anchors as its contacts, so the generated anchors choose which parts of the hand touch and the
+    #: force-closure, distance and penetration terms make the touch hold (the weights above go unused).
+    objective: str = "anchors"
+    #: Before the descent each hand is pulled back this far (metres) along its approach direction (the
+    #: seed's: between the palm normal and the fingers, ``ugg.seed.initialization``), and its joints moved
+    #: this fraction of the way to the seed's open hand: a hand generated inside the object then closes
+    #: on it from outside, as the seed's hands do, instead of being pushed out by the penetration term.
+    retreat_m: float = 0.0
+    open_hand: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.objective not in TTA_OBJECTIVES:
+            raise ValueError(f"the TTA objective must be one of {', '.join(TTA_OBJECTIVES)}, got {self.objective!r}")
+        if self.retreat_m < 0 or not 0 <= self.open_hand <= 1:
+            raise ValueError(f"retreat_m must be >= 0 and open_hand in [0, 1], got {self.retreat_m}, {self.open_hand}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -143,25 +164,72 @@ def closest_on_mesh(anchors: torch.Tensor, vertices: np.ndarray, faces: np.ndarr
     return torch.as_tensor(closest, dtype=anchors.dtype).reshape(anchors.shape)
 
 
-def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor, params: TTAParams) -> torch.Tensor:
+def dexgraspnet_contacts(energy, pose: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+    """For each hand (B, 31) and each of its anchors (B, N_c, 3): the index (B, N_c) of the hand's
+    contact candidate (``energy.candidates``, placed by the pose) nearest that anchor."""
+    with torch.no_grad():
+        every = torch.arange(energy.n_candidates).expand(pose.shape[0], -1)
+        placed = energy.contact_points(energy.placement(pose), every)
+        return torch.cdist(anchors.to(placed.dtype), placed).argmin(dim=-1)
+
+
+def pulled_back(pose: torch.Tensor, retreat_m: float, open_hand: float) -> torch.Tensor:
+    """Hands (B, 31) moved ``retreat_m`` back along their approach direction, joints ``open_hand`` of
+    the way to the seed's open hand (see ``TTAParams``)."""
+    from ugg.hand.rotations import rot6d_to_matrix
+    from ugg.seed.initialization import PALM_IN_APPROACH_FRAME, open_hand_joints
+
+    pose = pose.detach().clone()
+    palm = rot6d_to_matrix(pose[:, POSE_ROT6D])
+    approach = (palm @ torch.tensor(PALM_IN_APPROACH_FRAME.T, dtype=pose.dtype))[:, :, 2]
+    pose[:, POSE_TRANSLATION] -= retreat_m * approach
+    open_joints = torch.tensor(open_hand_joints(), dtype=pose.dtype)
+    pose[:, POSE_JOINTS] = (1 - open_hand) * pose[:, POSE_JOINTS] + open_hand * open_joints
+    return pose
+
+
+def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor, params: TTAParams,
+          normals: torch.Tensor | None = None) -> torch.Tensor:
     """Adapted poses (B, 31): ``params.steps`` Adam steps on the loss, then rot6d orthonormalised
-    and joints clamped. Deterministic: no randomness, CPU ops only."""
+    and joints clamped. Deterministic: no randomness, CPU ops only. ``normals`` (N, 3), the outward
+    normals at ``object_points``, are needed by the ``dexgraspnet`` objective."""
     if params.steps == 0:
         adapted = pose.detach()
     else:
-        loss = TTALoss(object_points)
-        # A term weighted 0 adds exactly nothing (0 · x = 0, and 0 to its gradient), so it is not computed.
-        unweighted = frozenset(name for name in TTATerms._fields if getattr(params, name) == 0)
+        if params.objective == "dexgraspnet":
+            if normals is None:
+                raise ValueError("the dexgraspnet TTA objective needs the object's normals")
+            from ugg.hand.geometry import contact_candidates
+            from ugg.seed.energy import SeedEnergy
+            from ugg.seed.object_surface import ObjectSurface
+            from ugg.seed.params import EnergyWeights
+
+            seed_energy = SeedEnergy(ObjectSurface(object_points, normals), object_points, contact_candidates())
+            weights = EnergyWeights()
+            # Chosen where the generator put the hand, before any pull-back.
+            fixed = dexgraspnet_contacts(seed_energy, pose, anchors)
+
+            def energy(p, contact_index):
+                return seed_energy.terms(p, contact_index).total(weights)
+        else:
+            loss = TTALoss(object_points)
+            # A term weighted 0 adds exactly nothing (0 · x = 0, and 0 to its gradient), so it is not computed.
+            unweighted = frozenset(name for name in TTATerms._fields if getattr(params, name) == 0)
+            fixed = anchors
+
+            def energy(p, a):
+                return loss.terms(p, a, unweighted).total(params)
+        if params.retreat_m > 0 or params.open_hand > 0:
+            pose = pulled_back(pose, params.retreat_m, params.open_hand)
         if params.joint_step == 1:
-            adapted, _ = descend(lambda p, a: loss.terms(p, a, unweighted).total(params), pose, anchors, params.steps,
-                                 params.learning_rate)
+            adapted, _ = descend(energy, pose, fixed, params.steps, params.learning_rate)
         else:
             # Adam's step is scale-free per coordinate, so descending in joints / joint_step moves the
             # joints joint_step times as far per step as the rest.
             scale = torch.ones(pose.shape[-1], dtype=pose.dtype)
             scale[POSE_JOINTS] = params.joint_step
-            adapted, _ = descend(lambda u, a: loss.terms(u * scale, a, unweighted).total(params), pose / scale, anchors,
-                                 params.steps, params.learning_rate)
+            adapted, _ = descend(lambda u, a: energy(u * scale, a), pose / scale, fixed, params.steps,
+                                 params.learning_rate)
             adapted = adapted * scale
     joints, rot6d, translation = normalize_pose(adapted)
     return pose_from_normalized(joints, rot6d, translation)
