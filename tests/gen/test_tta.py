@@ -167,7 +167,7 @@ def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones(monke
 
     seen = []
 
-    def recording_adapt(pose, object_points, anchors, params, normals=None):
+    def recording_adapt(pose, object_points, anchors, params, normals=None, generator=None):
         seen.append(anchors.clone())
         return pose
 
@@ -269,3 +269,33 @@ def test_pulled_back_hands_move_along_their_approach_and_open():
     half = pulled_back(pose, 0.0, 0.5)
     assert torch.equal(half[:, POSE_TRANSLATION], pose[:, POSE_TRANSLATION])
     assert torch.allclose(half[:, POSE_JOINTS], 0.5 * (pose[:, POSE_JOINTS] + moved[:, POSE_JOINTS]), atol=1e-6)
+
+
+def test_random_contacts_follow_the_stream_and_restarts_never_end_higher():
+    from ugg.hand.geometry import contact_candidates
+    from ugg.seed.energy import SeedEnergy
+    from ugg.seed.object_surface import ObjectSurface
+    from ugg.seed.params import EnergyWeights
+
+    points, normals, pose, anchors = _box_grasps_with_normals()
+    one = TTAParams(objective="dexgraspnet", contacts="random", steps=20, retreat_m=0.02, open_hand=1.0)
+    def run(params, seed):
+        return adapt(pose, points, anchors, params, normals=normals, generator=torch.Generator().manual_seed(seed))
+    assert torch.equal(run(one, 4), run(one, 4))
+    assert not torch.equal(run(one, 4), run(one, 5))  # the contacts are the stream's
+    with pytest.raises(ValueError, match="pass a generator"):
+        adapt(pose, points, anchors, one, normals=normals)
+    # Restarts: run k draws the stream's k-th contacts; the first run is the one-restart run, and the
+    # kept result has the lowest final energy of the three, so no more than that run's.
+    energy = SeedEnergy(ObjectSurface(points, normals), points, contact_candidates())
+    stream = torch.Generator().manual_seed(4)
+    draws = [torch.randint(energy.n_candidates, (len(pose), 6), generator=stream) for _ in range(3)]
+    single = run(one, 4)
+    three = run(TTAParams(objective="dexgraspnet", contacts="random", steps=20, retreat_m=0.02, open_hand=1.0,
+                          restarts=3), 4)
+    weights = EnergyWeights()
+    kept = torch.stack([energy.terms(three, d).total(weights) for d in draws]).min(dim=0).values
+    assert (kept <= energy.terms(single, draws[0]).total(weights) * (1 + 1e-4) + 1e-6).all()
+    assert not torch.equal(three, single)  # some hand kept another run
+    with pytest.raises(ValueError, match="anchors objective"):
+        TTAParams(contacts="random")

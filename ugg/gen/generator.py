@@ -40,7 +40,9 @@ from ugg.conventions import N_CONTACTS, POSE_DIM
 from ugg.gen.denoiser import Modalities
 from ugg.gen.diffusion import SAMPLERS, make_scheduler, sample
 from ugg.gen.model import UGGModel, load_generator
-from ugg.gen.tta import TTA_OBJECTIVES, TTAParams, adapt, closest_on_mesh
+from ugg.gen.tta import TTAParams, adapt, closest_on_mesh
+from ugg.seed.anchors import contact_anchors
+from ugg.seed.params import SeedParams
 from ugg.generators.base import Candidates, Generator
 from ugg.objects.instance import ObjectInstance
 from ugg.torch_threads import torch_threads
@@ -74,7 +76,8 @@ class UGGParams:
     ``tta_anchors`` (one of ``TTA_ANCHORS``), the joints stepping ``tta_joint_step`` times as far,
     or on the seed's energy with the candidates nearest the anchors as contacts (``tta_objective``,
     one of ``TTA_OBJECTIVES``), each hand first pulled back ``tta_retreat_m`` along its approach and
-    opened by ``tta_open_hand`` (``TTAParams``);
+    opened by ``tta_open_hand``, its contacts chosen by ``tta_contacts`` over ``tta_restarts`` draws
+    (``TTAParams``);
     ``batch_size`` candidates are drawn per seeded block. ``guide`` (one of ``GUIDES``) moves each
     reverse step's x̂_0 down the energy's gradient by ``guide_scale`` (latent units per unit of energy)
     from the reverse step ``guide_from`` on (0: every step; ``ugg.gen.guidance``); the discriminator's
@@ -97,6 +100,8 @@ class UGGParams:
     tta_objective: str = TTAParams().objective
     tta_retreat_m: float = TTAParams().retreat_m
     tta_open_hand: float = TTAParams().open_hand
+    tta_contacts: str = TTAParams().contacts
+    tta_restarts: int = TTAParams().restarts
     batch_size: int = 32
     guide: str = "none"
     guide_scale: float = 0.01
@@ -105,8 +110,7 @@ class UGGParams:
     guide_disc: str = ""
 
     def __post_init__(self) -> None:
-        if self.tta_objective not in TTA_OBJECTIVES:
-            raise ValueError(f"tta_objective must be one of {', '.join(TTA_OBJECTIVES)}, got {self.tta_objective!r}")
+        self.tta()  # TTAParams checks its own fields (objective, contacts, restarts, pull-back)
         if self.tta_anchors not in TTA_ANCHORS:
             raise ValueError(f"tta_anchors must be one of {', '.join(TTA_ANCHORS)}, got {self.tta_anchors!r}")
         if self.guide not in GUIDES:
@@ -218,7 +222,11 @@ class UGGGenerator(Generator):
                 if mesh is None:
                     raise ValueError("tta_anchors=mesh moves the anchors onto the object's mesh: pass mesh=(vertices, faces)")
                 anchors = closest_on_mesh(anchors, *mesh)
-            poses = adapt(poses, points, anchors, self.params.tta(), normals=normals)
+            poses = adapt(poses, points, anchors, self.params.tta(), normals=normals, generator=generator)
+            if self.params.tta_contacts == "random":
+                # TTA chose its own contacts, so the anchors recorded are the seed's: the points it touches.
+                stream = np.random.default_rng(int(torch.randint(2**62, (1,), generator=generator)))
+                anchors = torch.as_tensor(contact_anchors(poses, points, SeedParams().anchor_eta_m, stream))
         return poses, anchors
 
     def objects(self, poses: torch.Tensor, generator: torch.Generator):

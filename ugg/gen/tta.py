@@ -49,6 +49,8 @@ from ugg.seed.proximity import HandSelfPenetration, ObjectPenetration
 
 #: The losses ``adapt`` can descend (``TTAParams.objective``).
 TTA_OBJECTIVES = ("anchors", "dexgraspnet")
+#: How the ``dexgraspnet`` objective picks its contact candidates (``TTAParams.contacts``).
+TTA_CONTACTS = ("anchors", "random")
 
 
 @dataclass(frozen=True)
@@ -81,10 +83,24 @@ class TTAParams:
     #: on it from outside, as the seed's hands do, instead of being pushed out by the penetration term.
     retreat_m: float = 0.0
     open_hand: float = 0.0
+    #: The ``dexgraspnet`` objective's contacts (``TTA_CONTACTS``): ``anchors``, the candidate nearest each
+    #: generated anchor; ``random``, the seed's draw (``SeedParams().n_contacts`` candidates per hand,
+    #: from the sampling's own seeded stream). With ``restarts`` > 1, each hand descends from the same
+    #: start with that many random draws and keeps the lowest-energy result, as the seed's restarts do.
+    contacts: str = "anchors"
+    restarts: int = 1
 
     def __post_init__(self) -> None:
         if self.objective not in TTA_OBJECTIVES:
             raise ValueError(f"the TTA objective must be one of {', '.join(TTA_OBJECTIVES)}, got {self.objective!r}")
+        if self.contacts not in TTA_CONTACTS or self.restarts < 1:
+            raise ValueError(f"TTA contacts must be one of {', '.join(TTA_CONTACTS)} and restarts >= 1, "
+                             f"got {self.contacts!r}, {self.restarts}")
+        if self.objective == "anchors" and (self.contacts != "anchors" or self.restarts != 1):
+            raise ValueError("TTA contacts and restarts choose the dexgraspnet objective's contacts: "
+                             "the anchors objective pulls to every anchor once")
+        if self.objective == "dexgraspnet" and self.joint_step != 1:
+            raise ValueError("the dexgraspnet objective descends as the seed does, with one step size (joint_step 1)")
         if self.retreat_m < 0 or not 0 <= self.open_hand <= 1:
             raise ValueError(f"retreat_m must be >= 0 and open_hand in [0, 1], got {self.retreat_m}, {self.open_hand}")
 
@@ -189,47 +205,67 @@ def pulled_back(pose: torch.Tensor, retreat_m: float, open_hand: float) -> torch
 
 
 def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor, params: TTAParams,
-          normals: torch.Tensor | None = None) -> torch.Tensor:
+          normals: torch.Tensor | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
     """Adapted poses (B, 31): ``params.steps`` Adam steps on the loss, then rot6d orthonormalised
-    and joints clamped. Deterministic: no randomness, CPU ops only. ``normals`` (N, 3), the outward
+    and joints clamped. CPU ops only; deterministic given ``generator``, the seeded stream that the
+    ``random`` contacts are drawn from (no other randomness). ``normals`` (N, 3), the outward
     normals at ``object_points``, are needed by the ``dexgraspnet`` objective."""
     if params.steps == 0:
         adapted = pose.detach()
+    elif params.objective == "dexgraspnet":
+        adapted = _seed_descent(pose, object_points, anchors, params, normals, generator)
     else:
-        if params.objective == "dexgraspnet":
-            if normals is None:
-                raise ValueError("the dexgraspnet TTA objective needs the object's normals")
-            from ugg.hand.geometry import contact_candidates
-            from ugg.seed.energy import SeedEnergy
-            from ugg.seed.object_surface import ObjectSurface
-            from ugg.seed.params import EnergyWeights
+        loss = TTALoss(object_points)
+        # A term weighted 0 adds exactly nothing (0 · x = 0, and 0 to its gradient), so it is not computed.
+        unweighted = frozenset(name for name in TTATerms._fields if getattr(params, name) == 0)
 
-            seed_energy = SeedEnergy(ObjectSurface(object_points, normals), object_points, contact_candidates())
-            weights = EnergyWeights()
-            # Chosen where the generator put the hand, before any pull-back.
-            fixed = dexgraspnet_contacts(seed_energy, pose, anchors)
+        def energy(p, a):
+            return loss.terms(p, a, unweighted).total(params)
 
-            def energy(p, contact_index):
-                return seed_energy.terms(p, contact_index).total(weights)
-        else:
-            loss = TTALoss(object_points)
-            # A term weighted 0 adds exactly nothing (0 · x = 0, and 0 to its gradient), so it is not computed.
-            unweighted = frozenset(name for name in TTATerms._fields if getattr(params, name) == 0)
-            fixed = anchors
-
-            def energy(p, a):
-                return loss.terms(p, a, unweighted).total(params)
-        if params.retreat_m > 0 or params.open_hand > 0:
-            pose = pulled_back(pose, params.retreat_m, params.open_hand)
+        start = pulled_back(pose, params.retreat_m, params.open_hand) if params.retreat_m or params.open_hand else pose
         if params.joint_step == 1:
-            adapted, _ = descend(energy, pose, fixed, params.steps, params.learning_rate)
+            adapted, _ = descend(energy, start, anchors, params.steps, params.learning_rate)
         else:
             # Adam's step is scale-free per coordinate, so descending in joints / joint_step moves the
             # joints joint_step times as far per step as the rest.
             scale = torch.ones(pose.shape[-1], dtype=pose.dtype)
             scale[POSE_JOINTS] = params.joint_step
-            adapted, _ = descend(lambda u, a: energy(u * scale, a), pose / scale, fixed, params.steps,
+            adapted, _ = descend(lambda u, a: energy(u * scale, a), start / scale, anchors, params.steps,
                                  params.learning_rate)
             adapted = adapted * scale
     joints, rot6d, translation = normalize_pose(adapted)
     return pose_from_normalized(joints, rot6d, translation)
+
+
+def _seed_descent(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor, params: TTAParams,
+                  normals: torch.Tensor | None, generator: torch.Generator | None) -> torch.Tensor:
+    """The seed's optimiser (``adam_with_restarts`` on ``SeedEnergy`` with the seed's weights) started
+    from the generated hands, pulled back and opened as ``params`` says."""
+    from ugg.hand.geometry import contact_candidates
+    from ugg.seed.energy import SeedEnergy
+    from ugg.seed.object_surface import ObjectSurface
+    from ugg.seed.optimizer import adam_with_restarts
+    from ugg.seed.params import AdamRestarts, EnergyWeights, SeedParams
+
+    if normals is None:
+        raise ValueError("the dexgraspnet TTA objective needs the object's normals")
+    seed_energy = SeedEnergy(ObjectSurface(object_points, normals), object_points, contact_candidates())
+    start = pulled_back(pose, params.retreat_m, params.open_hand) if params.retreat_m or params.open_hand else pose
+    if params.contacts == "anchors":
+        # Chosen where the generator put the hand, before any pull-back.
+        chosen = dexgraspnet_contacts(seed_energy, pose, anchors)
+
+        def starts():
+            return start, chosen
+    else:
+        if generator is None:
+            raise ValueError("random TTA contacts are drawn from the sampling's seeded stream: pass a generator")
+        shape = (pose.shape[0], SeedParams().n_contacts)
+
+        def starts():
+            return start, torch.randint(seed_energy.n_candidates, shape, generator=generator)
+    weights = EnergyWeights()
+    return adam_with_restarts(
+        lambda p, index: seed_energy.terms(p, index).total(weights), starts, params.steps * params.restarts,
+        AdamRestarts(restarts=params.restarts, learning_rate=params.learning_rate),
+    )
