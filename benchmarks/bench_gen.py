@@ -1,4 +1,4 @@
-"""UGG generator benchmark: grasps per second of ``ugg-v3`` sampling on this CPU.
+"""UGG generator benchmark: grasps per second of ``ugg-v4`` sampling on this CPU.
 
 For one object at one scale, times ``UGGGenerator.sample`` (grasp mode, ``--n``
 candidates in blocks of ``--batch-size``, by default one block) for DDPM with the full 200 steps and DDIM at its

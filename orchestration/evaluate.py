@@ -405,7 +405,7 @@ def _document(request, rows, name, eval_root, tables, details, keep, sources) ->
         "name": name,
         "breakdown": tables,
         "generator": {"spec": request.generator, "id": identity.id, "params": json.loads(identity.params_json),
-                      # ugg-v3 records its weights hash in its params (``checkpoint``), not in the identity's field.
+                      # ugg-v3 and later record its weights hash in its params (``checkpoint``), not in the identity's field.
                       "checkpoint_sha256": identity.checkpoint_sha256 or json.loads(identity.params_json).get("checkpoint"),
                       "checkpoint": gen_location},
         "disc": disc_identity,

@@ -159,7 +159,7 @@ def test_ugg_spec_overrides_and_seeded_blocks(trained, data, monkeypatch):
     root, _ = trained
     obj, _ = data
     generator = make_generator(f"ugg:{root / 'gen'},sampler=ddpm,tta_steps=2,batch_size=4")
-    assert generator.id == "ugg-v3"
+    assert generator.id == "ugg-v4"
     params = generator.params_dict()
     assert params["sampler"] == "ddpm" and params["steps"] == 200 and params["tta_steps"] == 2
     assert params["checkpoint"] == json.loads((root / "gen" / "config.json").read_text())["weights_sha256"]

@@ -118,10 +118,12 @@ def test_the_loss_weights_are_generator_params():
     """The weights change the output, so a spec sets them and the identity (grasp ids, manifests) records them."""
     from ugg.generators import describe_generator, make_generator
 
-    assert make_generator("ugg").params.tta() == TTAParams()
+    from ugg.gen.generator import DEFAULT_TTA
+
+    assert make_generator("ugg").params.tta() == DEFAULT_TTA
     tuned = make_generator("ugg:,tta_pen=20,tta_cont=5,tta_spen=0.1,tta_joint=0.5").params.tta()
     assert (tuned.pen, tuned.cont, tuned.spen, tuned.joint) == (20.0, 5.0, 0.1, 0.5)
-    assert tuned.steps == TTAParams().steps and tuned.learning_rate == TTAParams().learning_rate
+    assert tuned.steps == DEFAULT_TTA.steps and tuned.learning_rate == DEFAULT_TTA.learning_rate
     assert describe_generator("ugg:,tta_pen=20").params_json != describe_generator("ugg").params_json
     with pytest.raises(ValueError, match="invalid ugg params"):
         make_generator("ugg:,tta_cont=-1")
@@ -172,7 +174,8 @@ def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones(monke
         return pose
 
     for choice in ("mesh", "generated"):
-        gen = make_generator(f"ugg:,steps=5,tta_steps=2,batch_size=4,tta_anchors={choice}")
+        gen = make_generator(f"ugg:,steps=5,tta_steps=2,batch_size=4,tta_anchors={choice},tta_objective=anchors,"
+                             "tta_contacts=anchors,tta_restarts=1")
         with monkeypatch.context() as patch:
             patch.setattr(generator_module, "adapt", recording_adapt)
             _, reported = gen.grasps(points, torch.Generator().manual_seed(1), 4, mesh=(obj.vertices, obj.faces))
@@ -187,6 +190,12 @@ def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones(monke
         make_generator("ugg:,steps=5,tta_steps=2,batch_size=4").grasps(points, torch.Generator().manual_seed(1), 4)
     with pytest.raises(ValueError, match="tta_anchors"):
         make_generator("ugg:,tta_anchors=nearest")
+    # Random contacts (ugg-v4's default): TTA chose its own contacts, so the anchors reported are the
+    # seed's of the adapted hand, catalogue points, not the generated ones.
+    _, reported = make_generator("ugg:,steps=5,tta_steps=2,batch_size=4").grasps(
+        points, torch.Generator().manual_seed(1), 4, mesh=(obj.vertices, obj.faces), normals=torch.as_tensor(obj.normals))
+    on_cloud = (reported.reshape(-1, 1, 3) - points[None]).norm(dim=-1).min(dim=1).values
+    assert on_cloud.max() == 0 and not torch.equal(reported, raw)
 
 
 def test_a_joint_step_of_one_is_the_single_step_size_and_a_larger_one_moves_the_joints_further():

@@ -31,7 +31,7 @@ def test_the_shipped_generator_is_small_fp16_and_records_its_data_split_and_comm
 def test_a_bare_ugg_spec_names_the_shipped_weights_and_samples_grasps():
     identity = describe_generator("ugg:,steps=2,tta_steps=1,batch_size=2")
     document = json.loads((SHIPPED / "config.json").read_text())
-    assert identity.checkpoint_sha256 == document["weights_sha256"] and identity.id == "ugg-v3"
+    assert identity.checkpoint_sha256 == document["weights_sha256"] and identity.id == "ugg-v4"
     generator = make_generator("ugg:,steps=2,tta_steps=1,batch_size=2")
     from tests.seed.objects import box_object
 

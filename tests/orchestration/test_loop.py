@@ -96,7 +96,7 @@ def test_two_rounds_run_to_the_end_each_from_the_last_checkpoints_and_a_rerun_do
 
     # Round 0 sampled with the seed optimiser; round 1 with generator 0, ranked by discriminator 0, top 2 of 4 kept.
     assert label0["generator"].startswith("seed") and label0["rows"] == 3 * 4 and label0["keep"] is None
-    assert label1["generator"] == "ugg-v3" and label1["generator_sha256"] == gen0["weights_sha256"]
+    assert label1["generator"] == "ugg-v4" and label1["generator_sha256"] == gen0["weights_sha256"]
     assert label1["disc_sha256"] == disc0["weights_sha256"] and label1["keep"] == 2 and label1["rows"] == 3 * 2
 
     # The held-out object is labelled every round but never trains.

@@ -109,7 +109,7 @@ def test_label_samples_from_the_trained_generator_and_generate_writes_each_mode(
     run_cli("label", "--root", str(root), "--objects", "builtin:1", "--generator", spec, "--scales", "0.1",
             "--candidates-per-object", "2", "--shards", "1", "--executor", "inline")
     table = Dataset.open(root).grasps(None, ["generator", "generator_params", "contact_anchors", "status"])
-    assert table.num_rows == 2 and set(table.column("generator").to_pylist()) == {"ugg-v3"}
+    assert table.num_rows == 2 and set(table.column("generator").to_pylist()) == {"ugg-v4"}
     weights = json.loads((out / "config.json").read_text())["weights_sha256"]
     assert {json.loads(p)["checkpoint"] for p in table.column("generator_params").to_pylist()} == {weights}
     assert table.column("contact_anchors").null_count == 0

@@ -1,4 +1,4 @@
-"""``ugg-v3``: candidates sampled from a trained UGG checkpoint, refined by test-time adaptation.
+"""``ugg-v4``: candidates sampled from a trained UGG checkpoint, refined by test-time adaptation.
 
 For each block of ``batch_size`` candidates of an object: the object's points
 are encoded once (object VAE posterior mean), the hand and anchors are
@@ -24,7 +24,13 @@ kept 4 (0.77 to 0.80 kept grasps per CPU s against 1.83 to 2.17 now, side by
 side: ``benchmarks/README.md``, "Block sizes"); whole blocks are the same bytes in both.
 ``ugg-v3`` adds guided sampling (``guide``, ``ugg.gen.guidance``) and the checkpoints of issue 29's
 design (joints instead of the hand VAE, per-dimension latent statistics, keypoint tokens); with
-``guide=none`` a checkpoint of the earlier design gives ``ugg-v2``'s bytes.
+``guide=none`` a checkpoint of the earlier design gives ``ugg-v2``'s bytes. ``ugg-v4`` changes only
+the TTA defaults: the paper's adaptation (``tta_objective=anchors``, 200 steps, no pull-back) gave way
+to the seed's own optimiser started from the generated hands (``dexgraspnet``, pulled back 3 cm and
+half opened, the seed's random contacts, best of 2 restarts of 300 steps), which took the shipped
+checkpoint's held-out success from 30.2 % to 69.3 % on bench_tta's 192 slots (benchmarks/README.md,
+"TTA objective"); ``ugg:,tta_objective=anchors,tta_steps=200,tta_retreat_m=0,tta_open_hand=0,
+tta_contacts=anchors,tta_restarts=1`` gives ``ugg-v3``'s bytes.
 """
 
 from __future__ import annotations
@@ -59,6 +65,12 @@ DEFAULT_STEPS = {"ddpm": 200, "ddim": 20}
 #: the object's mesh (on the held-out objects, 42.5 % SAPIEN success against 38.6 % for the same
 #: samples; benchmarks/README.md); ``generated``, the anchors as decoded (the paper).
 TTA_ANCHORS = ("mesh", "generated")
+#: ``ugg-v4``'s adaptation: the seed's optimiser from each generated hand, pulled back 3 cm and half
+#: opened, with the seed's random contacts, best of 2 runs of 300 steps. On the shipped checkpoint's
+#: 192 held-out bench_tta slots 69.3 % success against the paper's loss's 30.2 % (the seed: 71.4 %);
+#: the generated anchors as contacts gave 45.8 % (benchmarks/README.md, "Lever 6").
+DEFAULT_TTA = TTAParams(steps=300, objective="dexgraspnet", retreat_m=0.03, open_hand=0.5, contacts="random", restarts=2)
+
 #: What guides the reverse steps (``ugg.gen.guidance``): nothing, the TTA energy of each step's x̂_0, the
 #: shipped physics discriminator's −log p(success) (classifier guidance), or both.
 GUIDES = ("none", "energy", "disc", "both")
@@ -66,7 +78,7 @@ GUIDES = ("none", "energy", "disc", "both")
 
 @dataclass(frozen=True)
 class UGGParams:
-    """Everything that determines ``ugg-v3``'s output (recorded as ``generator_params``).
+    """Everything that determines ``ugg-v4``'s output (recorded as ``generator_params``).
 
     ``checkpoint`` is the sha256 of the checkpoint's weights; ``sampler`` is
     ``ddpm`` or ``ddim`` with ``steps`` reverse steps (DDIM with η = ``eta``);
@@ -89,19 +101,19 @@ class UGGParams:
     sampler: str = "ddim"
     steps: int = DEFAULT_STEPS["ddim"]
     eta: float = 0.0
-    tta_steps: int = TTAParams().steps
-    tta_learning_rate: float = TTAParams().learning_rate
-    tta_pen: float = TTAParams().pen
-    tta_spen: float = TTAParams().spen
-    tta_joint: float = TTAParams().joint
-    tta_cont: float = TTAParams().cont
+    tta_steps: int = DEFAULT_TTA.steps
+    tta_learning_rate: float = DEFAULT_TTA.learning_rate
+    tta_pen: float = DEFAULT_TTA.pen
+    tta_spen: float = DEFAULT_TTA.spen
+    tta_joint: float = DEFAULT_TTA.joint
+    tta_cont: float = DEFAULT_TTA.cont
     tta_anchors: str = "mesh"
-    tta_joint_step: float = TTAParams().joint_step
-    tta_objective: str = TTAParams().objective
-    tta_retreat_m: float = TTAParams().retreat_m
-    tta_open_hand: float = TTAParams().open_hand
-    tta_contacts: str = TTAParams().contacts
-    tta_restarts: int = TTAParams().restarts
+    tta_joint_step: float = DEFAULT_TTA.joint_step
+    tta_objective: str = DEFAULT_TTA.objective
+    tta_retreat_m: float = DEFAULT_TTA.retreat_m
+    tta_open_hand: float = DEFAULT_TTA.open_hand
+    tta_contacts: str = DEFAULT_TTA.contacts
+    tta_restarts: int = DEFAULT_TTA.restarts
     batch_size: int = 32
     guide: str = "none"
     guide_scale: float = 0.01
@@ -138,7 +150,7 @@ def _block_generator(seed: int, block: int) -> torch.Generator:
 class UGGGenerator(Generator):
     """Grasps from a UGG checkpoint folder; ``num_threads`` torch threads (a resource, not a param)."""
 
-    id = "ugg-v3"
+    id = "ugg-v4"
 
     def __init__(self, directory: str | os.PathLike, *, num_threads: int = 1, **overrides):
         """Load ``directory`` (a ``ugg-generator`` checkpoint); ``overrides`` are ``UGGParams`` fields.
