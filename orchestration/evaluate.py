@@ -48,7 +48,7 @@ import numpy as np
 from schemas.layout import EVAL_REPORT, EVAL_ROOT, Q1_CACHE
 from ugg.conventions import scale_key
 from ugg.metrics.q1 import Q1Params
-from workers.storage import Root
+from workers.storage import Root, public_uri
 
 #: The paper's protocol: the discriminator keeps 30 of 40 candidates (75 %).
 PAPER_CANDIDATES, PAPER_KEEP = 40, 30
@@ -138,7 +138,7 @@ def eval_name(request: EvalRequest, rows: list[BreakdownRow]) -> str:
 
 
 def eval_root_uri(root_uri: str, name: str) -> str:
-    return f"{root_uri.rstrip('/')}/{EVAL_ROOT.format(name=name)}"
+    return Root.open(root_uri).uri_of(EVAL_ROOT.format(name=name))
 
 
 def seed_cache(root: Root, eval_root: Root, source_uris: set[str]) -> int:
@@ -181,7 +181,7 @@ def run_eval(
     eval_root = Root.open(eval_root_uri(root.uri, name))
     sources = resolve_objects(request.objects)
     copied = seed_cache(root, eval_root, {s.uri for s in sources})
-    log(f"eval {name}: {len(sources)} objects, rounds {', '.join(f'{r.round} ({r.name})' for r in rows)} in {eval_root.uri}"
+    log(f"eval {name}: {len(sources)} objects, rounds {', '.join(f'{r.round} ({r.name})' for r in rows)} in {eval_root.public_uri}"
         + (f"; {copied} cached meshes/parts copied from ROOT" if copied else ""))
 
     summaries = {}
@@ -203,12 +203,12 @@ def run_eval(
     from orchestration.report_html import render_report
     from workers.scorers import disc_location
 
-    page = render_report(root.path(EVAL_REPORT.format(name=name, kind="html")), f"eval {name}", tables, eval_root.uri,
+    page = render_report(root.uri_of(EVAL_REPORT.format(name=name, kind="html")), f"eval {name}", tables, eval_root.uri,
                          [r.round for r in rows], held_out_objects=document["held_out_objects"] or (),
                          disc_dir=disc_location(request.disc) if request.disc else None, page="eval",
                          per_row={"per_scale": document["per_scale"], "per_object": document["per_object"]},
                          name_roots=[root.uri] if root.list("objects", ".parquet") else [])
-    log(f"eval {name}: report {page}")
+    log(f"eval {name}: report {public_uri(page)}")
     return document
 
 
@@ -422,7 +422,7 @@ def _document(request, rows, name, eval_root, tables, details, keep, sources) ->
         if request.disc is not None else {"generator": gen_trained is not None},
         "per_object": {k: v["per_object"] for k, v in details.items()},
         "per_scale": {k: v["per_scale"] for k, v in details.items()},
-        "dataset": eval_root.uri,
+        "dataset": eval_root.public_uri,
         "rounds": {row.name: row.round for row in rows} | ({"disc": rows[-1].round} if "disc" in tables else {}),
     }
 
@@ -490,4 +490,4 @@ def write_reports(root: Root, name: str, document: dict) -> None:
 
 def report_paths(root_uri: str, name: str) -> dict[str, str]:
     root = Root.open(root_uri)
-    return {kind: root.path(EVAL_REPORT.format(name=name, kind=kind)) for kind in ("json", "md", "png")}
+    return {kind: root.uri_of(EVAL_REPORT.format(name=name, kind=kind)) for kind in ("json", "md", "png")}

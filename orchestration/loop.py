@@ -47,7 +47,6 @@ import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from schemas.layout import (
@@ -250,16 +249,13 @@ class _Loop:
         return manifest
 
     def _remove_checkpoints(self, manifest: LoopManifest) -> None:
-        import shutil
-
         for loop_round in manifest.rounds:
             for kind in ("disc", "gen"):
-                folder = Path(self._path(LOOP_CHECKPOINT.format(name=self.name, round=loop_round.round, kind=kind)))
-                if folder.exists():
-                    shutil.rmtree(folder)
+                self.root.remove_tree(LOOP_CHECKPOINT.format(name=self.name, round=loop_round.round, kind=kind))
 
     def _path(self, relative: str) -> str:
-        return self.root.path(relative)
+        """Where a root-relative path is for the trainers and reports: a local path or a store URI."""
+        return self.root.uri_of(relative)
 
     def _save(self, manifest: LoopManifest) -> LoopManifest:
         self.manifest = write_loop_manifest(self.root, manifest)
@@ -302,12 +298,11 @@ class _Loop:
         folder = record.outputs.get("dir")
         if folder is None:
             return True
-        config = Path(self._path(folder)) / "config.json"
         try:
-            recorded = json.loads(config.read_text())["weights_sha256"]
+            recorded = json.loads(self.root.read_bytes(f"{folder}/config.json"))["weights_sha256"]
         except (OSError, ValueError, KeyError):
             return False
-        return recorded == record.outputs.get("weights_sha256") and (config.parent / "model.safetensors").is_file()
+        return recorded == record.outputs.get("weights_sha256") and self.root.exists(f"{folder}/model.safetensors")
 
     def _step(self, index: int, step: str) -> None:
         loop_round = self.manifest.round_of(index)
@@ -465,7 +460,7 @@ class _Loop:
             held_out=tuple(self.manifest.held_out_objects or ()), init_from=self._previous(loop_round, "disc"),
             workers=request.train_workers, address=request.address,
         ), log=self._indented)
-        document = json.loads((Path(result["out"]) / "config.json").read_text())
+        document = json.loads(self.root.read_bytes(f"{out}/config.json"))
         return {"dir": out, "weights_sha256": document["weights_sha256"],
                 "metrics": {k: document["metrics"].get(k) for k in _DISC_METRICS},
                 "validation_objects": result["split"]["validation_objects"]}
@@ -481,7 +476,7 @@ class _Loop:
             held_out=tuple(self.manifest.held_out_objects or ()), init_from=self._previous(loop_round, "gen"),
             workers=request.train_workers, address=request.address,
         ), log=self._indented)
-        document = json.loads((Path(result["out"]) / "config.json").read_text())
+        document = json.loads(self.root.read_bytes(f"{out}/config.json"))
         return {"dir": out, "weights_sha256": document["weights_sha256"]}
 
     def _report(self, loop_round: LoopRound) -> dict[str, Any]:

@@ -122,7 +122,7 @@ def render_report(
         "numbers": _numbers(tables, numbers_heading),
         "per_round": _per_round(per_round) if per_round else None,
         "per_scale": None, "per_object": None, "views": None, "plotly_js": None,
-        "disc": None if disc_dir is None else _disc(Path(disc_dir), known_names),
+        "disc": None if disc_dir is None else _disc(_local_disc_folder(disc_dir), known_names),
     }
     if per_row is not None:
         context["per_scale"] = _per_row_scale(per_row.get("per_scale") or {})
@@ -141,12 +141,11 @@ def render_report(
             context["plotly_js"] = Markup(get_plotlyjs())
     text = _templates().get_template(f"{page}.html").render(context)
 
-    from ugg.files import atomic_write_bytes
+    from workers.storage import is_uri, write_location
 
-    out = Path(out_html)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out, (text.rstrip("\n") + "\n").encode())
-    return out
+    # A local path or a store URI (a report under an object-store root lands in the store).
+    write_location(out_html, (text.rstrip("\n") + "\n").encode())
+    return out_html if is_uri(out_html) else Path(out_html)
 
 
 def _templates():
@@ -321,7 +320,7 @@ def _image(figure=None, data: bytes | None = None, alt: str = "plot") -> dict[st
 def _facts(dataset: Dataset | None, rounds: Sequence[int] | None, facts: Mapping[str, Any] | None) -> list:
     shown = {}
     if dataset is not None:
-        shown = {"dataset root": dataset.root.uri,
+        shown = {"dataset root": dataset.root.public_uri,
                  "rounds": "all" if rounds is None else ", ".join(map(str, rounds)) or "none"}
     return list((shown | dict(facts or {})).items())
 
@@ -537,6 +536,14 @@ def _per_object(rows: _Rows, held_out: frozenset[str]) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- discriminator
+
+
+def _local_disc_folder(disc_dir: str | os.PathLike) -> Path:
+    """A discriminator folder to read: itself when local, else a cached copy of its report files."""
+    from ugg.disc.metrics import METRICS_FILE, THRESHOLD_PLOT, TOP_N_PLOT
+    from workers.storage import fetch_folder
+
+    return fetch_folder(disc_dir, names=("config.json", METRICS_FILE, THRESHOLD_PLOT, TOP_N_PLOT))
 
 
 def _disc(disc_dir: Path, names: Mapping[str, str]) -> dict[str, Any]:

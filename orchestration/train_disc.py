@@ -21,6 +21,7 @@ from pathlib import Path
 
 from schemas.layout import CHECKPOINTS
 from workers.dataset import Dataset
+from workers.storage import LocalMirror, public_uri, split_location
 from workers.training_data import GraspSource, split_objects, training_rounds
 
 
@@ -48,7 +49,8 @@ class DiscTrainRequest:
 
 
 def default_out(root: Dataset, name: str) -> str:
-    return root.root.path(f"{CHECKPOINTS.format(kind='disc')}/{name}")
+    """The checkpoint folder's location in the root: a local path, or a store URI."""
+    return root.root.uri_of(f"{CHECKPOINTS.format(kind='disc')}/{name}")
 
 
 def _shard_digests(dataset: Dataset, rounds: Sequence[int]) -> dict[str, str]:
@@ -108,21 +110,37 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     train.with_normals = validation.with_normals = config.model_config().needs_normals
     data_digests = {"shards": digests, "label": request.label, "rounds": rounds, "split": split.to_dict(),
                     "class_balance": balance, "dataset_version": request.version}
-    extra = {"command": "ugg-pipeline train-disc", "request": {k: v for k, v in request.__dict__.items() if k != "address"}}
-    if request.address is None:
-        Path(out).mkdir(parents=True, exist_ok=True)
-        result = train_discriminator(config, train_batches, validation_batches, out, data_digests=data_digests,
-                                     extra=extra, log=log, init_from=request.init_from)
-        metrics = result.metrics
-    else:
-        metrics = _train_on_ray(config, train_batches, validation_batches, out, data_digests, extra, request)
+    extra = {"command": "ugg-pipeline train-disc", "request": _recorded(request)}
+    # On an object store the run works in a local temporary copy of the folder (its train state
+    # downloaded, so a killed run resumes from the store) and puts each epoch's files back there.
+    mirror = LocalMirror(out, prefix="train-disc")
+    try:
+        if request.address is None:
+            mirror.path.mkdir(parents=True, exist_ok=True)
+            result = train_discriminator(config, train_batches, validation_batches, mirror.path,
+                                         data_digests=data_digests, extra=extra, log=log, init_from=request.init_from,
+                                         on_saved=mirror.sync if mirror.remote else None)
+            metrics = result.metrics
+        else:
+            metrics = _train_on_ray(config, train_batches, validation_batches, mirror, data_digests, extra, request)
+    finally:
+        mirror.close()
     return {"out": str(out), "metrics": metrics, "split": split.to_dict(), "class_balance": balance}
 
 
-def _train_on_ray(config, train_batches, validation_batches, out, data_digests, extra, request) -> dict:
+def _recorded(request: DiscTrainRequest) -> dict:
+    """The request as the checkpoint records it: no cluster address, locations without credentials."""
+    recorded = {k: v for k, v in request.__dict__.items() if k != "address"}
+    for key in ("root", "out", "init_from"):
+        if recorded.get(key) is not None:
+            recorded[key] = public_uri(recorded[key])
+    return recorded
+
+
+def _train_on_ray(config, train_batches, validation_batches, mirror, data_digests, extra, request) -> dict:
     """The same training function under Ray Train's ``TorchTrainer`` (CPU or GPU workers of the cluster)."""
     import ray
-    from ray.train import RunConfig, ScalingConfig
+    from ray.train import ScalingConfig
     from ray.train.torch import TorchTrainer
 
     from ugg.disc.train import train_loop_per_worker
@@ -131,10 +149,21 @@ def _train_on_ray(config, train_batches, validation_batches, out, data_digests, 
     trainer = TorchTrainer(
         train_loop_per_worker,
         train_loop_config={"train_config": config.to_dict(), "train_batches": train_batches,
-                           "validation_batches": validation_batches, "out_dir": str(out),
-                           "data_digests": data_digests, "extra": extra, "init_from": request.init_from},
+                           "validation_batches": validation_batches, "out_dir": str(mirror.path),
+                           "data_digests": data_digests, "extra": extra, "init_from": request.init_from,
+                           "on_saved": mirror.sync if mirror.remote else None},
         scaling_config=ScalingConfig(num_workers=request.workers, use_gpu=use_gpu),
-        run_config=RunConfig(name=f"train-disc-{Path(str(out)).name}", storage_path=str(Path(str(out)).parent / "ray-train")),
+        run_config=_run_config(f"train-disc-{split_location(mirror.location)[1]}", mirror),
     )
     result = trainer.fit()
     return dict(result.metrics or {})
+
+
+def _run_config(name: str, mirror: LocalMirror):
+    """Ray Train's run config: its own checkpoints beside the output folder (local), or in the store under the
+    folder's ``ray-train/`` (an object-store root, reached through the root's pyarrow filesystem)."""
+    from ray.train import RunConfig
+
+    if mirror.remote:
+        return RunConfig(name=name, storage_path=mirror.root.path("ray-train"), storage_filesystem=mirror.root.fs)
+    return RunConfig(name=name, storage_path=str(Path(str(mirror.path)).parent / "ray-train"))

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.layout import CHECKPOINTS
+from workers.storage import LocalMirror, public_uri
 from workers.dataset import Dataset, batch_points
 from workers.training_data import GraspSource, Split, split_objects, training_rounds
 
@@ -97,7 +98,8 @@ class GenTrainRequest:
 
 
 def default_out(dataset: Dataset, name: str) -> str:
-    return dataset.root.path(f"{CHECKPOINTS.format(kind='gen')}/{name}")
+    """The checkpoint folder's location in the root: a local path, or a store URI."""
+    return dataset.root.uri_of(f"{CHECKPOINTS.format(kind='gen')}/{name}")
 
 
 def _shard_digests(dataset: Dataset, rounds: Sequence[int]) -> dict[str, str]:
@@ -219,8 +221,7 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     ``progress(stage, step, steps)`` is called after each logged step.
     """
     from ugg.gen.model import GENERATOR_KIND
-    from ugg.gen.training import HAND_VAE_KIND, OBJECT_VAE_KIND, TrainConfig
-    from ugg.models.checkpoint import load_checkpoint, save_checkpoint
+    from ugg.models.checkpoint import load_checkpoint
 
     steps = request.stage_steps()
     if request.threads < 1:
@@ -253,7 +254,24 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     if grasp_fraction or keep_vaes:  # earlier requests keep their default folder names
         key_parts += [grasp_fraction, keep_vaes]
     data_key = hashlib.sha256(json.dumps(key_parts).encode()).hexdigest()[:12]
-    out = Path(request.out or default_out(dataset, f"{request.preset}-{data_key}"))
+    location = request.out or default_out(dataset, f"{request.preset}-{data_key}")
+    # On an object store the stages train in a local temporary copy of the folder (resume states
+    # downloaded first) that is put back after every resume state and every stage.
+    mirror = LocalMirror(location, prefix="train-gen")
+    try:
+        return _train_into(mirror, location, request, dataset, log, progress, steps, rounds, split, grasps, counts,
+                           clouds, held_clouds, init_sha, digests, grasp_fraction, keep_vaes)
+    finally:
+        mirror.close()
+
+
+def _train_into(mirror, location, request, dataset, log, progress, steps, rounds, split, grasps, counts, clouds,
+                held_clouds, init_sha, digests, grasp_fraction, keep_vaes) -> dict:
+    from ugg.gen.model import GENERATOR_KIND
+    from ugg.gen.training import HAND_VAE_KIND, OBJECT_VAE_KIND, TrainConfig
+    from ugg.models.checkpoint import load_checkpoint, save_checkpoint
+
+    out = mirror.path
     stages_dir = out / "stages"
     data_digests = (("shards", hashlib.sha256(json.dumps(sorted(digests.items())).encode()).hexdigest()),
                     ("split", hashlib.sha256(json.dumps(split.to_dict()).encode()).hexdigest()))
@@ -292,7 +310,9 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
         if stage == "diffusion":
             extra.update(hand_vae_dir=str(stages_dir / "hand_vae") if "hand_vae" in stages else None,
                          object_vae_dir=str(stages_dir / "object_vae"), statistics=statistics)
-        metrics[stage] = _run_stage(stage, stage_config, sources[stage], directory, extra, request, progress)
+        metrics[stage] = _run_stage(stage, stage_config, sources[stage], directory, extra, request, progress,
+                                    mirror.sync if mirror.remote else None)
+        mirror.sync()
     chamfer = {"held_out_m": chamfer_report(stages_dir / "object_vae", held_clouds),
                "train_m": chamfer_report(stages_dir / "object_vae", clouds[: max(len(held_clouds), 16)]),
                "held_out_clouds": len(held_clouds)}
@@ -303,15 +323,17 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     final = {key: value for key, value in document.items() if key not in ("schema_version", "weights_sha256")}
     final.update({
         "command": "ugg-pipeline train-gen",
-        "request": {key: value for key, value in asdict(request).items() if key not in ("address", "root", "out")},
+        "request": {key: public_uri(value) if key == "init_from" and value else value
+                    for key, value in asdict(request).items() if key not in ("address", "root", "out")},
         "metrics": metrics,
         "data_digests": {"shards": digests, "rounds": rounds, "split": split.to_dict(), "rows": counts,
                          "catalogue_clouds": len(clouds), "dataset_version": request.version},
         "stage_weights": {stage: load_checkpoint(stages_dir / stage, kinds[stage])[1]["weights_sha256"] for stage in stages},
     })
     saved = save_checkpoint(out, tensors, final)
-    log(f"generator: {out} (weights {saved['weights_sha256'][:12]})")
-    return {"out": str(out), "metrics": metrics, "split": split.to_dict(), "rows": counts}
+    mirror.sync()
+    log(f"generator: {public_uri(location)} (weights {saved['weights_sha256'][:12]})")
+    return {"out": str(location), "metrics": metrics, "split": split.to_dict(), "rows": counts}
 
 
 def _keep_warm_start_vaes(init_from: str, stages_dir: Path, vae_stages: list[str]):
@@ -335,10 +357,13 @@ def _fmt(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.4f}"
 
 
-def _run_stage(stage, config, make_batches, directory: Path, extra: dict, request: GenTrainRequest, progress) -> dict:
+def _run_stage(stage, config, make_batches, directory: Path, extra: dict, request: GenTrainRequest, progress,
+               on_checkpoint=None) -> dict:
     from ugg.gen import training
 
-    def report(record: dict, _checkpoint: str | None) -> None:
+    def report(record: dict, checkpoint: str | None) -> None:
+        if checkpoint is not None and on_checkpoint is not None:
+            on_checkpoint()  # a resume state was just written: put it where a rerun finds it
         if progress is not None:
             progress(stage, int(record["step"]), config.steps)
 

@@ -167,3 +167,12 @@ def small_labelled_root(tmp_path_factory) -> Path:
     run_cli("label", "--root", str(root), "--objects", str(meshes), "--generator", "seed:iterations=10,batch_size=2",
             "--scales", "0.1", "--candidates-per-object", "3", "--shards", "3", "--executor", "inline")
     return root
+
+
+@pytest.fixture(scope="module")
+def s3():
+    """A real S3 API server (moto) on 127.0.0.1, one per test module; see ``tests.s3server``."""
+    from tests.s3server import s3_server
+
+    with s3_server() as server:
+        yield server

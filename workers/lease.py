@@ -4,10 +4,26 @@ The lease file holds its owner (host, pid, a random tag), when it was taken
 and when it expires. The holder renews it from a background thread; a driver
 that is killed stops renewing, so its lease expires after ``ttl_s`` and the
 next run takes it over. On the same host a lease whose process is gone is
-taken over at once. Taking a lease is atomic on a local root
-(``Root.create_exclusive``); on object stores, whose pyarrow filesystems have
-no conditional write, it is write-then-read-back, which makes two
-simultaneous starts unlikely to both win but cannot rule it out.
+taken over at once.
+
+What it guarantees depends on the root (``Root.conditional_writes``):
+
+* a local root, and an ``s3://`` root with boto3 installed (S3, MinIO, moto:
+  any S3 API with conditional writes): taking a free lease is one
+  create-if-absent (``If-None-Match: *`` on S3), taking over a stale one and
+  every renewal are compare-and-swap on the record read (``If-Match: <ETag>``),
+  so of two drivers started at once exactly one holds the lease, and a driver
+  whose lease was taken over stops renewing rather than overwriting the new
+  holder's record;
+* any other store (``gs://``, an S3 API without conditional writes, or no
+  boto3): write-then-read-back, which makes two simultaneous starts unlikely
+  to both win but cannot rule it out; one driver per root is then the user's
+  duty.
+
+Neither can stop a driver that lost its lease while paused (e.g. a stopped
+VM) from finishing a write it had begun: leases order drivers, the write
+rules (content-named files, manifests written last) keep such a late write
+harmless.
 """
 
 from __future__ import annotations
@@ -86,14 +102,27 @@ class Lease:
 
     def _held_message(self, held: dict) -> str:
         return (
-            f"{self.what} in {self.root.uri} is held by {held.get('owner')} "
+            f"{self.what} in {self.root.public_uri} is held by {held.get('owner')} "
             f"(lease until {held.get('expires_at')}); wait for it to finish, or for the lease to expire"
         )
 
     def acquire(self) -> Lease:
+        conditional = self.root.conditional_writes
         for _ in range(3):
             if self.root.create_exclusive(self.path, self._record()):
-                if self.root.is_local or (self._current() or {}).get("owner") == self.owner:
+                if conditional or (self._current() or {}).get("owner") == self.owner:
+                    self._start_renewing()
+                    return self
+                continue
+            if conditional and not self.root.is_local:
+                tagged = self.root.read_tagged(self.path)
+                if tagged is None:
+                    continue
+                held = self._parse(tagged[0])
+                if not self._stale(held):
+                    raise LeaseHeld(self._held_message(held))
+                # Compare-and-swap on the stale record read: of two drivers taking it over, one wins.
+                if self.root.replace_if(self.path, self._record(), tagged[1]):
                     self._start_renewing()
                     return self
                 continue
@@ -103,7 +132,14 @@ class Lease:
             if not self._stale(held):
                 raise LeaseHeld(self._held_message(held))
             self._take_over(held)
-        raise LeaseHeld(f"{self.what} in {self.root.uri}: could not take the lease {self.path} (contended)")
+        raise LeaseHeld(f"{self.what} in {self.root.public_uri}: could not take the lease {self.path} (contended)")
+
+    @staticmethod
+    def _parse(data: bytes) -> dict:
+        try:
+            return json.loads(data)
+        except ValueError:
+            return {"owner": "unknown:0:corrupt", "expires_at": "1970-01-01T00:00:00+00:00"}
 
     def _take_over(self, stale: dict) -> None:
         """Move a stale lease aside, unless it changed meanwhile (then put it back)."""
@@ -118,9 +154,15 @@ class Lease:
         self.root.delete(tomb)
 
     def _start_renewing(self) -> None:
+        conditional = self.root.conditional_writes and not self.root.is_local
+
         def renew() -> None:
             while not self._stop.wait(self.ttl_s / 4):
-                if (self._current() or {}).get("owner") == self.owner:
+                if conditional:
+                    tagged = self.root.read_tagged(self.path)
+                    if tagged is not None and self._parse(tagged[0]).get("owner") == self.owner:
+                        self.root.replace_if(self.path, self._record(), tagged[1])
+                elif (self._current() or {}).get("owner") == self.owner:
                     self.root.write_bytes_atomic(self.path, self._record())
 
         self._thread = threading.Thread(target=renew, name=f"lease {self.path}", daemon=True)

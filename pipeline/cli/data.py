@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from pipeline.cli.common import (
@@ -221,12 +223,13 @@ def replay(ctx: CliContext, root: str, grasp_id: str, out: str, backend: str | N
 @click.command()
 @root_option
 @click.option("--round", "round_index", type=click.IntRange(min=0), required=True, metavar="K", help="The labelled round.")
-@click.option("--out", default=None, type=click.Path(dir_okay=False), metavar="FILE",
-              help="The HTML file to write (default: ROOT/reports/round-KKKK.html).")
+@click.option("--out", default=None, metavar="FILE",
+              help="The HTML file to write, a local path or a store URI (default: ROOT/reports/round-KKKK.html).")
 @click.option("--held-out", "held_out", multiple=True, metavar="OBJECT",
               help="An object id (or catalogued name) held out of training; repeat for more. Listed and marked in the page.")
-@click.option("--disc", "disc_dir", default=None, type=click.Path(file_okay=False, exists=True), metavar="DIR",
-              help="A discriminator checkpoint folder: its metrics, Fig. 8 curves and held-out objects join the page.")
+@click.option("--disc", "disc_dir", default=None, metavar="DIR",
+              help="A discriminator checkpoint folder (a local folder or a store URI): its metrics, Fig. 8 curves "
+                   "and held-out objects join the page.")
 @click.option("--objects-shown", type=click.IntRange(min=0), default=6, show_default=True,
               help="Objects with interactive 3D grasp views (each view is one WebGL canvas in the page).")
 @click.option("--grasps-per-object", type=click.IntRange(min=1), default=3, show_default=True)
@@ -242,13 +245,13 @@ def report(ctx: CliContext, root: str, round_index: int, out: str | None, held_o
     _check_root(root)
     from orchestration.report_html import render_round_report
     from schemas.layout import REPORT_HTML
-    from workers.storage import Root
+    from workers.storage import Root, is_uri, public_uri, split_location
 
+    if disc_dir is not None and not is_uri(disc_dir) and not Path(disc_dir).expanduser().is_dir():
+        raise click.BadParameter(f"{disc_dir}: no such folder", param_hint="--disc")
     if out is None:
-        where = Root.open(root)
-        if not where.is_local:
-            raise click.BadParameter("ROOT is not a local folder: give the file to write", param_hint="--out")
-        out = where.path(REPORT_HTML.format(round=round_index))
+        out = Root.open(root).uri_of(REPORT_HTML.format(round=round_index))
     path = render_round_report(root, round_index, out, held_out_objects=held_out, disc_dir=disc_dir,
                                max_objects=objects_shown, grasps_per_object=grasps_per_object)
-    ctx.say(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    folder, name = split_location(path)
+    ctx.say(f"wrote {public_uri(path)} ({(Root.open(folder).size(name) or 0) / 1e6:.1f} MB)")

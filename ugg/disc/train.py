@@ -201,8 +201,12 @@ def train_discriminator(
     extra: Mapping[str, Any] | None = None,
     log: Callable[[str], None] | None = None,
     init_from: str | os.PathLike | None = None,
+    on_saved: Callable[[Path], None] | None = None,
 ) -> TrainResult:
     """Train (or continue training) a discriminator into ``out_dir``; see the module docstring.
+
+    ``on_saved(out_dir)`` is called after each epoch's files are written (e.g. to copy the folder to an
+    object store, so that a killed run resumes from there).
 
     ``data_digests`` (e.g. the training shards' digests and the split) and
     ``extra`` (e.g. the command line) go into every checkpoint's config.json;
@@ -222,6 +226,7 @@ def train_discriminator(
         log or (lambda message: None),
         ray_context=None,
         init_from=init_from,
+        on_saved=on_saved,
     )
 
 
@@ -229,7 +234,7 @@ def train_loop_per_worker(loop_config: dict[str, Any]) -> None:
     """Ray Train entry point: ``TorchTrainer(train_loop_per_worker, train_loop_config={...})`` with keys
     ``train_config`` (dict), ``train_batches``, ``validation_batches`` (callables as above), ``out_dir``
     (a folder every worker can reach; only rank 0 writes it) and optionally ``data_digests``, ``extra``,
-    ``init_from`` (a checkpoint folder every worker can reach)."""
+    ``init_from`` (a checkpoint folder every worker can reach), ``on_saved`` (as for :func:`train_discriminator`)."""
     import ray.train
 
     _train(
@@ -242,6 +247,7 @@ def train_loop_per_worker(loop_config: dict[str, Any]) -> None:
         print,
         ray_context=ray.train.get_context(),
         init_from=loop_config.get("init_from"),
+        on_saved=loop_config.get("on_saved"),
     )
 
 
@@ -266,6 +272,7 @@ def _train(
     log: Callable[[str], None],
     ray_context,
     init_from: str | os.PathLike | None = None,
+    on_saved: Callable[[Path], None] | None = None,
 ) -> TrainResult:
     rank = ray_context.get_world_rank() if ray_context is not None else 0
     world_size = ray_context.get_world_size() if ray_context is not None else 1
@@ -359,6 +366,8 @@ def _train(
             )
             state_dir = _save_state(state_root, model, optimizer, identity, epoch + 1, history, starts, metrics)
             _prune_states(state_root, config.keep_states)
+            if on_saved is not None:
+                on_saved(out_dir)
             log(
                 f"epoch {epoch + 1}/{config.epochs}: train loss {_format(entry['train_loss'], 4)}, "
                 f"{_format(entry['train_samples_per_second'], 0)} samples/s; "

@@ -158,7 +158,10 @@ def save_checkpoint(
 
 
 def load_checkpoint(directory: str | os.PathLike, kind: str) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """Read and check a local checkpoint folder; see :func:`load_checkpoint_files`."""
+    """Read and check a checkpoint folder, local or a pyarrow filesystem URI (``s3://bucket/x?endpoint_override=…``,
+    read into memory, never through the working directory); see :func:`load_checkpoint_files`."""
+    if "://" in os.fspath(directory):
+        return _load_remote_checkpoint(os.fspath(directory), kind)
     directory = Path(directory)
     contents = {}
     for name in (WEIGHTS_FILE, CONFIG_FILE):
@@ -169,6 +172,23 @@ def load_checkpoint(directory: str | os.PathLike, kind: str) -> tuple[dict[str, 
         except IsADirectoryError:
             raise CheckpointError(str(directory), f"{name} is a directory") from None
     return load_checkpoint_files(contents[WEIGHTS_FILE], contents[CONFIG_FILE], str(directory), kind)
+
+
+def _load_remote_checkpoint(uri: str, kind: str) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    import pyarrow.fs as pafs
+
+    try:
+        fs, base = pafs.FileSystem.from_uri(uri)
+    except (OSError, ValueError) as error:
+        raise CheckpointError(uri, f"cannot open its filesystem ({str(error).splitlines()[0]})") from None
+    contents = {}
+    for name in (WEIGHTS_FILE, CONFIG_FILE):
+        try:
+            with fs.open_input_stream(f"{base.rstrip('/')}/{name}") as stream:
+                contents[name] = stream.read()
+        except FileNotFoundError:
+            raise CheckpointError(uri, f"no {name}") from None
+    return load_checkpoint_files(contents[WEIGHTS_FILE], contents[CONFIG_FILE], uri, kind)
 
 
 def _check_safetensors_layout(data: bytes, source: str) -> None:
