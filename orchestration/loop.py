@@ -233,7 +233,7 @@ class _Loop:
         if manifest is not None and manifest.inputs_digest != digest:
             changed = sorted(k for k in set(inputs) | set(manifest.inputs) if inputs.get(k) != manifest.inputs.get(k))
             if not self.request.force:
-                raise LoopConflict(f"loop {self.name!r} in {self.root.uri} was made from other inputs (differs in: "
+                raise LoopConflict(f"loop {self.name!r} in {self.root.public_uri} was made from other inputs (differs in: "
                                    f"{', '.join(changed)}); use another --name, or --force to start it over")
             self.log(f"loop {self.name}: --force: starting over into dataset rounds {manifest.first_round}.. "
                      f"(differs in: {', '.join(changed)})")

@@ -677,7 +677,7 @@ def _object_geometry(dataset: Dataset, object_id: str, scale: float):
     keys = scale_key_array(table.column("scale")).to_numpy()
     matches = np.flatnonzero(keys == round(scale, SCALE_KEY_DECIMALS))
     if not len(matches):
-        raise KeyError(f"object {object_id} at scale {scale:g} has no catalogue row in {dataset.root.uri}")
+        raise KeyError(f"object {object_id} at scale {scale:g} has no catalogue row in {dataset.root.public_uri}")
     row = int(matches[0])
     try:
         vertices, faces = load_mesh_npz(dataset.root, table.column("mesh_ref")[row].as_py())

@@ -182,7 +182,7 @@ def run_round(
             changed = ", ".join(inputs.differences(manifest.inputs))
             if not request.force:
                 raise RoundConflict(
-                    f"round {request.round} in {root.uri} was made from other inputs (differs in: {changed}); "
+                    f"round {request.round} in {root.public_uri} was made from other inputs (differs in: {changed}); "
                     f"use another --round, or --force to replace it"
                 )
             manifest = None

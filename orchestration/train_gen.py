@@ -230,11 +230,11 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     rounds = training_rounds(dataset, request.rounds)
     split: Split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects:
-        raise ValueError(f"{dataset.root.uri}: no training objects left after holding out {len(split.validation_objects)}")
+        raise ValueError(f"{dataset.root.public_uri}: no training objects left after holding out {len(split.validation_objects)}")
     grasps = GraspSource(dataset, rounds, "success", only_successful=True, objects=frozenset(split.train_objects))
     counts = grasps.counts()
     if counts["positives"] < request.batch_size:
-        raise ValueError(f"{dataset.root.uri}: {counts['positives']} successful rows on the training objects of rounds "
+        raise ValueError(f"{dataset.root.public_uri}: {counts['positives']} successful rows on the training objects of rounds "
                          f"{rounds}; train-gen needs at least a batch ({request.batch_size})")
     cloud_ids, all_clouds = object_clouds(dataset)
     is_held_out = np.isin(cloud_ids, list(split.validation_objects))

@@ -198,7 +198,7 @@ class Dataset:
                 if hits >= 0:
                     row = pq.read_table(handle, columns=list(columns) if columns else None).slice(hits, 1)
                     return row.to_pylist()[0] | {"shard_path": path}
-        raise KeyError(f"no grasp '{grasp_id}' in the shards under {self.root.uri}")
+        raise KeyError(f"no grasp '{grasp_id}' in the shards under {self.root.public_uri}")
 
     # --- catalogue ----------------------------------------------------------------
     def catalogue(self, columns: Sequence[str] | None = None, filter: pc.Expression | None = None) -> pa.Table:
@@ -268,7 +268,7 @@ class Dataset:
             })
         catalogue = self.catalogue(["object_id", "scale"])
         return {
-            "root": self.root.uri,
+            "root": self.root.public_uri,
             "version": None if self.pinned is None else self.pinned.version,
             "objects": len(set(catalogue.column("object_id").to_pylist())),
             "catalogue_rows": catalogue.num_rows,

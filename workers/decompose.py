@@ -155,7 +155,7 @@ def load_parts(root: Root, parts_ref: str) -> tuple[tuple[np.ndarray, np.ndarray
     missing, unreadable or does not match its name."""
     object_id, _, digest = parts_ref.rsplit("/", 1)[-1].removesuffix(".npz").rpartition("-")
     if not root.exists(parts_ref):
-        raise ValueError(f"convex parts {parts_ref!r} not found in {root.uri}")
+        raise ValueError(f"convex parts {parts_ref!r} not found in {root.public_uri}")
     try:
         return _parts_from_npz(root.read_bytes(parts_ref), object_id, digest).parts
     except Exception as error:  # as in ConvexPartsCache.get, bad bytes raise many types

@@ -163,10 +163,10 @@ def training_rounds(dataset: Dataset, rounds: Sequence[int] | None) -> list[int]
     """The rounds a trainer reads: ``rounds`` as asked (every round when ``None``), each of which must exist."""
     chosen = list(rounds) if rounds is not None else dataset.rounds()
     if not chosen:
-        raise ValueError(f"{dataset.root.uri} has no labelled rounds to train from")
+        raise ValueError(f"{dataset.root.public_uri} has no labelled rounds to train from")
     missing = sorted(set(chosen) - set(dataset.rounds()))
     if missing:
-        raise ValueError(f"--rounds: {dataset.root.uri} has no round {missing[0]} (it has {dataset.rounds()})")
+        raise ValueError(f"--rounds: {dataset.root.public_uri} has no round {missing[0]} (it has {dataset.rounds()})")
     return chosen
 
 

@@ -44,7 +44,9 @@ def _parse_model_json(text: str | None) -> dict:
 def _print_result(ctx: CliContext, result: dict) -> None:
     import json
 
-    ctx.say(f"checkpoint: {result['out']}")
+    from workers.storage import public_uri
+
+    ctx.say(f"checkpoint: {public_uri(result['out'])}")
     click.echo(json.dumps(result["metrics"], indent=2, default=str))
 
 
@@ -77,10 +79,13 @@ def _check_root(root: str) -> None:
 @click.option("--out", default=None, metavar="DIR", help="Checkpoint folder (default: ROOT/checkpoints/disc/<label>-<data digest>).")
 @click.option("--model", "model_json", default=None, metavar="JSON",
               help='Model config fields in place of the defaults, e.g. \'{"hand_geometry": "pose"}\'.')
+@click.option("--init-from", default=None, metavar="DIR",
+              help="Warm-start from this discriminator checkpoint folder (a local folder or a store URI; its weights "
+                   "hash is checked) of the same model sizes; ignored when resuming.")
 @click.pass_obj
 def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str, epochs: int, batch_size: int,
                validation_fraction: float, seed: int, out: str | None, ray_workers: int, version_number: int | None,
-               model_json: str | None, address: str | None) -> None:
+               model_json: str | None, init_from: str | None, address: str | None) -> None:
     """Train the physics discriminator from ROOT's labelled shards (resumes after a kill).
 
     Locally it runs plain torch on the CPU; with --address (or RAY_ADDRESS) the same
@@ -95,7 +100,7 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
     request = DiscTrainRequest(root=root, rounds=parse_rounds(rounds), label=label_column, epochs=epochs, out=out,
                                seed=seed, validation_fraction=validation_fraction, batch_size=batch_size,
                                workers=ray_workers, address=cluster_address(address), version=version_number,
-                               model=model)
+                               model=model, init_from=init_from)
     with ray_session(request.address):
         result = run(request, log=ctx.say)
     _print_result(ctx, result)

@@ -175,20 +175,25 @@ def load_checkpoint(directory: str | os.PathLike, kind: str) -> tuple[dict[str, 
 
 
 def _load_remote_checkpoint(uri: str, kind: str) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    import urllib.parse
+
     import pyarrow.fs as pafs
 
+    # Messages name the folder without its query (endpoint options) or user info (credentials).
+    parts = urllib.parse.urlsplit(uri)
+    source = f"{parts.scheme}://{parts.netloc.rpartition('@')[2]}{parts.path}"
     try:
         fs, base = pafs.FileSystem.from_uri(uri)
     except (OSError, ValueError) as error:
-        raise CheckpointError(uri, f"cannot open its filesystem ({str(error).splitlines()[0]})") from None
+        raise CheckpointError(source, f"cannot open its filesystem ({str(error).splitlines()[0]})") from None
     contents = {}
     for name in (WEIGHTS_FILE, CONFIG_FILE):
         try:
             with fs.open_input_stream(f"{base.rstrip('/')}/{name}") as stream:
                 contents[name] = stream.read()
         except FileNotFoundError:
-            raise CheckpointError(uri, f"no {name}") from None
-    return load_checkpoint_files(contents[WEIGHTS_FILE], contents[CONFIG_FILE], uri, kind)
+            raise CheckpointError(source, f"no {name}") from None
+    return load_checkpoint_files(contents[WEIGHTS_FILE], contents[CONFIG_FILE], source, kind)
 
 
 def _check_safetensors_layout(data: bytes, source: str) -> None:
