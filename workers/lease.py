@@ -153,17 +153,25 @@ class Lease:
             self.root.create_exclusive(self.path, self.root.read_bytes(tomb))
         self.root.delete(tomb)
 
-    def _start_renewing(self) -> None:
-        conditional = self.root.conditional_writes and not self.root.is_local
+    def renew_once(self) -> bool:
+        """Extend the lease if this holder still has it; ``False`` (nothing written) if another took it over.
 
+        With conditional writes it is a compare-and-swap on the record just read, so a holder that lost the
+        lease between the read and the write does not overwrite the new holder's record."""
+        if self.root.conditional_writes and not self.root.is_local:
+            tagged = self.root.read_tagged(self.path)
+            if tagged is None or self._parse(tagged[0]).get("owner") != self.owner:
+                return False
+            return self.root.replace_if(self.path, self._record(), tagged[1])
+        if (self._current() or {}).get("owner") != self.owner:
+            return False
+        self.root.write_bytes_atomic(self.path, self._record())
+        return True
+
+    def _start_renewing(self) -> None:
         def renew() -> None:
             while not self._stop.wait(self.ttl_s / 4):
-                if conditional:
-                    tagged = self.root.read_tagged(self.path)
-                    if tagged is not None and self._parse(tagged[0]).get("owner") == self.owner:
-                        self.root.replace_if(self.path, self._record(), tagged[1])
-                elif (self._current() or {}).get("owner") == self.owner:
-                    self.root.write_bytes_atomic(self.path, self._record())
+                self.renew_once()
 
         self._thread = threading.Thread(target=renew, name=f"lease {self.path}", daemon=True)
         self._thread.start()
