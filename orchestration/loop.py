@@ -58,7 +58,7 @@ from schemas.layout import (
     LOOP_ROUND_SUMMARY,
 )
 from schemas.loop_manifest import LOOP_STEPS, LoopManifest, LoopRound, StepRecord, digest_of
-from workers.storage import Root
+from workers.storage import Root, public_uri
 
 #: Discriminator metrics copied into the loop manifest (the rest stay in the checkpoint's config.json).
 _DISC_METRICS = ("rows", "positive_rate", "roc_auc", "accuracy", "expected_calibration_error")
@@ -360,7 +360,9 @@ class _Loop:
         """The local folder of the previous round's checkpoint of ``kind`` (``disc`` or ``gen``)."""
         if loop_round.index == 0:
             return None
-        return self._path(self._checkpoint(loop_round.round - 1, kind))
+        # Named without credentials: the round manifest records it (as the generator or scorer spec), and
+        # the workers read it with the environment's credentials.
+        return public_uri(self._path(self._checkpoint(loop_round.round - 1, kind)))
 
     # --- the steps -------------------------------------------------------------------
     def _label(self, loop_round: LoopRound) -> dict[str, Any]:

@@ -37,7 +37,7 @@ from schemas.dataset_version import SourceRecord
 from schemas.layout import REFRESH_DISC_MARKER, REFRESH_LEASE
 from ugg.conventions import scale_key
 from ugg.files import file_sha256
-from workers.storage import Root
+from workers.storage import Root, public_uri
 
 #: Exit codes for schedulers (README "Nightly refresh").
 EXIT_DONE = 0
@@ -303,7 +303,7 @@ def _retrain_disc_if_due(dataset, after_rows: int) -> str | None:
     if rows - trained < after_rows:
         return None
     result = train_disc(DiscTrainRequest(root=dataset.root.uri), log=lambda message: None)
-    dataset.root.write_bytes_atomic(marker, (json.dumps({"rows": rows, "checkpoint": result["out"]}) + "\n").encode())
+    dataset.root.write_bytes_atomic(marker, (json.dumps({"rows": rows, "checkpoint": public_uri(result["out"])}) + "\n").encode())
     return result["out"]
 
 

@@ -61,10 +61,25 @@ def check_objects(spec: str, param_hint: str) -> None:
         raise bad(param_hint, str(exc)) from None
 
 
+def refuse_recorded_credentials(text: str, param_hint: str) -> None:
+    """A spec that rounds record as given (``--generator ugg:URI``, ``--disc URI``) carries no credential in a
+    URI (``KEY:SECRET@``, ``secret_key=``): it would be written into the round manifest."""
+    import re
+
+    from workers.storage import public_uri
+
+    for uri in re.findall(r"[A-Za-z][A-Za-z0-9+.-]*://[^\s,]+", text):
+        if public_uri(uri) != uri and ("@" in uri.split("://", 1)[1].split("/", 1)[0] or "key" in uri.lower()
+                                       or "token" in uri.lower()):
+            raise bad(param_hint, "a checkpoint URI here is recorded in the round manifest, so it may not carry "
+                                  "credentials: give them through the environment (AWS_ACCESS_KEY_ID, ...)")
+
+
 def check_generator(spec: str, param_hint: str = "--generator") -> None:
     """The generator spec parses (checked without building the generator: no torch)."""
     from ugg.generators import check_generator as check_spec
 
+    refuse_recorded_credentials(spec, param_hint)
     try:
         check_spec(spec)
     except (ValueError, FileNotFoundError) as exc:

@@ -195,9 +195,10 @@ def check_disc(disc: str | None, keep: int | None, candidates_per_object: int | 
     check_keep(keep, candidates_per_object, disc=disc)
     if disc is None:
         return
-    from pipeline.inputs import bad
+    from pipeline.inputs import bad, refuse_recorded_credentials
     from workers.scorers import describe_scorer
 
+    refuse_recorded_credentials(disc, "--disc")
     try:
         describe_scorer(disc, keep)
     except ValueError as exc:
