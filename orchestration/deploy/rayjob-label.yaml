@@ -1,6 +1,8 @@
 # KubeRay RayJob: one labelling round on a fresh cluster that is torn down after.
 # The image must have ugg-pipeline installed (pip install torch==2.13.0 ... -e .);
-# ROOT must be storage every pod reaches (here an S3 bucket via a pyarrow URI).
+# ROOT must be storage every pod reaches (here an S3 bucket via a pyarrow URI; for MinIO add
+# ?endpoint_override=HOST:PORT&scheme=http). Credentials come from a Secret into every pod's
+# environment, never from the URI (docs/object-store.md).
 apiVersion: ray.io/v1
 kind: RayJob
 metadata:
@@ -17,6 +19,7 @@ spec:
           containers:
             - name: ray-head
               image: my-registry/ugg-pipeline:latest
+              envFrom: [{secretRef: {name: ugg-s3-credentials}}]
               resources: {limits: {cpu: "4", memory: 16Gi}}
     workerGroupSpecs:
       - groupName: trials
@@ -27,6 +30,7 @@ spec:
             containers:
               - name: ray-worker
                 image: my-registry/ugg-pipeline:latest
+                envFrom: [{secretRef: {name: ugg-s3-credentials}}]
                 resources: {limits: {cpu: "16", memory: 32Gi}}
       - groupName: samplers
         replicas: 1
@@ -36,4 +40,5 @@ spec:
             containers:
               - name: ray-worker
                 image: my-registry/ugg-pipeline:latest
+                envFrom: [{secretRef: {name: ugg-s3-credentials}}]
                 resources: {limits: {cpu: "8", memory: 32Gi, nvidia.com/gpu: "1"}}
