@@ -342,7 +342,7 @@ def save_discriminator(directory: str | os.PathLike, model: PhysicsDiscriminator
 
 
 def load_discriminator(directory: str | os.PathLike) -> tuple[PhysicsDiscriminator, dict[str, Any]]:
-    """``(model in eval mode, config document)`` from a local checkpoint folder."""
+    """``(model in eval mode, config document)`` from a checkpoint folder (local, or a store URI: ``load_checkpoint``)."""
     tensors, document = load_checkpoint(directory, CHECKPOINT_KIND)
     return _model_from(tensors, document, str(directory)), document
 
