@@ -89,6 +89,14 @@ class Root:
         return self.fs.get_file_info(self.path(relative)).type != pafs.FileType.NotFound
 
     def read_bytes(self, relative: str) -> bytes:
+        """The bytes of a root file (``FileNotFoundError`` when there is none). On ``s3://`` with boto3 one
+        ``GetObject``; pyarrow's stream asks for the object's size first (a ``HeadObject`` more)."""
+        client = self._s3()
+        if client is not None:
+            tagged = client.get_tagged(self.path(relative))
+            if tagged is None:
+                raise FileNotFoundError(self.path(relative))
+            return tagged[0]
         with self.fs.open_input_stream(self.path(relative)) as stream:
             return stream.read()
 
@@ -107,6 +115,12 @@ class Root:
         if self.is_local:
             self.fs.create_dir(folder, recursive=True)
             atomic_write_bytes(final, data)
+            return
+        client = self._s3()
+        if client is not None and len(data) <= _SINGLE_PUT_BYTES:
+            # pyarrow 26's S3 output stream is a multipart upload for any size (create, part, complete:
+            # three requests); one PutObject is one.
+            client.put(final, data)
             return
         with self.fs.open_output_stream(final) as out:
             out.write(data)
@@ -428,7 +442,8 @@ def fetch_folder(location: str | os.PathLike, names: tuple[str, ...] = ("model.s
 
 
 class _S3Conditional:
-    """Conditional PUTs on an S3 API (pyarrow has none): boto3 with the root URI's endpoint, scheme and region,
+    """Single-request PUTs and GETs and conditional PUTs on an S3 API (pyarrow has no conditional write, and
+    its output stream is always a multipart upload): boto3 with the root URI's endpoint, scheme and region,
     credentials from the same places pyarrow reads them (environment, ``~/.aws``, instance roles, the URI)."""
 
     def __init__(self, uri: str) -> None:
@@ -449,6 +464,10 @@ class _S3Conditional:
     def _split(path: str) -> tuple[str, str]:
         bucket, _, key = path.partition("/")
         return bucket, key
+
+    def put(self, path: str, data: bytes) -> None:
+        bucket, key = self._split(path)
+        self.client.put_object(Bucket=bucket, Key=key, Body=data)
 
     def put_if(self, path: str, data: bytes, *, none_match: bool = False, match: str | None = None) -> bool:
         from botocore.exceptions import ClientError
@@ -479,6 +498,8 @@ class _S3Conditional:
 
 
 _S3_CLIENTS: dict[str, _S3Conditional | None] = {}
+#: Files up to this size go to S3 as one PutObject (S3's single-PUT limit is 5 GiB; these are held in memory anyway).
+_SINGLE_PUT_BYTES = 256 * 1024 * 1024
 
 
 def _s3_client(uri: str) -> _S3Conditional | None:
