@@ -2,7 +2,8 @@
 
 The catalogue (with its CoACD parts) is copied into the bucket first, so the job's sample and simulate
 workers must read the catalogue and the convex parts from the store: the driver's disk has none of it.
-The job's rows equal those of the same round run inline on a local copy of the catalogue.
+The job's rows equal those of the same round run inline on a local copy of the catalogue. And
+``train-disc --address`` on Ray Train keeps its checkpoint, train state and Ray Train's own state in the bucket.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def _rows(root: str) -> pa.Table:
     return table.replace_schema_metadata(None).sort_by("grasp_id")
 
 
-def test_a_round_submitted_as_a_ray_job_reads_and_writes_the_bucket(loopback_cluster, s3, builtin8_root, tmp_path):  # noqa: F811
+def test_a_round_submitted_as_a_ray_job_reads_and_writes_the_bucket(s3, loopback_cluster, builtin8_root, tmp_path):  # noqa: F811
     local = tmp_path / "local"
     shutil.copytree(builtin8_root[0], local)
     run_cli("label", "--root", str(local), *ROUND, "--executor", "inline")
@@ -65,3 +66,25 @@ def test_a_round_submitted_as_a_ray_job_reads_and_writes_the_bucket(loopback_clu
         f"r/rounds/round-0000/part-0000-shard-{s:05d}-of-00002.parquet" for s in range(2)]
     assert not [k for k in written if k.startswith(("r/cache/", "r/objects/"))], "the catalogue was rebuilt"
     assert _rows(root).equals(_rows(str(local)))
+
+
+def test_train_disc_on_ray_train_keeps_its_checkpoint_and_ray_state_in_the_bucket(s3, loopback_cluster,  # noqa: F811
+                                                                                   small_labelled_root, tmp_path):
+    # The head was started after the S3 server (the fixtures' order): its nodes have the credentials in their
+    # environment, as a cluster's pods would.
+    bucket = s3.new_bucket()
+    root = s3.uri(bucket, "data")
+    target = Root.open(root)
+    pafs.copy_files(str(small_labelled_root), target.base, source_filesystem=pafs.LocalFileSystem(),
+                    destination_filesystem=target.fs)
+    out = s3.uri(bucket, "disc")
+    trained = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "train-disc", "--root", root, "--out", out, "--epochs", "2",
+         "--batch-size", "4", "--validation-fraction", "0.3", "--address", loopback_cluster["address"]],
+        cwd=tmp_path, capture_output=True, text=True, timeout=900, env=loopback_cluster["env"])
+    assert trained.returncode == 0, trained.stdout + trained.stderr
+    keys = s3.keys(bucket)
+    for name in ("model.safetensors", "config.json", "metrics.json", "train-state/epoch-0002/config.json"):
+        assert f"disc/{name}" in keys, name
+    assert [k for k in keys if k.startswith("disc/ray-train/")], "Ray Train's own state is not in the store"
+    assert list(tmp_path.iterdir()) == []
