@@ -19,6 +19,7 @@ import collections
 import json
 import os
 import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -112,6 +113,7 @@ def main() -> None:
     finally:
         os.killpg(server.pid, 15)
         server.wait(10)
+        shutil.rmtree(work, ignore_errors=True)
     for kind in ("local", "s3"):
         mine = [r for r in rows if r["root"] == kind]
         print(f"{kind}: rows/s (sample+simulate+write) {[round(r['rows_per_s'], 2) for r in mine]}, "
