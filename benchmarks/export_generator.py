@@ -28,7 +28,8 @@ def _samples(directory: str, objects: list, tta_steps: int, sampler: str, steps:
     poses, anchors = [], []
     for index, obj in enumerate(objects):
         pose, anchor = generator.grasps(torch.tensor(obj.points, dtype=torch.float32), torch.Generator().manual_seed(index),
-                                        count, mesh=(obj.vertices, obj.faces))
+                                        count, mesh=(obj.vertices, obj.faces),
+                                        normals=torch.tensor(obj.normals, dtype=torch.float32))
         poses.append(pose.numpy())
         anchors.append(anchor.numpy())
     return np.concatenate(poses), np.concatenate(anchors)

@@ -56,8 +56,8 @@ def _grasp_table(rows: list[dict]) -> bytes:
     return buffer.getvalue()
 
 
-def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float]) -> list[tuple[str, float, np.ndarray, tuple]]:
-    """(object id, scale, points (N, 3), mesh (vertices, faces) at that scale) to condition grasp mode
+def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float]) -> list[tuple[str, float, np.ndarray, tuple, np.ndarray]]:
+    """(object id, scale, points (N, 3), mesh (vertices, faces) at that scale, normals (N, 3)) to condition grasp mode
     on: ROOT's catalogue (restricted to ``objects``' meshes when given), else ``objects``' meshes
     prepared here at ``scales``."""
     from ugg.objects.mesh import point_seed, prepare_mesh, sample_surface_points
@@ -78,16 +78,19 @@ def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float
         clouds = []
         for ref in refs:
             if keys is None or ref.key[1] in keys:
-                clouds.append((ref.object_id, float(ref.scale), np.asarray(ref.points), load_surface(dataset.root.uri, ref)))
+                clouds.append((ref.object_id, float(ref.scale), np.asarray(ref.points), load_surface(dataset.root.uri, ref),
+                               np.asarray(ref.normals)))
         if not clouds:
             raise ValueError(f"{root}: the catalogue has no objects{' of ' + objects if objects else ''} at these scales")
         return sorted(clouds, key=lambda item: (item[0], item[1]))
     if not prepared:
         raise ValueError("grasp mode needs objects: give --objects SOURCE or --root ROOT")
-    return [(mesh.object_id, float(scale),
-             sample_surface_points(mesh.vertices, mesh.faces, scale, seed=point_seed(mesh.object_id, scale))[0],
-             (mesh.vertices * scale, mesh.faces))
-            for mesh in prepared for scale in scales]
+    clouds = []
+    for mesh in prepared:
+        for scale in scales:
+            points, normals = sample_surface_points(mesh.vertices, mesh.faces, scale, seed=point_seed(mesh.object_id, scale))
+            clouds.append((mesh.object_id, float(scale), points, (mesh.vertices * scale, mesh.faces), normals))
+    return clouds
 
 
 def _successful_hands(root: str, count: int, seed: int) -> np.ndarray:
@@ -128,9 +131,9 @@ def generate(mode: str, spec: str, out: str | Path, *, root: str | None = None, 
     torch_generator = torch.Generator().manual_seed(seed)
     if mode == "grasp":
         clouds = _object_clouds(root, objects, scales)
-        for oid, scale, points, mesh in clouds:
+        for oid, scale, points, mesh, normals in clouds:
             poses, anchors = generator.grasps(torch.tensor(np.asarray(points), dtype=torch.float32), torch_generator,
-                                              count, mesh=mesh)
+                                              count, mesh=mesh, normals=torch.tensor(np.asarray(normals), dtype=torch.float32))
             name = f"points/object-{oid}@{scale:g}.ply"
             _write(out / name, _ply(points))
             rows += [{"sample": i, "object_id": oid, "scale": scale, "hand_pose": p, "anchors": a, "points_file": name}
