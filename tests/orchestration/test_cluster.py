@@ -26,6 +26,7 @@ import pytest
 
 from schemas import GRASPS_TIMING_COLUMNS
 from tests.conftest import run_cli
+from tests.ray_jobs import submit_until_agent_ready
 
 pytestmark = pytest.mark.slow
 
@@ -112,14 +113,7 @@ def test_address_and_job_submit_give_the_local_rows(loopback_cluster, builtin8_r
         sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", str(roots["job"]), *ROUND,
     ]
     # The dashboard answers before its job agent is up; Ray then refuses with
-    # "No available agent": that is the head still starting, so ask again until
-    # a deadline a loaded 2-core machine meets (60 s was not enough there).
-    deadline = time.monotonic() + 300
-    while True:
-        submit = subprocess.run(command, capture_output=True, text=True, timeout=900, env=loopback_cluster["env"])
-        if "No available agent" not in submit.stdout + submit.stderr or time.monotonic() > deadline:
-            break
-        time.sleep(3)
+    submit = submit_until_agent_ready(command, loopback_cluster["env"])
     assert submit.returncode == 0, submit.stdout + submit.stderr
     assert "succeeded" in submit.stdout + submit.stderr
 

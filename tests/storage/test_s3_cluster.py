@@ -12,7 +12,6 @@ import json
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pyarrow as pa
@@ -25,6 +24,7 @@ from tests.orchestration.test_cluster import ROUND, loopback_cluster  # noqa: F4
 from tests.s3server import S3_ENV
 from workers.dataset import Dataset
 from workers.storage import Root
+from tests.ray_jobs import submit_until_agent_ready
 
 pytestmark = pytest.mark.slow
 
@@ -51,12 +51,7 @@ def test_a_round_submitted_as_a_ray_job_reads_and_writes_the_bucket(s3, loopback
         "--runtime-env-json", json.dumps({"env_vars": S3_ENV}), "--",
         sys.executable, "-m", "pipeline.cli", "--quiet", "label", "--root", root, *ROUND,
     ]
-    deadline = time.monotonic() + 300
-    while True:  # "No available agent": the head's job agent still starting (see tests/orchestration/test_cluster.py)
-        submit = subprocess.run(command, capture_output=True, text=True, timeout=900, env=loopback_cluster["env"])
-        if "No available agent" not in submit.stdout + submit.stderr or time.monotonic() > deadline:
-            break
-        time.sleep(3)
+    submit = submit_until_agent_ready(command, loopback_cluster["env"])
     assert submit.returncode == 0, submit.stdout + submit.stderr
     assert "succeeded" in submit.stdout + submit.stderr
 
