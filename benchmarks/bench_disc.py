@@ -25,9 +25,11 @@ import torch
 
 from ugg.disc.model import DiscriminatorConfig, PhysicsDiscriminator, discriminator_loss
 from ugg.disc.scoring import score
-from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 from ugg.hand.rotations import matrix_to_rot6d
 from ugg.models.pointcloud import GroupingCache
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def discriminator_inputs(batch: int, points: int, rows_per_cloud: int, seed: int = 0) -> dict[str, torch.Tensor]:
@@ -44,7 +46,7 @@ def discriminator_inputs(batch: int, points: int, rows_per_cloud: int, seed: int
         [
             rng.normal(scale=0.1, size=(batch, 3)),
             matrix_to_rot6d(rotation),
-            rng.uniform(JOINT_LOWER, JOINT_UPPER, (batch, 22)),
+            rng.uniform(SHADOW.joint_lower, SHADOW.joint_upper, (batch, 22)),
         ],
         axis=1,
     )

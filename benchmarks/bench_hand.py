@@ -17,10 +17,12 @@ import time
 import numpy as np
 import torch
 
-from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 from ugg.hand.distance import hand_signed_distance
 from ugg.hand.kinematics import forward_kinematics
 from ugg.hand.rotations import matrix_to_rot6d
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def grasp_like_inputs(batch: int, points: int, dtype: torch.dtype, device: str, seed: int = 0):
@@ -28,7 +30,7 @@ def grasp_like_inputs(batch: int, points: int, dtype: torch.dtype, device: str, 
     rng = np.random.default_rng(seed)
     rotation, _ = np.linalg.qr(rng.normal(size=(batch, 3, 3)))
     poses = np.concatenate(
-        [rng.normal(scale=0.05, size=(batch, 3)), matrix_to_rot6d(rotation), rng.uniform(JOINT_LOWER, JOINT_UPPER, (batch, 22))],
+        [rng.normal(scale=0.05, size=(batch, 3)), matrix_to_rot6d(rotation), rng.uniform(SHADOW.joint_lower, SHADOW.joint_upper, (batch, 22))],
         axis=1,
     )
     direction = rng.normal(size=(points, 3))
@@ -66,15 +68,15 @@ def main() -> None:
 
     def fk_forward():
         with torch.no_grad():
-            forward_kinematics(poses)
+            forward_kinematics(SHADOW, poses)
 
     def sdf_forward():
         with torch.no_grad():
-            hand_signed_distance(poses, cloud)
+            hand_signed_distance(SHADOW, poses, cloud)
 
     def sdf_forward_backward():
         differentiable = poses.clone().requires_grad_()
-        hand_signed_distance(differentiable, cloud).relu().sum().backward()
+        hand_signed_distance(SHADOW, differentiable, cloud).relu().sum().backward()
 
     print(
         f"batch {args.batch} hands x {args.points} points, {args.dtype}, {args.device}, "

@@ -15,6 +15,9 @@ import sys
 import time
 
 import numpy as np
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def main() -> None:
@@ -23,7 +26,6 @@ def main() -> None:
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
 
-    from ugg.hand.description import LINK_NAMES
     from ugg.metrics.q1 import Q1Params, epsilon_quality, grasp_contacts
     from ugg.reference_data import MISSING, dexgraspnet_sample
 
@@ -36,7 +38,7 @@ def main() -> None:
     contacts = [(c, s.obj.scale) for s in load_dexgraspnet_sample()
                 for c in grasp_contacts(s.poses[:: args.every], s.obj.points, s.obj.normals, base)]
     contact_s = time.perf_counter() - started
-    distal = [i for i, name in enumerate(LINK_NAMES) if name.endswith("distal")]
+    distal = [i for i, name in enumerate(SHADOW.link_names) if name.endswith("distal")]
     variants = {
         "DESIGN §7 (1 cm, one per link, mu 1, 8 edges, lambda 10)": (base, lambda c: slice(None)),
         "fingertips (distal links) only": (base, lambda c: np.isin(c.link, distal)),

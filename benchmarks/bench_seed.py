@@ -35,6 +35,9 @@ import numpy as np
 
 from ugg.conventions import POSE_JOINTS, SCALES
 from ugg.objects.instance import ObjectInstance
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def joint_angle_entropy(joints: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[float, float]:
@@ -112,7 +115,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], l
         poses = candidates.hand_poses
         poses_of_rows.append(poses)
         with torch.no_grad():
-            penetration = max_penetration(
+            penetration = max_penetration(SHADOW, 
                 torch.as_tensor(poses, dtype=torch.float64), torch.tensor(obj.points, dtype=torch.float64)
             )
         row["max_penetration_m"] = float(penetration.mean())
@@ -153,7 +156,6 @@ def main() -> None:
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
 
-    from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 
     generator = make_seed_generator(args.generator, args.threads)
     print(f"{generator.id} {generator.params_json()} threads={args.threads} workers={args.workers}", flush=True)
@@ -171,7 +173,7 @@ def main() -> None:
     joints = poses[:, POSE_JOINTS]
 
     grasps = len(rows) * args.candidates
-    entropy_mean, entropy_std = joint_angle_entropy(joints, JOINT_LOWER, JOINT_UPPER)
+    entropy_mean, entropy_std = joint_angle_entropy(joints, SHADOW.joint_lower, SHADOW.joint_upper)
     summary = {
         "grasps": grasps,
         "workers": args.workers,

@@ -25,6 +25,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 HERE = Path(__file__).resolve().parent
 
@@ -48,13 +51,12 @@ def summarise(stems: list[Path], candidates: int) -> dict:
     from bench_seed import joint_angle_entropy
 
     from ugg.conventions import POSE_JOINTS
-    from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 
     records = [json.loads(Path(f"{stem}.json").read_text()) for stem in stems]
     rows = [row for record in records for row in record["rows"]]
     poses = np.concatenate([np.load(f"{stem}.npz")["hand_poses"] for stem in stems])
     grasps = len(rows) * candidates
-    entropy, entropy_std = joint_angle_entropy(poses[:, POSE_JOINTS], JOINT_LOWER, JOINT_UPPER)
+    entropy, entropy_std = joint_angle_entropy(poses[:, POSE_JOINTS], SHADOW.joint_lower, SHADOW.joint_upper)
     summary = {
         "generator": records[0]["generator"],
         "grasps": grasps,

@@ -18,6 +18,9 @@ import time
 import torch
 
 from benchmarks.bench_gen import builtin_object
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 clock = time.process_time
 
@@ -111,13 +114,13 @@ def main() -> None:
 
     def placed(term):
         def evaluate(pose):
-            return term(hand_placement(pose, prims))
+            return term(hand_placement(SHADOW, pose, prims))
         return evaluate
 
     report["exact_per_step_ms"] = per_step_ms({
-        "pen_sum": lambda p: pen_sum(p, points),
+        "pen_sum": lambda p: pen_sum(SHADOW, p, points),
         "self_penetration": self_penetration,
-        "anchor_distance": lambda p: anchor_distance(p, anchors),
+        "anchor_distance": lambda p: anchor_distance(SHADOW, p, anchors),
     }, poses)
     report["culled_per_step_ms"] = per_step_ms({
         "forward_kinematics": placed(lambda h: h.frames.translation.sum(dim=(1, 2)) + h.frames.rotation.sum(dim=(1, 2, 3))),

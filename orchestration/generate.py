@@ -40,13 +40,14 @@ def _grasp_table(rows: list[dict]) -> bytes:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from ugg.conventions import N_CONTACTS, POSE_DIM
+    from ugg.conventions import N_CONTACTS
 
+    width = len(rows[0]["hand_pose"]) if rows else 31  # the rows' hand's pose width (an empty table: the ShadowHand's)
     table = pa.table({
         "sample": pa.array([r["sample"] for r in rows], pa.int32()),
         "object_id": pa.array([r.get("object_id") for r in rows], pa.string()),
         "scale": pa.array([r.get("scale") for r in rows], pa.float64()),
-        "hand_pose": pa.array([np.asarray(r["hand_pose"], np.float32) for r in rows], pa.list_(pa.float32(), POSE_DIM)),
+        "hand_pose": pa.array([np.asarray(r["hand_pose"], np.float32) for r in rows], pa.list_(pa.float32(), width)),
         "contact_anchors": pa.array([np.asarray(r["anchors"], np.float32).reshape(-1) for r in rows],
                                     pa.list_(pa.float32(), 3 * N_CONTACTS)),
         "points_file": pa.array([r.get("points_file") for r in rows], pa.string()),
@@ -94,7 +95,6 @@ def _successful_hands(root: str, count: int, seed: int) -> np.ndarray:
     """``count`` hand poses drawn (seeded) from ROOT's successful, error-free rows."""
     import pyarrow.compute as pc
 
-    from ugg.conventions import POSE_DIM
     from workers.dataset import Dataset
 
     table = Dataset.open(root).grasps(None, ["grasp_id", "hand_pose"], (pc.field("status") == "ok") & pc.field("success"))
@@ -102,7 +102,7 @@ def _successful_hands(root: str, count: int, seed: int) -> np.ndarray:
         raise ValueError(f"{root} has no successful rows to take hands from")
     table = table.sort_by("grasp_id")
     chosen = np.random.default_rng(seed).choice(table.num_rows, size=min(count, table.num_rows), replace=False)
-    poses = table.column("hand_pose").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, POSE_DIM)
+    poses = table.column("hand_pose").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, table.schema.field("hand_pose").type.list_size)
     return poses[np.sort(chosen)].astype(np.float32)
 
 

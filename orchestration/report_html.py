@@ -605,19 +605,23 @@ def _pick_grasps(rows: _Rows, held_out: frozenset[str], max_objects: int, per_ob
     return picked
 
 
-def _hand_template():
+def _hand_template(hand):
     """The hand's collision primitives as one triangle mesh in primitive frames: (vertices, faces, primitive index)."""
     import numpy as np
     import trimesh
 
     from ugg.hand.geometry import primitives
 
-    prims = primitives(_cpu(), _float64())
+    prims = primitives(hand, _cpu(), _float64())
+    meshes = [p for p in hand.description.primitives if p.kind == "mesh"]
     vertices, faces, owner, offset = [], [], [], 0
     for g in range(len(prims.names)):
         if bool(prims.is_capsule[g]):
             mesh = trimesh.creation.capsule(height=2 * float(prims.half_length[g]), radius=float(prims.radius[g]),
                                             count=list(CAPSULE_SEGMENTS))
+        elif bool(prims.is_mesh[g]):
+            hull = meshes[g - (len(prims.names) - prims.n_meshes)]
+            mesh = trimesh.Trimesh(hull.vertices, hull.faces, process=False)
         else:
             mesh = trimesh.creation.box(extents=2 * prims.half_extent[g].numpy())
         vertices.append(np.asarray(mesh.vertices))
@@ -639,17 +643,20 @@ def _float64():
     return torch.float64
 
 
-def _hand_meshes(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World vertices (B, V, 3) of the hand's collision geometry at poses (B, 31), and the shared faces (F, 3)."""
+def _hand_meshes(poses: np.ndarray, hand=None) -> tuple[np.ndarray, np.ndarray]:
+    """World vertices (B, V, 3) of the hand's collision geometry at poses (B, hand.pose_dim), and the shared
+    faces (F, 3). ``hand``: a registered hand or its id; ``None`` is the ShadowHand (rows that record no hand)."""
     import torch
 
     from ugg.hand.geometry import primitive_frames, primitives
     from ugg.hand.kinematics import forward_kinematics
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
 
-    template, faces, owner = _hand_template()
+    hand = get_hand(DEFAULT_HAND if hand is None else hand)
+    template, faces, owner = _hand_template(hand)
     with torch.no_grad():
-        frames = primitive_frames(forward_kinematics(torch.as_tensor(poses, dtype=torch.float64)),
-                                  primitives(_cpu(), _float64()))
+        frames = primitive_frames(forward_kinematics(hand, torch.as_tensor(poses, dtype=torch.float64)),
+                                  primitives(hand, _cpu(), _float64()))
         rotation = frames.rotation[:, owner]  # (B, V, 3, 3)
         translation = frames.translation[:, owner]
         placed = (rotation @ torch.as_tensor(template)[None, :, :, None]).squeeze(-1) + translation

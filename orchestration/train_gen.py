@@ -108,6 +108,13 @@ def _anchor_rng(grasp_id: str) -> np.random.Generator:
     return np.random.default_rng(int.from_bytes(hashlib.sha256(f"anchors|{grasp_id}".encode()).digest()[:8], "big"))
 
 
+def _hand_of(batch: dict):
+    """The hand of a batch's rows: the ShadowHand, the generator's only hand so far (issue 32)."""
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
+
+    return get_hand(DEFAULT_HAND)
+
+
 def _with_anchors(batch: dict) -> dict:
     """``batch`` with contact anchors for the rows that have none, drawn from the hand surface within η."""
     missing = np.flatnonzero(~np.asarray(batch["anchor_mask"], dtype=bool))
@@ -119,7 +126,7 @@ def _with_anchors(batch: dict) -> dict:
 
     anchors = batch["anchors"].copy()
     for row in missing:
-        anchors[row] = contact_anchors(torch.as_tensor(batch["hand_pose"][row : row + 1]),
+        anchors[row] = contact_anchors(_hand_of(batch), torch.as_tensor(batch["hand_pose"][row : row + 1]),
                                        torch.as_tensor(batch["points"][row]), ANCHOR_ETA_M,
                                        _anchor_rng(batch["grasp_id"][row]))[0]
     return {**batch, "anchors": anchors}

@@ -11,7 +11,11 @@ from __future__ import annotations
 import pyarrow as pa
 
 from schemas.version import SCHEMA_VERSION, SCHEMA_VERSION_KEY, TABLE_NAME_KEY, major
-from ugg.conventions import N_CONTACTS, N_FINGER_JOINTS, N_POINTS, POSE_DIM
+from ugg.conventions import N_CONTACTS, N_POINTS, N_ROT6D, N_TRANSLATION
+
+#: The joints of the hand whose rows the ``grasps`` table holds: the ShadowHand (issue 32 moves the
+#: width to the hand a row names).
+SHADOW_JOINTS = 22
 
 N_DIRECTIONS = 6
 
@@ -62,13 +66,13 @@ GRASPS = _with_metadata(
         pa.field("generator", pa.string(), nullable=False),
         pa.field("generator_params", pa.string(), nullable=False),
         pa.field("seed", pa.int64(), nullable=False),
-        pa.field("hand_pose", _fixed(pa.float32(), POSE_DIM), nullable=False),
+        pa.field("hand_pose", _fixed(pa.float32(), N_TRANSLATION + N_ROT6D + SHADOW_JOINTS), nullable=False),
         pa.field("contact_anchors", _fixed(pa.float32(), 3 * N_CONTACTS), nullable=True),
         pa.field("disc_score", pa.float32(), nullable=True),
         pa.field("backend", pa.string(), nullable=False),
         pa.field("protocol", pa.string(), nullable=False),
         pa.field("protocol_params", pa.string(), nullable=False),
-        pa.field("squeezed_qpos", _fixed(pa.float32(), N_FINGER_JOINTS), nullable=False),
+        pa.field("squeezed_qpos", _fixed(pa.float32(), SHADOW_JOINTS), nullable=False),
         pa.field("dir_contact", _fixed(pa.bool_(), N_DIRECTIONS), nullable=False),
         pa.field("dir_held", _fixed(pa.bool_(), N_DIRECTIONS), nullable=False),
         pa.field("dir_displacement_m", _fixed(pa.float32(), N_DIRECTIONS), nullable=False),

@@ -6,7 +6,10 @@ import numpy as np
 import pyarrow as pa
 
 from schemas import GRASPS
-from ugg.conventions import N_CONTACTS, N_FINGER_JOINTS, POSE_DIM
+from ugg.conventions import N_CONTACTS
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def _fixed(values: np.ndarray, value_type: pa.DataType) -> pa.FixedSizeListArray:
@@ -29,13 +32,13 @@ def grasps_table(n: int = 4, seed: int = 0) -> pa.Table:
         "generator": ["seed-v1"] * n,
         "generator_params": ["{}"] * n,
         "seed": pa.array(np.arange(n, dtype=np.int64)),
-        "hand_pose": _fixed(rng.normal(size=(n, POSE_DIM)).astype(np.float32), pa.float32()),
+        "hand_pose": _fixed(rng.normal(size=(n, SHADOW.pose_dim)).astype(np.float32), pa.float32()),
         "contact_anchors": pa.array([list(a) if i % 2 == 0 else None for i, a in enumerate(anchors)], GRASPS.field("contact_anchors").type),
         "disc_score": pa.array([None] * n, pa.float32()),
         "backend": ["sapien"] * n,
         "protocol": ["gravity-6dir-v1"] * n,
         "protocol_params": ["{}"] * n,
-        "squeezed_qpos": _fixed(rng.normal(size=(n, N_FINGER_JOINTS)).astype(np.float32), pa.float32()),
+        "squeezed_qpos": _fixed(rng.normal(size=(n, SHADOW.n_joints)).astype(np.float32), pa.float32()),
         "dir_contact": _fixed(held, pa.bool_()),
         "dir_held": _fixed(held, pa.bool_()),
         "dir_displacement_m": _fixed(rng.random((n, 6)).astype(np.float32), pa.float32()),

@@ -20,16 +20,15 @@ N_POINTS: int = 2048
 #: Contact anchors per grasp (paper eq. 2) and their xyz width.
 N_CONTACTS: int = 5
 
-#: Hand pose vector: translation (3) | rot6d (6) | 22 finger joints.
+#: Hand pose vector: translation (3) | rot6d (6) | the hand's joints (``Hand.n_joints``: 22 for the
+#: ShadowHand, 16 for the LEAP Hand; ``Hand.pose_dim`` is the width). No hand is implied here.
 N_TRANSLATION: int = 3
 N_ROT6D: int = 6
-N_FINGER_JOINTS: int = 22
-POSE_DIM: int = N_TRANSLATION + N_ROT6D + N_FINGER_JOINTS  # 31
 
-#: Slices of the pose vector, so no module hard-codes 3:9.
+#: Slices of the pose vector, so no module hard-codes 3:9; the joints run to the end, whatever the hand.
 POSE_TRANSLATION = slice(0, N_TRANSLATION)
 POSE_ROT6D = slice(N_TRANSLATION, N_TRANSLATION + N_ROT6D)
-POSE_JOINTS = slice(N_TRANSLATION + N_ROT6D, POSE_DIM)
+POSE_JOINTS = slice(N_TRANSLATION + N_ROT6D, None)
 
 #: Gravity directions of the trial protocol, in this order everywhere.
 DIRECTION_NAMES: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")

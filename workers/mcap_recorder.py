@@ -83,7 +83,7 @@ def record_trial(
     index = DIRECTION_NAMES.index(direction) if isinstance(direction, str) else int(direction)
     protocol = backend.protocol
     pose = np.asarray(pose, np.float64).reshape(-1)
-    prepared = prepare_candidates(obj, pose[None], protocol)
+    prepared = prepare_candidates(backend.hand, obj, pose[None], protocol)
     if prepared.error[0] is not None:
         raise ValueError(f"cannot record this pose: {prepared.error[0]}")
     engine = backend.engine_for(obj)
@@ -102,7 +102,7 @@ def record_trial(
             )
             scene_channel = writer.register_channel(SCENE_TOPIC, "json", scene_schema)
             transform_channel = writer.register_channel(TRANSFORM_TOPIC, "json", transform_schema)
-            writer.add_message(scene_channel, 0, json.dumps(_scene_update(obj)).encode(), 0)
+            writer.add_message(scene_channel, 0, json.dumps(_scene_update(obj, backend.hand)).encode(), 0)
             transforms += _write_transforms(writer, transform_channel, engine.body_poses(0), 0)
             for step in range(1, protocol.physics_steps + 1):
                 engine.step(1)
@@ -188,9 +188,8 @@ def _entity(entity_id: str, frame: str, **primitives) -> dict:
     return entity
 
 
-def _scene_update(obj: ObjectInstance) -> dict:
-    """The object's parts and the hand's collision primitives, each in its body's frame."""
-    from ugg.hand.description import LINK_NAMES, hand_description
+def _scene_update(obj: ObjectInstance, hand) -> dict:
+    """The object's parts and the hand's (the backend's) collision primitives, each in its body's frame."""
     from ugg.hand.rotations import quaternion_to_matrix
 
     identity = ([0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0])
@@ -206,8 +205,17 @@ def _scene_update(obj: ObjectInstance) -> dict:
     ]
     entities = [_entity(OBJECT_FRAME, OBJECT_FRAME, triangles=triangles)]
     by_link: dict[str, dict[str, list]] = {}
-    for primitive in hand_description().primitives:
-        shapes = by_link.setdefault(LINK_NAMES[primitive.link], {"cubes": [], "cylinders": [], "spheres": []})
+    for primitive in hand.description.primitives:
+        shapes = by_link.setdefault(hand.link_names[primitive.link], {"cubes": [], "cylinders": [], "spheres": []})
+        if primitive.kind == "mesh":  # a convex mesh (the LEAP Hand's tips): its hull as triangles
+            shapes.setdefault("triangles", []).append({
+                "pose": _pose(primitive.pos, primitive.quat),
+                "points": [_vector(primitive.vertices[i]) for face in primitive.faces for i in face],
+                "color": _HAND_COLOR,
+                "colors": [],
+                "indices": [],
+            })
+            continue
         if primitive.kind == "box":
             shapes["cubes"].append({"pose": _pose(primitive.pos, primitive.quat), "size": _vector(2 * primitive.size),
                                     "color": _HAND_COLOR})

@@ -22,7 +22,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ugg.conventions import N_CONTACTS, POSE_DIM, scale_key
+from ugg.conventions import N_CONTACTS, scale_key
 from workers.dataset import Dataset, batch_points, scale_key_array
 
 #: Columns a training batch reads from the shards.
@@ -136,7 +136,7 @@ class GraspSource:
     def _arrays(self, table: pa.Table) -> dict:
         keys = list(zip(table.column("object_id").to_pylist(), scale_key_array(table.column("scale")).to_pylist()))
         self._load_points(set(keys))
-        poses = table.column("hand_pose").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, POSE_DIM)
+        poses = table.column("hand_pose").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, table.schema.field("hand_pose").type.list_size)
         anchors_column = table.column("contact_anchors").combine_chunks()
         mask = ~np.asarray(anchors_column.is_null(), dtype=bool)
         anchors = np.zeros((len(table), N_CONTACTS, 3), np.float32)

@@ -16,7 +16,9 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from ugg.conventions import N_CONTACTS, POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
-from ugg.hand import JOINT_LOWER, JOINT_UPPER
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 RULE_DISTANCE_M = 0.03
 
@@ -55,7 +57,7 @@ def synthetic_rows(
         pose[:, POSE_TRANSLATION] = palm
         matrices = Rotation.random(grasps_per_object, random_state=rng).as_matrix()
         pose[:, POSE_ROT6D] = matrices[:, :, :2].transpose(0, 2, 1).reshape(-1, 6)
-        pose[:, POSE_JOINTS] = rng.uniform(JOINT_LOWER, JOINT_UPPER, size=(grasps_per_object, 22))
+        pose[:, POSE_JOINTS] = rng.uniform(SHADOW.joint_lower, SHADOW.joint_upper, size=(grasps_per_object, 22))
         points.append(np.broadcast_to(cloud, (grasps_per_object, n_points, 3)))
         normals.append(np.broadcast_to(outward, (grasps_per_object, n_points, 3)))
         poses.append(pose)

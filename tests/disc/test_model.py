@@ -23,10 +23,13 @@ from ugg.disc.model import (
     load_discriminator,
     save_discriminator,
 )
-from ugg.hand import JOINT_LOWER, JOINT_UPPER, forward_kinematics
+from ugg.hand import forward_kinematics
 from ugg.hand.geometry import keypoints
 from ugg.models.checkpoint import CONFIG_FILE, WEIGHTS_FILE, CheckpointError, checkpoint_files
 from ugg.models.grasp_features import keypoint_features
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 TINY = DiscriminatorConfig(width=16, n_centres=8, group_size=8, heads=2)
 
@@ -77,8 +80,8 @@ def test_anchors_of_rows_without_them_are_ignored_and_used_where_present():
 
 def test_joints_are_normalised_by_the_mjcf_limits():
     model = PhysicsDiscriminator(TINY)
-    assert np.array_equal(model.joint_lower.numpy(), np.asarray(JOINT_LOWER, dtype=np.float32))
-    assert np.array_equal(model.joint_upper.numpy(), np.asarray(JOINT_UPPER, dtype=np.float32))
+    assert np.array_equal(model.joint_lower.numpy(), np.asarray(SHADOW.joint_lower, dtype=np.float32))
+    assert np.array_equal(model.joint_upper.numpy(), np.asarray(SHADOW.joint_upper, dtype=np.float32))
     # The limits are not weights: they come from ugg.hand, never from a checkpoint.
     assert "joint_lower" not in model.state_dict()
 
@@ -171,10 +174,10 @@ def test_keypoint_features_place_the_hand_points_by_forward_kinematics_and_find_
 
     points, pose, _, _ = _inputs(rows=4, points=256, seed=3)
     features = keypoint_features(points, pose, nearest=True, position_scale_m=0.3, local_scale_m=0.02)
-    assert features.shape == (4, len(keypoints().link), 10)
-    frames = forward_kinematics(pose.double())
-    local = torch.tensor(keypoints().points)
-    link = torch.tensor(keypoints().link)
+    assert features.shape == (4, len(keypoints(SHADOW).link), 10)
+    frames = forward_kinematics(SHADOW, pose.double())
+    local = torch.tensor(keypoints(SHADOW).points)
+    link = torch.tensor(keypoints(SHADOW).link)
     expected = (frames.rotation[:, link] @ local[..., None]).squeeze(-1) + frames.translation[:, link]
     torch.testing.assert_close(features[..., :3].double() * 0.3, expected, rtol=0, atol=1e-6)
     # Palmar directions: unit vectors, rotated with their links.
@@ -184,7 +187,7 @@ def test_keypoint_features_place_the_hand_points_by_forward_kinematics_and_find_
         offsets = points[row].numpy()[index] - expected[row].numpy()
         np.testing.assert_allclose(features[row, :, 6:9].numpy() * 0.02, offsets, atol=1e-6)
         np.testing.assert_allclose(features[row, :, 9].numpy() * 0.02, distance, atol=1e-6)
-    assert keypoint_features(points, pose, nearest=False).shape == (4, len(keypoints().link), 6)
+    assert keypoint_features(points, pose, nearest=False).shape == (4, len(keypoints(SHADOW).link), 6)
 
 
 
@@ -195,7 +198,7 @@ def test_the_signed_distance_is_the_keypoint_height_along_the_nearest_points_nor
     normals = _normals(rows=4, points=256, seed=3)
     nearest = keypoint_features(points, pose, nearest=True, local_scale_m=0.02)
     features = keypoint_features(points, pose, nearest=True, normals=normals, local_scale_m=0.02)
-    assert features.shape == (4, len(keypoints().link), 11)
+    assert features.shape == (4, len(keypoints(SHADOW).link), 11)
     # The first ten features are the nearest variant's, unchanged.
     assert features[..., :10].numpy().tobytes() == nearest.numpy().tobytes()
     positions = features[..., :3].double().numpy() * 0.3

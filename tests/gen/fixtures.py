@@ -8,6 +8,9 @@ import torch
 from tests.seed.objects import box_object
 from ugg.seed.anchors import contact_anchors
 from ugg.seed.initialization import initial_poses
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def box_with_grasps(count: int = 8, seed: int = 0):
@@ -16,10 +19,10 @@ def box_with_grasps(count: int = 8, seed: int = 0):
     contact anchors (the object points nearest each hand)."""
     obj = box_object(0.08)
     rng = np.random.default_rng(seed)
-    poses = initial_poses(
+    poses = initial_poses(SHADOW, 
         obj, count, rng, hull_inflation_m=0.02, distance_range_m=(0.0, 0.01), tilt_range_rad=(-0.5, 0.5), joint_jitter=0.3
     ).astype(np.float32)
-    anchors = contact_anchors(torch.as_tensor(poses), torch.as_tensor(obj.points), 0.005, rng)
+    anchors = contact_anchors(SHADOW, torch.as_tensor(poses), torch.as_tensor(obj.points), 0.005, rng)
     return obj, poses, anchors
 
 
@@ -57,8 +60,8 @@ def touching_grasps(count: int = 8, seed: int = 0):
             middle = (low + high) / 2
             shifted = pose.clone()
             shifted[:, POSE_TRANSLATION] += middle[:, None] * outward
-            inside = max_penetration(shifted, points) > 0.0005
+            inside = max_penetration(SHADOW, shifted, points) > 0.0005
             low, high = torch.where(inside, middle, low), torch.where(inside, high, middle)
     pose[:, POSE_TRANSLATION] += high[:, None] * outward
-    anchors = contact_anchors(pose, points, 0.005, np.random.default_rng(seed))
+    anchors = contact_anchors(SHADOW, pose, points, 0.005, np.random.default_rng(seed))
     return points, pose, torch.as_tensor(anchors)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from tests.gen.fixtures import box_with_grasps, repeating_batches
-from ugg.conventions import N_CONTACTS, POSE_DIM
+from ugg.conventions import N_CONTACTS
 from ugg.gen.model import export_half, load_generator
 from ugg.gen.training import (
     LOSS_LOG,
@@ -24,6 +24,9 @@ from ugg.gen.training import (
 )
 from ugg.generators import make_generator
 from ugg.models.checkpoint import CheckpointError, load_checkpoint, safetensors_bytes
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 FAST = dict(preset="tiny", learning_rate=1e-3, min_learning_rate=1e-5, log_every=1)
 
@@ -165,7 +168,7 @@ def test_ugg_spec_overrides_and_seeded_blocks(trained, data, monkeypatch):
     assert params["checkpoint"] == json.loads((root / "gen" / "config.json").read_text())["weights_sha256"]
     fast = make_generator(f"ugg:{root / 'gen'},steps=3,tta_steps=1,batch_size=4")
     five, four = fast.sample(obj, 5, seed=7), fast.sample(obj, 4, seed=7)
-    assert five.hand_poses.shape == (5, POSE_DIM) and five.contact_anchors.shape == (5, N_CONTACTS, 3)
+    assert five.hand_poses.shape == (5, SHADOW.pose_dim) and five.contact_anchors.shape == (5, N_CONTACTS, 3)
     # A partial block is drawn at its own size (ugg-v2), not at batch_size and cut (ugg-v1).
     drawn, grasps = [], type(fast).grasps
 
@@ -174,7 +177,7 @@ def test_ugg_spec_overrides_and_seeded_blocks(trained, data, monkeypatch):
         return grasps(self, points, generator, batch, **kw)
 
     monkeypatch.setattr(type(fast), "grasps", spied)
-    assert fast.sample(obj, 5, seed=7).hand_poses.shape == (5, POSE_DIM) and drawn == [4, 1]
+    assert fast.sample(obj, 5, seed=7).hand_poses.shape == (5, SHADOW.pose_dim) and drawn == [4, 1]
     assert np.array_equal(five.hand_poses[:4], four.hand_poses)  # a whole block does not depend on what follows
     assert np.array_equal(five.contact_anchors[:4], four.contact_anchors)
     assert not np.array_equal(fast.sample(obj, 4, seed=8).hand_poses, four.hand_poses)

@@ -11,9 +11,11 @@ from tests.gen.fixtures import touching_grasps
 from tests.seed.objects import box_object, random_hand_poses
 from ugg.conventions import POSE_JOINTS, POSE_TRANSLATION
 from ugg.gen.tta import TTALoss, TTAParams, TTATerms, adapt, exact_tta_terms, tta_terms
-from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 from ugg.hand.distance import anchor_distance, pen_sum
 from ugg.seed.anchors import contact_anchors
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def _perturbed():
@@ -28,16 +30,16 @@ def _perturbed():
 
 def test_tta_reduces_penetration_and_anchor_distance_within_joint_limits():
     points, pose, anchors = _perturbed()
-    before_pen = pen_sum(pose, points)
-    before_gap = anchor_distance(pose, anchors).sum(-1)
+    before_pen = pen_sum(SHADOW, pose, points)
+    before_gap = anchor_distance(SHADOW, pose, anchors).sum(-1)
     assert (before_pen > 0).sum() >= 4  # the perturbation really penetrates
     adapted = adapt(pose, points, anchors, TTAParams())
-    after_pen = pen_sum(adapted, points)
-    after_gap = anchor_distance(adapted, anchors).sum(-1)
+    after_pen = pen_sum(SHADOW, adapted, points)
+    after_gap = anchor_distance(SHADOW, adapted, anchors).sum(-1)
     assert after_pen.mean() < 0.5 * before_pen.mean()
     assert after_gap.mean() < 0.8 * before_gap.mean()
     joints = adapted[:, POSE_JOINTS].double().numpy()
-    assert (joints >= JOINT_LOWER - 1e-6).all() and (joints <= JOINT_UPPER + 1e-6).all()
+    assert (joints >= SHADOW.joint_lower - 1e-6).all() and (joints <= SHADOW.joint_upper + 1e-6).all()
     total_before = tta_terms(pose, points, anchors).total(TTAParams())
     total_after = tta_terms(adapted, points, anchors).total(TTAParams())
     # The summed loss falls; a hand that started clear of the box may end a little worse (one of these 8 does).
@@ -51,7 +53,7 @@ def test_tta_is_deterministic_and_zero_steps_only_projects():
     projected = adapt(pose, points, anchors, TTAParams(steps=0))
     # only float rounding of the normalisation round trip (/ 0.3 m, * 0.3 m; the limits' affine map)
     assert torch.allclose(projected[:, POSE_TRANSLATION], pose[:, POSE_TRANSLATION], rtol=0, atol=1e-7)
-    assert torch.allclose(projected[:, POSE_JOINTS], torch.clamp(pose[:, POSE_JOINTS], torch.tensor(JOINT_LOWER, dtype=torch.float32), torch.tensor(JOINT_UPPER, dtype=torch.float32)), rtol=0, atol=1e-6)
+    assert torch.allclose(projected[:, POSE_JOINTS], torch.clamp(pose[:, POSE_JOINTS], torch.tensor(SHADOW.joint_lower, dtype=torch.float32), torch.tensor(SHADOW.joint_upper, dtype=torch.float32)), rtol=0, atol=1e-6)
 
 
 @functools.cache
@@ -77,7 +79,7 @@ def _pose_set(kind: str):
         return points, deep, anchors
     obj = box_object(0.06)
     points, poses = torch.as_tensor(obj.points), random_hand_poses(obj, 32, seed=6)
-    anchors = contact_anchors(poses, points, 0.005, np.random.default_rng(0))
+    anchors = contact_anchors(SHADOW, poses, points, 0.005, np.random.default_rng(0))
     return points, poses, torch.as_tensor(anchors)
 
 
@@ -223,13 +225,13 @@ def test_dexgraspnet_objective_lowers_the_seed_energy_within_joint_limits():
     points, normals, pose, anchors = _box_grasps_with_normals()
     params = TTAParams(objective="dexgraspnet", steps=60)
     adapted = adapt(pose, points, anchors, params, normals=normals)
-    energy = SeedEnergy(ObjectSurface(points, normals), points, contact_candidates())
+    energy = SeedEnergy(SHADOW, ObjectSurface(points, normals), points, contact_candidates(SHADOW))
     contacts = dexgraspnet_contacts(energy, pose, anchors)
     before = energy.terms(pose, contacts).total(EnergyWeights())
     after = energy.terms(adapted, contacts).total(EnergyWeights())
     assert after.mean() < 0.5 * before.mean()
     joints = adapted[:, POSE_JOINTS].double().numpy()
-    assert (joints >= JOINT_LOWER - 1e-6).all() and (joints <= JOINT_UPPER + 1e-6).all()
+    assert (joints >= SHADOW.joint_lower - 1e-6).all() and (joints <= SHADOW.joint_upper + 1e-6).all()
     # The paper's objective from the same starts descends another loss: the two must differ.
     assert not torch.allclose(adapted, adapt(pose, points, anchors, TTAParams(steps=60)))
 
@@ -241,7 +243,7 @@ def test_dexgraspnet_contacts_are_the_candidates_the_anchors_sit_on():
     from ugg.seed.object_surface import ObjectSurface
 
     points, normals, pose, _ = _box_grasps_with_normals()
-    energy = SeedEnergy(ObjectSurface(points, normals), points, contact_candidates())
+    energy = SeedEnergy(SHADOW, ObjectSurface(points, normals), points, contact_candidates(SHADOW))
     chosen = torch.randint(energy.n_candidates, (len(pose), 5), generator=torch.Generator().manual_seed(0))
     on_candidates = energy.contact_points(energy.placement(pose), chosen).detach()
     assert torch.equal(dexgraspnet_contacts(energy, pose, on_candidates), chosen)
@@ -265,7 +267,7 @@ def test_pulled_back_hands_move_along_their_approach_and_open():
     assert torch.allclose(step.norm(dim=-1), torch.full((len(pose),), 0.03), atol=1e-6)
     # Backwards: away from the box the palm faces, so every wrist ends farther from its centre.
     assert (moved[:, POSE_TRANSLATION].norm(dim=-1) > pose[:, POSE_TRANSLATION].norm(dim=-1)).all()
-    assert torch.allclose(moved[:, POSE_JOINTS], torch.tensor(open_hand_joints(), dtype=torch.float32).expand(len(pose), -1))
+    assert torch.allclose(moved[:, POSE_JOINTS], torch.tensor(open_hand_joints(SHADOW), dtype=torch.float32).expand(len(pose), -1))
     half = pulled_back(pose, 0.0, 0.5)
     assert torch.equal(half[:, POSE_TRANSLATION], pose[:, POSE_TRANSLATION])
     assert torch.allclose(half[:, POSE_JOINTS], 0.5 * (pose[:, POSE_JOINTS] + moved[:, POSE_JOINTS]), atol=1e-6)

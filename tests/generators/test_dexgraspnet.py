@@ -3,20 +3,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION, SCALES
+from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION, SCALES
 from ugg.generators import make_generator
 from ugg.generators.dexgraspnet import DexGraspNetReplay
-from ugg.hand.description import JOINT_NAMES
 from ugg.hand.dexgraspnet import load_dexgraspnet_records
 from ugg.objects.instance import ObjectInstance
 from ugg.reference_data import DEXGRASPNET_SAMPLE, MISSING
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 SAMPLE = DEXGRASPNET_SAMPLE / "dataset"
 CODE = "core-mug-8570d9a8d24cb0acbebd3c0c0c70fb03"
 
 
 def _record(scale: float, tx: float, rz: float = 0.0) -> dict:
-    qpos = {name: 0.1 for name in JOINT_NAMES}
+    qpos = {name: 0.1 for name in SHADOW.joint_names}
     qpos.update(WRJTx=tx, WRJTy=0.0, WRJTz=0.0, WRJRx=0.0, WRJRy=0.0, WRJRz=rz)
     return {"scale": np.float64(scale), "qpos": qpos}
 
@@ -82,7 +84,7 @@ def test_the_dexgraspnet_sample_replays_every_grasp_once():
     assert len(scales) == 5 and np.allclose(scales, SCALES, rtol=1e-6)
     poses = [replay.grasps_for(CODE, scale).hand_poses for scale in scales]
     assert sum(len(p) for p in poses) == len(load_dexgraspnet_records(SAMPLE / f"{CODE}.npy"))
-    assert all(p.shape[1] == POSE_DIM and np.isfinite(p).all() for p in poses)
+    assert all(p.shape[1] == SHADOW.pose_dim and np.isfinite(p).all() for p in poses)
 
 
 def test_a_record_file_that_names_any_other_global_is_refused_without_running_it(tmp_path):

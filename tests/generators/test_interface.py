@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from ugg.conventions import N_CONTACTS, POSE_DIM
+from ugg.conventions import N_CONTACTS
 from ugg.generators import (
     KNOWN_SPECS,
     Candidates,
@@ -17,10 +17,13 @@ from ugg.generators import (
     parse_spec,
 )
 from ugg.generators.spec import field_types, parse_overrides, with_values
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def test_candidates_accept_the_contract_shapes_with_or_without_anchors():
-    poses = np.zeros((3, POSE_DIM), np.float32)
+    poses = np.zeros((3, SHADOW.pose_dim), np.float32)
     assert len(Candidates(poses, np.zeros((3, N_CONTACTS, 3), np.float32))) == 3
     assert Candidates(poses, None).contact_anchors is None
 
@@ -28,11 +31,11 @@ def test_candidates_accept_the_contract_shapes_with_or_without_anchors():
 @pytest.mark.parametrize(
     "poses, anchors",
     [
-        (np.zeros((3, POSE_DIM), np.float64), None),
-        (np.zeros((3, POSE_DIM - 1), np.float32), None),
-        (np.full((3, POSE_DIM), np.nan, np.float32), None),
-        (np.zeros((3, POSE_DIM), np.float32), np.zeros((2, N_CONTACTS, 3), np.float32)),
-        (np.zeros((3, POSE_DIM), np.float32), np.zeros((3, N_CONTACTS, 3), np.float64)),
+        (np.zeros((3, SHADOW.pose_dim), np.float64), None),
+        (np.zeros((3, 9), np.float32), None),
+        (np.full((3, SHADOW.pose_dim), np.nan, np.float32), None),
+        (np.zeros((3, SHADOW.pose_dim), np.float32), np.zeros((2, N_CONTACTS, 3), np.float32)),
+        (np.zeros((3, SHADOW.pose_dim), np.float32), np.zeros((3, N_CONTACTS, 3), np.float64)),
     ],
     ids=["float64 poses", "short poses", "nan poses", "anchor count", "float64 anchors"],
 )
@@ -54,7 +57,7 @@ class _Constant(Generator):
         self.params = _Params()
 
     def sample(self, obj, n, seed):
-        return Candidates(np.zeros((n, POSE_DIM), np.float32), None)
+        return Candidates(np.zeros((n, SHADOW.pose_dim), np.float32), None)
 
 
 def test_params_are_canonical_json_and_a_plain_dict():

@@ -7,10 +7,12 @@ import numpy as np
 import torch
 import transforms3d
 
-from ugg.hand.description import JOINT_NAMES
 from ugg.hand.dexgraspnet import load_dexgraspnet_records, read_dexgraspnet_grasps
 from ugg.hand.distance import hand_signed_distance
 from ugg.hand.rotations import matrix_to_rot6d
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def closest_approach(poses: np.ndarray, scales: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -19,7 +21,7 @@ def closest_approach(poses: np.ndarray, scales: np.ndarray, points: np.ndarray) 
     result = np.empty(len(poses))
     for scale in np.unique(scales):
         chosen = scales == scale
-        distances = hand_signed_distance(torch.from_numpy(poses[chosen]).float(), torch.from_numpy(points * scale).float())
+        distances = hand_signed_distance(SHADOW, torch.from_numpy(poses[chosen]).float(), torch.from_numpy(points * scale).float())
         result[chosen] = distances.amax(dim=-1).numpy()
     return result
 
@@ -35,7 +37,7 @@ def test_reader_keeps_file_order_and_conventions(dexgraspnet_sample):
         np.testing.assert_allclose(poses[index, :3], [qpos["WRJTx"], qpos["WRJTy"], qpos["WRJTz"]], rtol=1e-6)
         rotation = transforms3d.euler.euler2mat(qpos["WRJRx"], qpos["WRJRy"], qpos["WRJRz"], "sxyz")
         np.testing.assert_allclose(poses[index, 3:9], matrix_to_rot6d(rotation), atol=1e-6)
-        np.testing.assert_allclose(poses[index, 9:], [qpos[name] for name in JOINT_NAMES], rtol=1e-6)
+        np.testing.assert_allclose(poses[index, 9:], [qpos[name] for name in SHADOW.joint_names], rtol=1e-6)
 
 
 def test_imported_grasps_touch_without_penetrating(dexgraspnet_objects):

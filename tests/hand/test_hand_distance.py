@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from ugg.hand.description import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER
 from ugg.hand.distance import (
     anchor_distance,
     hand_placement,
@@ -20,6 +19,9 @@ from ugg.hand.distance import (
 )
 from ugg.hand.geometry import primitive_frames, primitives
 from ugg.hand.kinematics import forward_kinematics
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 DOUBLE = torch.float64
 
@@ -38,20 +40,20 @@ def a_pose() -> torch.Tensor:
     angle = 0.7
     pose[0, :3] = torch.tensor([0.05, -0.02, 0.1])
     pose[0, 3:9] = torch.tensor([np.cos(angle), np.sin(angle), 0, -np.sin(angle), np.cos(angle), 0])
-    pose[0, 9:] = torch.from_numpy(rng.uniform(JOINT_LOWER, JOINT_UPPER) * 0.5)
+    pose[0, 9:] = torch.from_numpy(rng.uniform(SHADOW.joint_lower, SHADOW.joint_upper) * 0.5)
     return pose
 
 
 def world_points(pose: torch.Tensor, primitive: int, local: torch.Tensor) -> torch.Tensor:
     """Primitive-frame points (N, 3) placed in the world for a single pose."""
-    prims = primitives(torch.device("cpu"), DOUBLE)
-    frames = primitive_frames(forward_kinematics(pose), prims)
+    prims = primitives(SHADOW, torch.device("cpu"), DOUBLE)
+    frames = primitive_frames(forward_kinematics(SHADOW, pose), prims)
     return local @ frames.rotation[0, primitive].T + frames.translation[0, primitive]
 
 
 def cases_for(primitive: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Primitive-frame points and their exact inside-positive distances: on, inside, outside."""
-    prims = primitives(torch.device("cpu"), DOUBLE)
+    prims = primitives(SHADOW, torch.device("cpu"), DOUBLE)
     if prims.is_capsule[primitive]:
         radius, half = prims.radius[primitive].item(), prims.half_length[primitive].item()
         side = torch.tensor([np.cos(1.1), np.sin(1.1), 0.0], dtype=DOUBLE)
@@ -76,49 +78,49 @@ def cases_for(primitive: int) -> tuple[torch.Tensor, torch.Tensor]:
     return points, torch.tensor([distance for _, distance in cases], dtype=DOUBLE)
 
 
-@pytest.mark.parametrize("primitive", range(18), ids=lambda g: primitives(torch.device("cpu"), DOUBLE).names[g])
+@pytest.mark.parametrize("primitive", range(18), ids=lambda g: primitives(SHADOW, torch.device("cpu"), DOUBLE).names[g])
 def test_each_primitive_on_inside_outside(primitive):
     pose = a_pose()
     local, expected = cases_for(primitive)
-    distances = primitive_signed_distances(pose, world_points(pose, primitive, local))[0, :, primitive]
+    distances = primitive_signed_distances(SHADOW, pose, world_points(pose, primitive, local))[0, :, primitive]
     torch.testing.assert_close(distances, expected, atol=1e-6, rtol=0)
 
 
 def test_union_is_the_maximum_over_primitives():
     pose = a_pose()
     points = torch.randn(500, 3, dtype=DOUBLE, generator=torch.Generator().manual_seed(0)) * 0.05
-    points += forward_kinematics(pose).translation[0].mean(0)
-    per_primitive = primitive_signed_distances(pose, points)
-    torch.testing.assert_close(hand_signed_distance(pose, points), per_primitive.amax(-1), atol=1e-12, rtol=0)
+    points += forward_kinematics(SHADOW, pose).translation[0].mean(0)
+    per_primitive = primitive_signed_distances(SHADOW, pose, points)
+    torch.testing.assert_close(hand_signed_distance(SHADOW, pose, points), per_primitive.amax(-1), atol=1e-12, rtol=0)
     assert (per_primitive.amax(-1) > 0).any() and (per_primitive.amax(-1) < 0).any()
 
 
 def test_float32_follows_float64():
     pose = a_pose()
-    points = forward_kinematics(pose).translation[0].mean(0) + 0.04 * torch.randn(
+    points = forward_kinematics(SHADOW, pose).translation[0].mean(0) + 0.04 * torch.randn(
         300, 3, dtype=DOUBLE, generator=torch.Generator().manual_seed(1)
     )
-    single = hand_signed_distance(pose.float(), points.float())
+    single = hand_signed_distance(SHADOW, pose.float(), points.float())
     assert single.dtype == torch.float32
-    assert (single.double() - hand_signed_distance(pose, points)).abs().max() < 1e-6
+    assert (single.double() - hand_signed_distance(SHADOW, pose, points)).abs().max() < 1e-6
 
 
 def test_gradients_match_finite_differences():
     pose = torch.cat([a_pose(), a_pose() + 0.01])
     generator = torch.Generator().manual_seed(2)
-    centre = forward_kinematics(pose).translation[:, 1:].mean(1, keepdim=True)
+    centre = forward_kinematics(SHADOW, pose).translation[:, 1:].mean(1, keepdim=True)
     points = (centre + 0.03 * torch.randn(2, 16, 3, dtype=DOUBLE, generator=generator)).requires_grad_()
     pose.requires_grad_()
-    distances = hand_signed_distance(pose, points)
+    distances = hand_signed_distance(SHADOW, pose, points)
     assert (distances > 0).any() and (distances < 0).any(), "check points both inside and outside"
     # fast_mode compares random projections of the Jacobians: the same check at a fraction of the cost.
-    assert torch.autograd.gradcheck(hand_signed_distance, (pose, points), fast_mode=True)
-    assert torch.autograd.gradcheck(lambda p: primitive_signed_distances(p, points.detach()), (pose,), fast_mode=True)
+    assert torch.autograd.gradcheck(lambda p, x: hand_signed_distance(SHADOW, p, x), (pose, points), fast_mode=True)
+    assert torch.autograd.gradcheck(lambda p: primitive_signed_distances(SHADOW, p, points.detach()), (pose,), fast_mode=True)
 
 
 def test_penetration_measures():
     pose = flat_hand()
-    prims = primitives(torch.device("cpu"), DOUBLE)
+    prims = primitives(SHADOW, torch.device("cpu"), DOUBLE)
     distal = prims.names.index("robot0:C_ffdistal")
     radius = prims.radius[distal].item()
     # One object point on the first fingertip's axis (depth = radius), one 1 mm inside its
@@ -128,19 +130,19 @@ def test_penetration_measures():
     )
     far = torch.tensor([[0.5, 0.5, 0.5], [-0.5, 0.2, 0.1]], dtype=DOUBLE)
     points = torch.cat([inside, far])
-    torch.testing.assert_close(max_penetration(pose, points), torch.tensor([radius], dtype=DOUBLE))
-    torch.testing.assert_close(pen_sum(pose, points), torch.tensor([radius + 0.001], dtype=DOUBLE))
-    assert max_penetration(pose, far).item() == 0 and pen_sum(pose, far).item() == 0
+    torch.testing.assert_close(max_penetration(SHADOW, pose, points), torch.tensor([radius], dtype=DOUBLE))
+    torch.testing.assert_close(pen_sum(SHADOW, pose, points), torch.tensor([radius + 0.001], dtype=DOUBLE))
+    assert max_penetration(SHADOW, pose, far).item() == 0 and pen_sum(SHADOW, pose, far).item() == 0
 
 
 def test_anchor_distance_is_unsigned_distance_to_the_surface():
     pose = flat_hand(2)
-    prims = primitives(torch.device("cpu"), DOUBLE)
+    prims = primitives(SHADOW, torch.device("cpu"), DOUBLE)
     distal = prims.names.index("robot0:C_thdistal")
     radius = prims.radius[distal].item()
     local = torch.tensor([[radius + 0.004, 0, 0], [radius - 0.002, 0, 0], [radius, 0, 0]], dtype=DOUBLE)
     anchors = world_points(pose[:1], distal, local).expand(2, 3, 3)
-    torch.testing.assert_close(anchor_distance(pose, anchors), torch.tensor([[0.004, 0.002, 0.0]] * 2, dtype=DOUBLE))
+    torch.testing.assert_close(anchor_distance(SHADOW, pose, anchors), torch.tensor([[0.004, 0.002, 0.0]] * 2, dtype=DOUBLE))
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, DOUBLE])
@@ -150,38 +152,38 @@ def test_anchor_distance_from_a_placement_is_the_signed_distance_bit_for_bit(dty
     rng = np.random.default_rng(3)
     pose = a_pose().repeat(6, 1).to(dtype)
     pose[:, :3] += torch.as_tensor(rng.normal(0, 0.03, (6, 3)), dtype=dtype)
-    pose[:, 9:] = torch.as_tensor(rng.uniform(JOINT_LOWER, JOINT_UPPER, (6, 22)), dtype=dtype)
+    pose[:, 9:] = torch.as_tensor(rng.uniform(SHADOW.joint_lower, SHADOW.joint_upper, (6, 22)), dtype=dtype)
     for anchors in (torch.as_tensor(rng.normal(0.05, 0.05, (6, 5, 3)), dtype=dtype),
                     torch.as_tensor(rng.normal(0.05, 0.05, (40, 3)), dtype=dtype)):
         placed, signed = pose.clone().requires_grad_(True), pose.clone().requires_grad_(True)
-        prims = primitives(torch.device("cpu"), dtype)
-        value = placed_anchor_distance(hand_placement(placed, prims), anchors, prims)
-        expected = hand_signed_distance(signed, anchors).abs()
-        assert torch.equal(value, expected) and torch.equal(anchor_distance(pose, anchors), expected)
+        prims = primitives(SHADOW, torch.device("cpu"), dtype)
+        value = placed_anchor_distance(hand_placement(SHADOW, placed, prims), anchors, prims)
+        expected = hand_signed_distance(SHADOW, signed, anchors).abs()
+        assert torch.equal(value, expected) and torch.equal(anchor_distance(SHADOW, pose, anchors), expected)
         value.sum().backward()
         expected.sum().backward()
         assert torch.equal(placed.grad, signed.grad)
 
 
 def test_joint_limit_violation():
-    joints = torch.from_numpy(np.stack([JOINT_LOWER, JOINT_UPPER, (JOINT_LOWER + JOINT_UPPER) / 2]))
-    assert joint_limit_violation(joints).abs().max() == 0
+    joints = torch.from_numpy(np.stack([SHADOW.joint_lower, SHADOW.joint_upper, (SHADOW.joint_lower + SHADOW.joint_upper) / 2]))
+    assert joint_limit_violation(SHADOW, joints).abs().max() == 0
     beyond = joints[2].clone()
-    beyond[JOINT_NAMES.index("robot0:FFJ2")] = JOINT_LOWER[JOINT_NAMES.index("robot0:FFJ2")] - 0.1
-    beyond[JOINT_NAMES.index("robot0:THJ0")] = JOINT_UPPER[JOINT_NAMES.index("robot0:THJ0")] + 0.25
-    torch.testing.assert_close(joint_limit_violation(beyond[None]), torch.tensor([0.35], dtype=DOUBLE))
+    beyond[SHADOW.joint_names.index("robot0:FFJ2")] = SHADOW.joint_lower[SHADOW.joint_names.index("robot0:FFJ2")] - 0.1
+    beyond[SHADOW.joint_names.index("robot0:THJ0")] = SHADOW.joint_upper[SHADOW.joint_names.index("robot0:THJ0")] + 0.25
+    torch.testing.assert_close(joint_limit_violation(SHADOW, beyond[None]), torch.tensor([0.35], dtype=DOUBLE))
 
 
 def test_self_penetration_is_zero_apart_and_pushes_crossed_fingers_apart():
-    assert self_penetration(flat_hand()).item() == 0
+    assert self_penetration(SHADOW, flat_hand()).item() == 0
     crossed = flat_hand()
     # First and middle fingers turned 0.1 rad towards each other (FFJ3 < 0 tilts the first finger
     # to -x): their capsules, 2 mm apart when straight, overlap beyond about 1 cm from the knuckles.
-    crossed[0, 9 + JOINT_NAMES.index("robot0:FFJ3")] = -0.1
-    crossed[0, 9 + JOINT_NAMES.index("robot0:MFJ3")] = 0.1
+    crossed[0, 9 + SHADOW.joint_names.index("robot0:FFJ3")] = -0.1
+    crossed[0, 9 + SHADOW.joint_names.index("robot0:MFJ3")] = 0.1
     crossed.requires_grad_()
-    energy = self_penetration(crossed)
+    energy = self_penetration(SHADOW, crossed)
     assert energy.item() > 0
     (gradient,) = torch.autograd.grad(energy.sum(), crossed)
-    assert gradient[0, 9 + JOINT_NAMES.index("robot0:FFJ3")] < 0  # raising FFJ3 separates them
-    assert gradient[0, 9 + JOINT_NAMES.index("robot0:MFJ3")] > 0
+    assert gradient[0, 9 + SHADOW.joint_names.index("robot0:FFJ3")] < 0  # raising FFJ3 separates them
+    assert gradient[0, 9 + SHADOW.joint_names.index("robot0:MFJ3")] > 0

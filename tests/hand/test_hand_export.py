@@ -11,17 +11,6 @@ import torch
 from scipy.spatial.transform import Rotation
 
 import ugg.hand
-from ugg.hand.description import (
-    JOINT_ARMATURE,
-    JOINT_DAMPING,
-    JOINT_FRICTIONLOSS,
-    JOINT_LOWER,
-    JOINT_NAMES,
-    JOINT_UPPER,
-    LINK_NAMES,
-    MJCF_DIGEST,
-    scene_path,
-)
 from ugg.hand.distance import primitive_signed_distances
 from ugg.hand.export import (
     default_cache_dir,
@@ -37,8 +26,11 @@ from ugg.hand.export import (
 from ugg.hand.geometry import points_in_world, primitive_frames, primitives, surface_points
 from ugg.hand.kinematics import forward_kinematics
 from ugg.hand.rotations import matrix_to_rot6d
+from ugg.hand.registry import get_hand
 
-PRIMS = primitives(torch.device("cpu"), torch.float64)
+SHADOW = get_hand("shadow")
+
+PRIMS = primitives(SHADOW, torch.device("cpu"), torch.float64)
 
 
 def random_configurations(count: int, seed: int):
@@ -49,7 +41,7 @@ def random_configurations(count: int, seed: int):
         [
             rng.uniform(-0.3, 0.3, (count, 3)),
             matrix_to_rot6d(rotation.as_matrix()),
-            rng.uniform(JOINT_LOWER, JOINT_UPPER, (count, 22)),
+            rng.uniform(SHADOW.joint_lower, SHADOW.joint_upper, (count, 22)),
         ],
         axis=1,
     )
@@ -61,24 +53,24 @@ def rotation_error(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def test_urdf_mirrors_the_mjcf_without_visuals():
-    robot = ET.fromstring(urdf_text())
+    robot = ET.fromstring(urdf_text(SHADOW))
     assert robot.find(".//visual") is None
-    assert [link.get("name") for link in robot.findall("link")] == list(LINK_NAMES)
+    assert [link.get("name") for link in robot.findall("link")] == list(SHADOW.link_names)
     joints = robot.findall("joint")
-    assert [joint.get("name") for joint in joints] == list(JOINT_NAMES)
+    assert [joint.get("name") for joint in joints] == list(SHADOW.joint_names)
     assert {joint.get("type") for joint in joints} == {"revolute"}
     limits = np.array([[float(j.find("limit").get(key)) for key in ("lower", "upper")] for j in joints])
-    np.testing.assert_array_equal(limits, np.stack([JOINT_LOWER, JOINT_UPPER], 1))
+    np.testing.assert_array_equal(limits, np.stack([SHADOW.joint_lower, SHADOW.joint_upper], 1))
     assert len(robot.findall(".//capsule")) == int(PRIMS.is_capsule.sum()) == 15
     assert len(robot.findall(".//box")) == 3
 
 
 def test_urdf_is_cached_by_content_outside_the_package(tmp_path, monkeypatch):
-    path = physics_urdf(tmp_path)
-    assert path.parent == tmp_path and MJCF_DIGEST[:16] in path.name
-    assert path.read_text() == urdf_text()
+    path = physics_urdf(SHADOW, tmp_path)
+    assert path.parent == tmp_path and SHADOW.digest[:16] in path.name
+    assert path.read_text() == urdf_text(SHADOW)
     written = path.stat().st_mtime_ns
-    assert physics_urdf(tmp_path) == path and path.stat().st_mtime_ns == written
+    assert physics_urdf(SHADOW, tmp_path) == path and path.stat().st_mtime_ns == written
     assert list(tmp_path.iterdir()) == [path], "no temporary file left behind"
     assert not list(Path(ugg.hand.__file__).parent.rglob("*.urdf"))
 
@@ -90,28 +82,28 @@ def test_urdf_is_cached_by_content_outside_the_package(tmp_path, monkeypatch):
 
 
 def test_joint_permutation_maps_by_name():
-    simulator_names = list(reversed(JOINT_NAMES))
-    order = joint_permutation(simulator_names)
+    simulator_names = list(reversed(SHADOW.joint_names))
+    order = joint_permutation(SHADOW, simulator_names)
     joints = np.arange(22.0)
     simulator_qpos = joints[order]
-    assert all(simulator_qpos[i] == JOINT_NAMES.index(name) for i, name in enumerate(simulator_names))
+    assert all(simulator_qpos[i] == SHADOW.joint_names.index(name) for i, name in enumerate(simulator_names))
     back = np.empty(22)
     back[order] = simulator_qpos
     np.testing.assert_array_equal(back, joints)
     with pytest.raises(ValueError):
-        joint_permutation(simulator_names[:-1])
+        joint_permutation(SHADOW, simulator_names[:-1])
 
 
 def test_joint_dynamics_read_from_the_mjcf_equal_mujocos_compiled_model():
     mujoco = pytest.importorskip("mujoco")
-    model = mujoco.MjModel.from_xml_path(str(scene_path()))
-    dof = [model.jnt_dofadr[model.joint(name).id] for name in JOINT_NAMES]
+    model = mujoco.MjModel.from_xml_path(str(SHADOW.spec.mjcf_path()))
+    dof = [model.jnt_dofadr[model.joint(name).id] for name in SHADOW.joint_names]
     # The values come from the hand's default class (robot0:asset_class, a childclass above the
     # palm): a parser that skipped the defaults would read MuJoCo's built-in zeros.
-    np.testing.assert_array_equal(JOINT_ARMATURE, model.dof_armature[dof])
-    np.testing.assert_array_equal(JOINT_DAMPING, model.dof_damping[dof])
-    np.testing.assert_array_equal(JOINT_FRICTIONLOSS, model.dof_frictionloss[dof])
-    assert (JOINT_ARMATURE > 0).all() and (JOINT_DAMPING > 0).all()
+    np.testing.assert_array_equal(SHADOW.joint_armature, model.dof_armature[dof])
+    np.testing.assert_array_equal(SHADOW.joint_damping, model.dof_damping[dof])
+    np.testing.assert_array_equal(SHADOW.joint_frictionloss, model.dof_frictionloss[dof])
+    assert (SHADOW.joint_armature > 0).all() and (SHADOW.joint_damping > 0).all()
 
 
 @pytest.fixture(scope="module")
@@ -119,21 +111,21 @@ def sapien_hand(tmp_path_factory):
     sapien = pytest.importorskip("sapien")
     # A scene with only the CPU physics system: sapien.Scene() would ask for a renderer.
     scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
-    articulation, order = load_in_sapien(scene, tmp_path_factory.mktemp("cache"))
+    articulation, order = load_in_sapien(SHADOW, scene, tmp_path_factory.mktemp("cache"))
     return sapien, scene, articulation, order
 
 
 def test_sapien_links_follow_torch_fk(sapien_hand):
     sapien, _, articulation, order = sapien_hand
     poses, quaternions = random_configurations(50, seed=0)
-    frames = forward_kinematics(poses)
+    frames = forward_kinematics(SHADOW, poses)
     links = {link.name: link for link in articulation.get_links()}
-    assert set(links) == set(LINK_NAMES)
+    assert set(links) == set(SHADOW.link_names)
     worst_position = worst_angle = 0.0
     for index in range(len(poses)):
         articulation.set_root_pose(sapien.Pose(poses[index, :3].numpy(), quaternions[index]))
         articulation.set_qpos(poses[index, 9:].numpy()[order])
-        for link_index, name in enumerate(LINK_NAMES):
+        for link_index, name in enumerate(SHADOW.link_names):
             pose = links[name].entity_pose
             worst_position = max(worst_position, np.abs(pose.p - frames.translation[index, link_index].numpy()).max())
             worst_angle = max(worst_angle, rotation_error(pose.to_transformation_matrix()[:3, :3], frames.rotation[index, link_index].numpy()))
@@ -145,17 +137,16 @@ def test_sapien_hand_carries_the_mjcf_joint_armature_and_damping(sapien_hand):
     joints = articulation.get_active_joints()
     armature = np.array([joint.armature.item() for joint in joints])
     damping = np.array([joint.damping for joint in joints])
-    np.testing.assert_allclose(armature, JOINT_ARMATURE[order], rtol=1e-6)
-    np.testing.assert_allclose(damping, JOINT_DAMPING[order], rtol=1e-6)
+    np.testing.assert_allclose(armature, SHADOW.joint_armature[order], rtol=1e-6)
+    np.testing.assert_allclose(damping, SHADOW.joint_damping[order], rtol=1e-6)
     assert all(joint.stiffness == 0 for joint in joints)
 
 
 def _inertia_about_joint(name: str) -> float:
     """The moment of inertia (kg m²) of the link a joint moves, about the joint's axis."""
-    from ugg.hand.description import hand_description
     from ugg.hand.rotations import quaternion_to_matrix
 
-    link = next(link for link in hand_description().links if link.joint is not None and link.joint.name == name)
+    link = next(link for link in SHADOW.description.links if link.joint is not None and link.joint.name == name)
     axis, inertial = link.joint.axis, link.inertial
     rotation = quaternion_to_matrix(inertial.quat)
     about_centre = axis @ rotation @ np.diag(inertial.diaginertia) @ rotation.T @ axis
@@ -177,12 +168,12 @@ def test_sapien_armature_is_in_the_simulated_joint_dynamics():
         scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
         # The trials' physics step (below 1 ms this PhysX build applies the armature erratically).
         scene.set_timestep(STEP_S)
-        articulation, order = load_in_sapien(scene, armature=armature, damping=False)
+        articulation, order = load_in_sapien(SHADOW, scene, armature=armature, damping=False)
         for link in articulation.links:
             link.disable_gravity = True
         joints = articulation.get_active_joints()
         # Mid-range, away from the limits (whose constraints would push too).
-        middle = ((JOINT_LOWER + JOINT_UPPER) / 2)[order]
+        middle = ((SHADOW.joint_lower + SHADOW.joint_upper) / 2)[order]
         articulation.set_qpos(middle.astype(np.float32))
         for joint, angle in zip(joints, middle):
             joint.set_drive_properties(1e6, 0.0)
@@ -193,9 +184,9 @@ def test_sapien_armature_is_in_the_simulated_joint_dynamics():
         joints[index].set_drive_target(float(middle[index]) + 1.0)
         scene.step()
         accelerations[armature] = articulation.qvel[index] / STEP_S
-    assert 50 * inertia < JOINT_ARMATURE[JOINT_NAMES.index(name)]
+    assert 50 * inertia < SHADOW.joint_armature[SHADOW.joint_names.index(name)]
     np.testing.assert_allclose(accelerations[False], torque / inertia, rtol=0.05)
-    np.testing.assert_allclose(accelerations[True], torque / (inertia + JOINT_ARMATURE[JOINT_NAMES.index(name)]),
+    np.testing.assert_allclose(accelerations[True], torque / (inertia + SHADOW.joint_armature[SHADOW.joint_names.index(name)]),
                                rtol=0.05)
 
 
@@ -208,7 +199,7 @@ def test_sapien_joint_dynamics_refuse_a_foreign_joint(sapien_hand):
             return [Joint()]
 
     with pytest.raises(ValueError, match="WRJ0"):
-        set_sapien_joint_dynamics(Articulation())
+        set_sapien_joint_dynamics(SHADOW, Articulation())
 
 
 def test_sapien_collision_shapes_are_the_primitives(sapien_hand):
@@ -216,14 +207,14 @@ def test_sapien_collision_shapes_are_the_primitives(sapien_hand):
     poses, quaternions = random_configurations(1, seed=1)
     articulation.set_root_pose(sapien.Pose(poses[0, :3].numpy(), quaternions[0]))
     articulation.set_qpos(poses[0, 9:].numpy()[order])
-    expected = primitive_frames(forward_kinematics(poses), PRIMS)
+    expected = primitive_frames(forward_kinematics(SHADOW, poses), PRIMS)
     matched = 0
     for link in articulation.get_links():
         for shape in link.get_collision_shapes():
             world = (link.entity_pose * shape.local_pose).to_transformation_matrix()
             centre = np.linalg.norm(expected.translation[0].numpy() - world[:3, 3], axis=1)
             g = int(np.argmin(centre))
-            assert centre[g] < 1e-6 and PRIMS.link[g] == LINK_NAMES.index(link.name)
+            assert centre[g] < 1e-6 and PRIMS.link[g] == SHADOW.link_names.index(link.name)
             rotation = expected.rotation[0, g].numpy()
             if PRIMS.is_capsule[g]:
                 # SAPIEN capsules lie along their x axis, MuJoCo's along z.
@@ -240,7 +231,7 @@ def test_sapien_collision_shapes_are_the_primitives(sapien_hand):
 def pybullet_hand(tmp_path_factory):
     pybullet = pytest.importorskip("pybullet")
     client = pybullet.connect(pybullet.DIRECT)
-    body, joint_indices = load_in_pybullet(client, tmp_path_factory.mktemp("cache"))
+    body, joint_indices = load_in_pybullet(SHADOW, client, tmp_path_factory.mktemp("cache"))
     yield pybullet, client, body, joint_indices
     pybullet.disconnect(client)
 
@@ -254,17 +245,17 @@ def place_in_pybullet(pybullet, client, body, joint_indices, pose: torch.Tensor,
 def test_pybullet_hand_takes_the_mjcf_damping(pybullet_hand):
     """jointDamping slows a freely spinning joint (PyBullet applies -damping x velocity as a torque)."""
     pybullet, client, body, joint_indices = pybullet_hand
-    joint = int(joint_indices[JOINT_NAMES.index("robot0:FFJ3")])
+    joint = int(joint_indices[SHADOW.joint_names.index("robot0:FFJ3")])
     speeds = {}
     for damping in (False, True):
-        set_pybullet_joint_dynamics(client, body, joint_indices, damping=damping)
+        set_pybullet_joint_dynamics(SHADOW, client, body, joint_indices, damping=damping)
         pybullet.setJointMotorControlArray(body, [int(i) for i in joint_indices], pybullet.VELOCITY_CONTROL,
                                            forces=[0.0] * 22, physicsClientId=client)
         pybullet.resetJointState(body, joint, 0.0, 1.0, physicsClientId=client)
         pybullet.setTimeStep(1e-5, physicsClientId=client)
         pybullet.stepSimulation(physicsClientId=client)
         speeds[damping] = pybullet.getJointState(body, joint, physicsClientId=client)[1]
-    set_pybullet_joint_dynamics(client, body, joint_indices, damping=False)
+    set_pybullet_joint_dynamics(SHADOW, client, body, joint_indices, damping=False)
     pybullet.setTimeStep(1 / 240, physicsClientId=client)
     assert speeds[True] < speeds[False] - 1e-3
 
@@ -272,7 +263,7 @@ def test_pybullet_hand_takes_the_mjcf_damping(pybullet_hand):
 def test_pybullet_links_follow_torch_fk(pybullet_hand):
     pybullet, client, body, joint_indices = pybullet_hand
     poses, quaternions = random_configurations(50, seed=2)
-    frames = forward_kinematics(poses)
+    frames = forward_kinematics(SHADOW, poses)
     worst_position = worst_angle = 0.0
     for index in range(len(poses)):
         place_in_pybullet(pybullet, client, body, joint_indices, poses[index], quaternions[index])
@@ -297,10 +288,10 @@ def test_pybullet_shapes_give_the_torch_distances(pybullet_hand):
     poses, quaternions = random_configurations(1, seed=3)
     place_in_pybullet(pybullet, client, body, joint_indices, poses[0], quaternions[0])
     # Probe points 3 mm outside the hand's surface, measured with a tiny sphere.
-    samples = surface_points(300, seed=4)
-    surface, normals = points_in_world(forward_kinematics(poses), samples)
+    samples = surface_points(SHADOW, 300, seed=4)
+    surface, normals = points_in_world(forward_kinematics(SHADOW, poses), samples)
     probes = (surface + 0.003 * normals)[0]
-    per_primitive = primitive_signed_distances(poses, probes)[0]
+    per_primitive = primitive_signed_distances(SHADOW, poses, probes)[0]
     expected = -per_primitive.amax(-1).numpy()
     nearest_is_capsule = PRIMS.is_capsule[per_primitive.argmax(-1)].numpy()
     probe_radius = 1e-4

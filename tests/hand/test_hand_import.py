@@ -9,6 +9,9 @@ from pathlib import Path
 import pytest
 
 import ugg.hand
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def test_import_pulls_in_no_simulator_nor_torch():
@@ -17,7 +20,7 @@ def test_import_pulls_in_no_simulator_nor_torch():
         "import sys, ugg.hand, ugg.hand.description\n"
         f"loaded = [name for name in {heavy!r} if name in sys.modules]\n"
         "assert not loaded, loaded\n"
-        "assert len(ugg.hand.JOINT_NAMES) == 22\n"
+        "assert len(ugg.hand.get_hand(\"shadow\").joint_names) == 22\n"
     )
     subprocess.run([sys.executable, "-c", script], check=True, cwd=Path(__file__).parents[2])
 

@@ -3,18 +3,20 @@
 import numpy as np
 import pytest
 
-from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 from ugg.metrics.entropy import joint_angle_entropy
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def test_one_pose_repeated_has_zero_entropy():
-    joints = np.tile((np.asarray(JOINT_LOWER) + np.asarray(JOINT_UPPER)) / 2, (50, 1))
+    joints = np.tile((np.asarray(SHADOW.joint_lower) + np.asarray(SHADOW.joint_upper)) / 2, (50, 1))
     entropy = joint_angle_entropy(joints)
     assert entropy.mean_nats == 0.0 and entropy.std_nats == 0.0
 
 
 def test_grasps_spread_over_every_bin_reach_ln_100():
-    lower, upper = np.asarray(JOINT_LOWER), np.asarray(JOINT_UPPER)
+    lower, upper = np.asarray(SHADOW.joint_lower), np.asarray(SHADOW.joint_upper)
     centres = (np.arange(100) + 0.5) / 100
     joints = lower + centres[:, None] * (upper - lower)
     entropy = joint_angle_entropy(joints)

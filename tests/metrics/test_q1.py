@@ -5,6 +5,9 @@ import numpy as np
 import pytest
 
 from ugg.metrics.q1 import Q1Params, contact_wrenches, epsilon_quality, grasp_contacts, q1
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 HALF = np.array([0.03, 0.02, 0.04])  # a box's half extents, metres
 
@@ -95,9 +98,8 @@ def sample_sets(dexgraspnet_sample):
 @pytest.fixture(scope="module")
 def sample_q1(sample_sets):
     """Q1 of every 4th sample grasp with every link's contact (DESIGN §7) and with the fingertips' only."""
-    from ugg.hand.description import LINK_NAMES
 
-    distal = [i for i, name in enumerate(LINK_NAMES) if name.endswith("distal")]
+    distal = [i for i, name in enumerate(SHADOW.link_names) if name.endswith("distal")]
     everywhere, fingertips = [], []
     for s, poses in sample_sets:
         for contacts in grasp_contacts(poses, s.obj.points, s.obj.normals):

@@ -15,6 +15,9 @@ import pytest
 from orchestration.report_html import render_report, render_round_report, round_tables
 from tests.conftest import run_cli
 from workers.dataset import Dataset
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 SHIPPED_DISC = Path(__file__).resolve().parents[2] / "ugg" / "checkpoints" / "disc-default"
 
@@ -105,10 +108,10 @@ def test_hand_geometry_lies_on_the_hand_models_surface(small_labelled_root):
     poses = Dataset.open(str(small_labelled_root)).grasps([0], ["hand_pose"]).column("hand_pose").to_pylist()[:3]
     poses = np.asarray(poses, np.float64)
     vertices, faces = _hand_meshes(poses)
-    _, _, owner = _hand_template()
+    _, _, owner = _hand_template(SHADOW)
     assert vertices.shape == (3, len(owner), 3) and faces.max() < len(owner)
     assert len(set(owner.tolist())) == 18  # every collision primitive is drawn
-    distances = primitive_signed_distances(torch.as_tensor(poses), torch.as_tensor(vertices)).numpy()  # (B, V, G)
+    distances = primitive_signed_distances(SHADOW, torch.as_tensor(poses), torch.as_tensor(vertices)).numpy()  # (B, V, G)
     own = np.take_along_axis(distances, owner[None, :, None].repeat(3, 0), axis=2)[..., 0]
     assert np.abs(own).max() < 1e-9
     # A different pose moves the vertices: the pose is really used.

@@ -7,9 +7,11 @@ import torch
 import trimesh
 
 from ugg.conventions import N_POINTS, NORMALISE_MARGIN, POSE_JOINTS, POSE_TRANSLATION
-from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 from ugg.objects.instance import ObjectInstance
 from ugg.seed.initialization import initial_poses
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def object_from_mesh(mesh: trimesh.Trimesh, scale: float, name: str, point_seed: int = 0) -> ObjectInstance:
@@ -41,9 +43,9 @@ def random_hand_poses(obj, count: int, seed: int) -> torch.Tensor:
     """Hands around and into ``obj``: the optimiser's starts pulled part of the way to the
     object's centre, joints anywhere in and a little beyond their limits."""
     rng = np.random.default_rng(seed)
-    pose = initial_poses(
+    pose = initial_poses(SHADOW, 
         obj, count, rng, hull_inflation_m=0.1, distance_range_m=(0.0, 0.05), tilt_range_rad=(-0.5, 0.5), joint_jitter=0.1
     )
     pose[:, POSE_TRANSLATION] *= rng.uniform(0.2, 1.0, (count, 1))
-    pose[:, POSE_JOINTS] = rng.uniform(JOINT_LOWER - 0.1, JOINT_UPPER + 0.1, (count, len(JOINT_LOWER)))
+    pose[:, POSE_JOINTS] = rng.uniform(SHADOW.joint_lower - 0.1, SHADOW.joint_upper + 0.1, (count, len(SHADOW.joint_lower)))
     return torch.as_tensor(pose, dtype=torch.float32)

@@ -5,34 +5,36 @@ import torch
 import trimesh
 
 from tests.seed.objects import box_object, object_from_mesh, random_hand_poses
-from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_TRANSLATION
-from ugg.hand.description import JOINT_NAMES, JOINT_UPPER, LINK_NAMES
+from ugg.conventions import POSE_JOINTS, POSE_TRANSLATION
 from ugg.hand.distance import hand_signed_distance, joint_limit_violation, max_penetration, pen_sum, self_penetration
 from ugg.hand.geometry import contact_candidates, points_in_world
 from ugg.hand.kinematics import forward_kinematics
 from ugg.seed.energy import EnergyTerms, EnergyWeights, SeedEnergy, force_closure_residual
 from ugg.seed.initialization import open_hand_joints
 from ugg.seed.object_surface import ObjectSurface
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def _pose(translation=(0.0, 0.0, 0.0), **joints) -> torch.Tensor:
     """An identity-rotation hand at ``translation`` in the open pose, with ``joints`` overridden."""
-    pose = torch.zeros(1, POSE_DIM)
+    pose = torch.zeros(1, SHADOW.pose_dim)
     pose[0, POSE_TRANSLATION] = torch.tensor(translation)
     pose[0, 3], pose[0, 7] = 1.0, 1.0  # rot6d of the identity: columns x and y
-    pose[0, POSE_JOINTS] = torch.as_tensor(open_hand_joints(), dtype=torch.float32)
+    pose[0, POSE_JOINTS] = torch.as_tensor(open_hand_joints(SHADOW), dtype=torch.float32)
     for name, value in joints.items():
-        pose[0, POSE_JOINTS.start + JOINT_NAMES.index(f"robot0:{name}")] = value
+        pose[0, POSE_JOINTS.start + SHADOW.joint_names.index(f"robot0:{name}")] = value
     return pose
 
 
 def _energy(obj) -> SeedEnergy:
-    return SeedEnergy(ObjectSurface.of(obj), torch.as_tensor(obj.points), contact_candidates())
+    return SeedEnergy(SHADOW, ObjectSurface.of(obj), torch.as_tensor(obj.points), contact_candidates(SHADOW))
 
 
 def _fingers_through_box_centre() -> torch.Tensor:
     """The open hand shifted so its middle finger's middle phalanx sits at the object origin."""
-    middle = forward_kinematics(_pose()).translation[0, LINK_NAMES.index("robot0:mfmiddle")]
+    middle = forward_kinematics(SHADOW, _pose()).translation[0, SHADOW.link_names.index("robot0:mfmiddle")]
     return _pose(tuple((-middle).tolist()))
 
 
@@ -41,8 +43,8 @@ def test_fingers_inside_the_object_give_a_large_penetration_term():
     energy = _energy(box)
     index = torch.zeros(1, 4, dtype=torch.long)
     through = _fingers_through_box_centre()
-    away = through + torch.eye(POSE_DIM)[0] * 0.3
-    assert max_penetration(through, torch.as_tensor(box.points)) > 0.005  # a failed grasp by DESIGN §4
+    away = through + torch.eye(SHADOW.pose_dim)[0] * 0.3
+    assert max_penetration(SHADOW, through, torch.as_tensor(box.points)) > 0.005  # a failed grasp by DESIGN §4
     # Over a hundred object points a few millimetres deep: weighted, tens of energy units,
     # where an acceptable grasp has a penetration energy below one.
     assert EnergyWeights().pen * energy.terms(through, index).pen > 20
@@ -58,7 +60,7 @@ def test_penetration_sum_matches_the_hand_modules_value_and_gradient():
     dense = pose.clone().requires_grad_(True)
     culled = pose.clone().requires_grad_(True)
     index = torch.zeros(3, 4, dtype=torch.long)
-    expected, actual = pen_sum(dense, points), _energy(box).terms(culled, index).pen
+    expected, actual = pen_sum(SHADOW, dense, points), _energy(box).terms(culled, index).pen
     expected.sum().backward()
     actual.sum().backward()
     assert torch.allclose(actual, expected, rtol=1e-5, atol=1e-7) and actual[2] == 0 and actual[0] > actual[1] > 0
@@ -71,7 +73,7 @@ def test_self_penetration_term_is_zero_open_and_positive_with_crossed_fingers():
     pose = torch.cat([_pose(), crossed]).requires_grad_(True)
     reference = pose.detach().clone().requires_grad_(True)
     value = _energy(box_object()).terms(pose, torch.zeros(2, 4, dtype=torch.long)).spen
-    expected = self_penetration(reference)
+    expected = self_penetration(SHADOW, reference)
     value.sum().backward()
     expected.sum().backward()
     assert value[0] == 0 and value[1] > 0.01
@@ -82,7 +84,7 @@ def _exact_terms(energy: SeedEnergy, pose: torch.Tensor, contact_index: torch.Te
     """The energy as first written, every term from the exact, uncut functions: the forward
     kinematics of every candidate, the nearest of all object samples by brute force, and
     ``pen_sum`` and ``self_penetration`` over every point and primitive."""
-    every, _ = points_in_world(forward_kinematics(pose), energy.candidates)
+    every, _ = points_in_world(forward_kinematics(SHADOW, pose), energy.candidates)
     contacts = torch.gather(every, 1, contact_index.unsqueeze(-1).expand(-1, -1, 3))
     surface = energy.surface
     with torch.no_grad():
@@ -91,9 +93,9 @@ def _exact_terms(energy: SeedEnergy, pose: torch.Tensor, contact_index: torch.Te
     return EnergyTerms(
         fc=force_closure_residual(contacts, normal),
         dis=((contacts - surface.points[nearest]) * normal).sum(-1).abs().sum(-1),
-        pen=pen_sum(pose, energy.penetration_points),
-        spen=self_penetration(pose),
-        joints=joint_limit_violation(pose[:, POSE_JOINTS]),
+        pen=pen_sum(SHADOW, pose, energy.penetration_points),
+        spen=self_penetration(SHADOW, pose),
+        joints=joint_limit_violation(SHADOW, pose[:, POSE_JOINTS]),
     )
 
 
@@ -126,7 +128,7 @@ def test_every_point_inside_a_hand_is_found():
     placement = energy.placement(pose)
     index, found = energy.object_penetration.inside(placement.translation, placement.rotation, placement.frames, energy.prims)
     with torch.no_grad():
-        inside = hand_signed_distance(pose, energy.penetration_points) > 0
+        inside = hand_signed_distance(SHADOW, pose, energy.penetration_points) > 0
     for hand in range(32):
         assert set(index[hand][found[hand]].tolist()) == set(torch.nonzero(inside[hand]).squeeze(1).tolist())
     assert inside.sum() > 100
@@ -135,7 +137,7 @@ def test_every_point_inside_a_hand_is_found():
 def test_joint_limit_term_counts_radians_beyond_the_limits():
     box = box_object()
     name = "robot0:FFJ2"
-    beyond = _pose(FFJ2=float(JOINT_UPPER[JOINT_NAMES.index(name)]) + 0.2, FFJ3=-0.5)  # FFJ3 lower is -0.349
+    beyond = _pose(FFJ2=float(SHADOW.joint_upper[SHADOW.joint_names.index(name)]) + 0.2, FFJ3=-0.5)  # FFJ3 lower is -0.349
     terms = _energy(box).terms(beyond, torch.zeros(1, 4, dtype=torch.long))
     assert terms.joints.item() == pytest.approx(0.2 + (0.5 - 0.349), abs=1e-5)
     assert _energy(box).terms(_pose(), torch.zeros(1, 4, dtype=torch.long)).joints.item() == 0

@@ -3,12 +3,14 @@ import pytest
 import torch
 
 from tests.seed.objects import box_object
-from ugg.conventions import N_CONTACTS, POSE_DIM, POSE_ROT6D
+from ugg.conventions import N_CONTACTS, POSE_ROT6D
 from ugg.generators import make_generator
-from ugg.hand.description import LINK_NAMES
 from ugg.hand.distance import anchor_distance, max_penetration, primitive_signed_distances
 from ugg.hand.geometry import primitives
 from ugg.seed import SeedGenerator, SeedParams
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 #: Few iterations: these tests check contracts, not grasp quality.
 _QUICK = SeedParams(iterations=15, batch_size=6)
@@ -51,7 +53,7 @@ def test_the_first_batches_do_not_depend_on_how_many_follow(box):
 
 def test_candidates_keep_the_contract(box):
     candidates = SeedGenerator(_QUICK).sample(box, 7, seed=0)
-    assert candidates.hand_poses.shape == (7, POSE_DIM) and candidates.hand_poses.dtype == np.float32
+    assert candidates.hand_poses.shape == (7, SHADOW.pose_dim) and candidates.hand_poses.dtype == np.float32
     assert candidates.contact_anchors.shape == (7, N_CONTACTS, 3)
     columns = candidates.hand_poses[:, POSE_ROT6D].reshape(7, 2, 3)
     assert np.allclose(np.linalg.norm(columns, axis=2), 1, atol=1e-5)
@@ -64,11 +66,11 @@ def test_candidates_keep_the_contract(box):
 
 def _fingers_touching(pose: torch.Tensor, points: torch.Tensor, within_m: float) -> torch.Tensor:
     """Per hand, how many of the five fingers have a phalanx within ``within_m`` of an object point."""
-    near = (primitive_signed_distances(pose, points) > -within_m).any(dim=1)
-    links = primitives(torch.device("cpu"), torch.float32).link.tolist()
+    near = (primitive_signed_distances(SHADOW, pose, points) > -within_m).any(dim=1)
+    links = primitives(SHADOW, torch.device("cpu"), torch.float32).link.tolist()
     counts = []
     for hand in near:
-        fingers = {LINK_NAMES[link][7:9] for link, close in zip(links, hand.tolist()) if close}
+        fingers = {SHADOW.link_names[link][7:9] for link, close in zip(links, hand.tolist()) if close}
         counts.append(len(fingers & {"ff", "mf", "rf", "lf", "th"}))
     return torch.tensor(counts)
 
@@ -77,8 +79,8 @@ def test_optimised_box_grasps_touch_with_several_fingers_without_penetrating(box
     candidates = SeedGenerator(SeedParams(batch_size=16)).sample(box, 16, seed=0)
     pose, points = torch.as_tensor(candidates.hand_poses), torch.as_tensor(box.points)
     with torch.no_grad():
-        shallow = max_penetration(pose, points) < 0.005
+        shallow = max_penetration(SHADOW, pose, points) < 0.005
         several = _fingers_touching(pose, points, within_m=0.005) >= 3
-        anchors_close = anchor_distance(pose, torch.as_tensor(candidates.contact_anchors)) <= SeedParams().anchor_eta_m
+        anchors_close = anchor_distance(SHADOW, pose, torch.as_tensor(candidates.contact_anchors)) <= SeedParams().anchor_eta_m
     assert (shallow & several).float().mean() >= 0.6
     assert anchors_close.all(dim=1)[shallow & several].all()

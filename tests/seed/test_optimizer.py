@@ -1,8 +1,10 @@
 import pytest
 import torch
 
-from ugg.conventions import POSE_DIM
 from ugg.seed.optimizer import AdamRestarts, adam_with_restarts, cosine_step_sizes, descend
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def _bowl(pose: torch.Tensor, contact_index: torch.Tensor) -> torch.Tensor:
@@ -11,7 +13,7 @@ def _bowl(pose: torch.Tensor, contact_index: torch.Tensor) -> torch.Tensor:
 
 
 def test_descent_settles_at_the_minimum_of_a_bowl():
-    start = torch.zeros(3, POSE_DIM)
+    start = torch.zeros(3, SHADOW.pose_dim)
     pose, energy = descend(_bowl, start, torch.zeros(3, 1, dtype=torch.long), steps=400, learning_rate=0.05)
     assert torch.allclose(pose, torch.ones_like(pose), atol=1e-2)
     assert (energy < 1e-2).all() and not pose.requires_grad
@@ -20,8 +22,8 @@ def test_descent_settles_at_the_minimum_of_a_bowl():
 def test_each_hand_keeps_its_lowest_energy_run():
     runs = iter(
         [
-            (torch.zeros(4, POSE_DIM), torch.tensor([[0], [1], [0], [1]])),  # energies 31, 131, 31, 131
-            (torch.ones(4, POSE_DIM), torch.tensor([[1], [0], [1], [0]])),  # energies 100, 0, 100, 0
+            (torch.zeros(4, SHADOW.pose_dim), torch.tensor([[0], [1], [0], [1]])),  # energies 31, 131, 31, 131
+            (torch.ones(4, SHADOW.pose_dim), torch.tensor([[1], [0], [1], [0]])),  # energies 100, 0, 100, 0
         ]
     )
     # No steps: each run ends where it started, so the choice alone decides.
@@ -37,7 +39,7 @@ def test_iterations_are_split_over_the_restarts_which_descend_as_one_batch():
         return _bowl(pose, contact_index)
 
     def start():
-        return torch.zeros(2, POSE_DIM), torch.zeros(2, 1, dtype=torch.long)
+        return torch.zeros(2, SHADOW.pose_dim), torch.zeros(2, 1, dtype=torch.long)
 
     adam_with_restarts(counting, start, iterations=30, settings=AdamRestarts(restarts=3))
     assert calls == [3 * 2] * (10 + 1)  # 10 steps of all three runs' hands and one final evaluation
@@ -47,7 +49,7 @@ def test_batched_restarts_are_the_runs_one_after_another():
     """Side by side or in turn, each run is the same descent, and each hand keeps its lower run."""
     generator = torch.Generator().manual_seed(0)
     indices = (torch.tensor([[0], [1], [0], [1]]), torch.tensor([[1], [0], [0], [1]]))  # hands 2 and 3: the bowl decides
-    starts = [(torch.randn(4, POSE_DIM, generator=generator), index) for index in indices]
+    starts = [(torch.randn(4, SHADOW.pose_dim, generator=generator), index) for index in indices]
     runs = iter(starts)
     chosen = adam_with_restarts(_bowl, lambda: next(runs), iterations=40, settings=AdamRestarts(restarts=2, learning_rate=0.05))
     (first, first_energy), (second, second_energy) = (descend(_bowl, *start, steps=20, learning_rate=0.05) for start in starts)

@@ -52,10 +52,8 @@ from torch import nn
 
 from ugg.conventions import (
     N_CONTACTS,
-    N_FINGER_JOINTS,
     N_ROT6D,
     N_TRANSLATION,
-    POSE_DIM,
     POSE_JOINTS,
     POSE_ROT6D,
     POSE_TRANSLATION,
@@ -169,7 +167,10 @@ class PhysicsDiscriminator(nn.Module):
         super().__init__()
         self.config = config or DiscriminatorConfig()
         config = self.config
-        from ugg.hand import JOINT_LOWER, JOINT_UPPER
+        from ugg.hand.registry import DEFAULT_HAND, get_hand
+
+        hand = get_hand(DEFAULT_HAND)  # the discriminator is the ShadowHand's (its config records no hand yet)
+        JOINT_LOWER, JOINT_UPPER = hand.joint_lower, hand.joint_upper
 
         # Not persistent: the limits come from the installed MJCF, never from a checkpoint.
         self.register_buffer("joint_lower", torch.tensor(JOINT_LOWER, dtype=torch.float32), persistent=False)
@@ -184,7 +185,7 @@ class PhysicsDiscriminator(nn.Module):
                 position_scale=config.position_scale_m,
                 local_scale=config.local_scale_m,
             )
-            self.joints_embedding = nn.Linear(N_FINGER_JOINTS, width)
+            self.joints_embedding = nn.Linear(hand.n_joints, width)
             self.rotation_embedding = nn.Linear(N_ROT6D, width)
             self.translation_embedding = nn.Linear(N_TRANSLATION, width)
             self.anchor_embedding = nn.Linear(3, width)
@@ -208,7 +209,7 @@ class PhysicsDiscriminator(nn.Module):
                 )
                 self.keypoint_embedding = nn.Linear(features, width)
                 # Which keypoint a token is (the tokens are otherwise alike): also its token type.
-                self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints().link), width) * 0.02)
+                self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints(hand).link), width) * 0.02)
 
     def forward(
         self,
@@ -228,8 +229,9 @@ class PhysicsDiscriminator(nn.Module):
         required where ``config.needs_normals`` and ignored elsewhere.
         """
         batch = points.shape[0]
-        if hand_pose.shape != (batch, POSE_DIM):
-            raise ValueError(f"hand_pose must be ({batch}, {POSE_DIM}), got {tuple(hand_pose.shape)}")
+        pose_dim = N_TRANSLATION + N_ROT6D + self.joint_lower.shape[0]
+        if hand_pose.shape != (batch, pose_dim):
+            raise ValueError(f"hand_pose must be ({batch}, {pose_dim}), got {tuple(hand_pose.shape)}")
         if self.config.needs_normals and (normals is None or normals.shape != points.shape):
             shape = None if normals is None else tuple(normals.shape)
             raise ValueError(f"hand_geometry {self.config.hand_geometry!r} needs normals {tuple(points.shape)}, got {shape}")

@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ugg.conventions import N_FINGER_JOINTS, N_ROT6D
+from ugg.conventions import N_ROT6D
 from ugg.gen.denoiser import Modalities
 from ugg.gen.hand_vae import HandVAE, HandVAEConfig
 from ugg.gen.normalization import (
@@ -144,7 +144,7 @@ class LatentCodec(nn.Module):
     @property
     def hand_code(self) -> int:
         """Width of the finger part of x_h."""
-        return self.hand_vae.config.latent if self.hand_vae is not None else N_FINGER_JOINTS
+        return self.hand_vae.config.latent if self.hand_vae is not None else _shadow_joints()
 
     def dims(self) -> dict[str, int]:
         c = self.object_vae.config
@@ -217,3 +217,10 @@ class LatentCodec(nn.Module):
 
     def decode_anchors(self, anchors: torch.Tensor) -> torch.Tensor:
         return denormalize_points(self.statistics["anchors"].restore(anchors))
+
+
+def _shadow_joints() -> int:
+    """The ShadowHand's joint count: the generator is not yet sized per hand (issue 32)."""
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
+
+    return get_hand(DEFAULT_HAND).n_joints

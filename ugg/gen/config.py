@@ -11,7 +11,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-from ugg.conventions import N_FINGER_JOINTS
+#: The ShadowHand's joints: the generator is not yet sized per hand (issue 32).
+_SHADOW_JOINTS = 22
 from ugg.gen.denoiser import DenoiserConfig
 from ugg.gen.hand_vae import HandVAEConfig
 from ugg.gen.object_vae import ObjectVAEConfig
@@ -82,7 +83,7 @@ class GeneratorConfig:
             raise ValueError(f"latent_normalization must be one of {', '.join(LATENT_NORMALIZATIONS)}, "
                              f"got {self.latent_normalization!r}")
         joints = self.hand_representation == "joints"
-        expected = N_FINGER_JOINTS if joints else self.hand_vae.latent
+        expected = _SHADOW_JOINTS if joints else self.hand_vae.latent
         if self.denoiser.hand_latent != expected:
             raise ValueError(f"the denoiser's hand code is {self.denoiser.hand_latent} wide, "
                              f"hand_representation {self.hand_representation!r} gives {expected}")
@@ -129,7 +130,7 @@ def _grasp_first(name: str, *, object_hidden: int, width: int, depth: int, group
         latent_normalization="per-dimension",
         object_vae=ObjectVAEConfig(hidden=object_hidden),
         denoiser=DenoiserConfig(width=width, depth=depth, heads=4, local_tokens=16, group_size=group_size,
-                                hand_latent=N_FINGER_JOINTS, hand_geometry=True),
+                                hand_latent=_SHADOW_JOINTS, hand_geometry=True),
         schedule=ScheduleConfig(rescale_betas_zero_snr=True, timestep_spacing="trailing"),
     )
 

@@ -164,7 +164,9 @@ class UViTDenoiser(nn.Module):
             from ugg.models.grasp_features import FourierPositionEncoding, keypoint_feature_count
 
             self.keypoint_in = nn.Linear(keypoint_feature_count(nearest=True, signed=False), d)
-            self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints().link), d) * 0.02)
+            from ugg.hand.registry import DEFAULT_HAND, get_hand
+
+            self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints(get_hand(DEFAULT_HAND)).link), d) * 0.02)
             self.position_encoding = FourierPositionEncoding(d, c.position_frequencies)
             self.keypoint_queries = nn.Parameter(torch.randn(c.keypoint_tokens, d) * 0.02)
             self.keypoint_pool = nn.MultiheadAttention(d, c.heads, batch_first=True)

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ugg.conventions import N_CONTACTS, POSE_DIM
+from ugg.conventions import N_CONTACTS
 from ugg.gen.denoiser import Modalities
 from ugg.gen.diffusion import SAMPLERS, make_scheduler, sample
 from ugg.gen.model import UGGModel, load_generator
@@ -241,7 +241,7 @@ class UGGGenerator(Generator):
         if n < 0 or seed < 0:
             raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
         size = self.params.batch_size
-        poses, anchors = [np.zeros((0, POSE_DIM), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
+        poses, anchors = [np.zeros((0, 31), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]  # ShadowHand poses
         with torch_threads(self.num_threads):
             points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
             normals = torch.tensor(obj.normals, dtype=torch.float32)

@@ -15,14 +15,13 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
-from ugg.conventions import N_FINGER_JOINTS
 
 
 @dataclass(frozen=True)
 class HandVAEConfig:
     """Sizes and loss weight of the hand VAE (the paper's; no preset changes them)."""
 
-    joints: int = N_FINGER_JOINTS
+    joints: int = 22  # the ShadowHand's joints (the generator is not yet sized per hand)
     hidden: int = 32
     latent: int = 64
     kl_weight: float = 1e-3

@@ -1,7 +1,7 @@
 """The one mapping between the pose/anchor/point conventions (metres, radians) and the
 model's normalised inputs (paper appendix A: everything roughly in [-1, 1]).
 
-- joints: linearly from the MJCF limits ``ugg.hand.JOINT_LOWER .. JOINT_UPPER`` to [-1, 1];
+- joints: linearly from the MJCF limits ``Hand.joint_lower .. joint_upper`` (the ShadowHand's) to [-1, 1];
 - translation: from [-0.3, 0.3] m (``conventions.TRANSLATION_RANGE_M``) to [-1, 1];
 - rot6d: unchanged (its entries already lie in [-1, 1]);
 - object points and contact anchors: divided by ``OBJECT_RANGE_M`` = 0.15 m, the
@@ -26,7 +26,9 @@ OBJECT_RANGE_M: float = max(SCALES)
 
 @functools.cache
 def _limits(device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-    from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
+
+    JOINT_LOWER, JOINT_UPPER = get_hand(DEFAULT_HAND).joint_lower, get_hand(DEFAULT_HAND).joint_upper
 
     return (
         torch.tensor(JOINT_LOWER, dtype=dtype, device=device),

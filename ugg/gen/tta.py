@@ -105,9 +105,16 @@ class TTATerms(NamedTuple):
 
 
 @functools.lru_cache(maxsize=4)
+def _hand():
+    """The hand TTA adapts: the ShadowHand, the generator's only hand so far (issue 32)."""
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
+
+    return get_hand(DEFAULT_HAND)
+
+
 def _hand_self_penetration(device: torch.device, dtype: torch.dtype) -> HandSelfPenetration:
     """The culled ``self_penetration`` on its default 512 surface points (read-only, cached)."""
-    return HandSelfPenetration(surface_points(512), primitives(device, dtype))
+    return HandSelfPenetration(_hand(), surface_points(_hand(), 512), primitives(_hand(), device, dtype))
 
 
 class TTALoss:
@@ -119,20 +126,20 @@ class TTALoss:
     """
 
     def __init__(self, object_points: torch.Tensor):
-        self.prims = primitives(object_points.device, object_points.dtype)
+        self.prims = primitives(_hand(), object_points.device, object_points.dtype)
         self.object_penetration = ObjectPenetration(object_points)
         self.hand_self_penetration = _hand_self_penetration(object_points.device, object_points.dtype)
 
     def terms(self, pose: torch.Tensor, anchors: torch.Tensor, skip: frozenset[str] = frozenset()) -> TTATerms:
         """The terms for hands (B, 31) and their anchors (B, N_c, 3): those of ``exact_tta_terms``;
         the terms named in ``skip`` are zeros, not computed (for a loss that weights them 0)."""
-        placement = hand_placement(pose, self.prims)
+        placement = hand_placement(_hand(), pose, self.prims)
         zeros = pose.new_zeros(pose.shape[0])
         return TTATerms(
             pen=zeros if "pen" in skip else self.object_penetration.depth_sum(
                 placement.translation, placement.rotation, placement.frames, self.prims),
             spen=zeros if "spen" in skip else self.hand_self_penetration.depth_sum(placement.links, placement.frames, self.prims),
-            joint=zeros if "joint" in skip else joint_limit_violation(placement.joints),
+            joint=zeros if "joint" in skip else joint_limit_violation(_hand(), placement.joints),
             cont=zeros if "cont" in skip else placed_anchor_distance(placement, anchors, self.prims).sum(dim=-1),
         )
 
@@ -147,10 +154,10 @@ def exact_tta_terms(pose: torch.Tensor, object_points: torch.Tensor, anchors: to
     """``tta_terms`` from the uncut functions of ``ugg.hand.distance``: every object and hand
     point against every primitive, the forward kinematics once per term (the reference)."""
     return TTATerms(
-        pen=pen_sum(pose, object_points),
-        spen=self_penetration(pose),
-        joint=joint_limit_violation(pose[:, POSE_JOINTS]),
-        cont=anchor_distance(pose, anchors).sum(dim=-1),
+        pen=pen_sum(_hand(), pose, object_points),
+        spen=self_penetration(_hand(), pose),
+        joint=joint_limit_violation(_hand(), pose[:, POSE_JOINTS]),
+        cont=anchor_distance(_hand(), pose, anchors).sum(dim=-1),
     )
 
 
@@ -177,13 +184,13 @@ def pulled_back(pose: torch.Tensor, retreat_m: float, open_hand: float) -> torch
     """Hands (B, 31) moved ``retreat_m`` back along their approach direction, joints ``open_hand`` of
     the way to the seed's open hand (see ``TTAParams``)."""
     from ugg.hand.rotations import rot6d_to_matrix
-    from ugg.seed.initialization import PALM_IN_APPROACH_FRAME, open_hand_joints
+    from ugg.seed.initialization import open_hand_joints
 
     pose = pose.detach().clone()
     palm = rot6d_to_matrix(pose[:, POSE_ROT6D])
-    approach = (palm @ torch.tensor(PALM_IN_APPROACH_FRAME.T, dtype=pose.dtype))[:, :, 2]
+    approach = (palm @ torch.tensor(_hand().spec.palm_in_approach_frame().T, dtype=pose.dtype))[:, :, 2]
     pose[:, POSE_TRANSLATION] -= retreat_m * approach
-    open_joints = torch.tensor(open_hand_joints(), dtype=pose.dtype)
+    open_joints = torch.tensor(open_hand_joints(_hand()), dtype=pose.dtype)
     pose[:, POSE_JOINTS] = (1 - open_hand) * pose[:, POSE_JOINTS] + open_hand * open_joints
     return pose
 
@@ -204,7 +211,7 @@ def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor
             from ugg.seed.object_surface import ObjectSurface
             from ugg.seed.params import EnergyWeights
 
-            seed_energy = SeedEnergy(ObjectSurface(object_points, normals), object_points, contact_candidates())
+            seed_energy = SeedEnergy(_hand(), ObjectSurface(object_points, normals), object_points, contact_candidates(_hand()))
             weights = EnergyWeights()
             # Chosen where the generator put the hand, before any pull-back.
             fixed = dexgraspnet_contacts(seed_energy, pose, anchors)

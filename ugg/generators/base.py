@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ugg.conventions import N_CONTACTS, POSE_DIM
+from ugg.conventions import N_CONTACTS, N_ROT6D, N_TRANSLATION
 from ugg.objects.instance import ObjectInstance
 
 
@@ -26,8 +26,8 @@ from ugg.objects.instance import ObjectInstance
 class Candidates:
     """Grasp candidates for one object at one scale.
 
-    ``hand_poses``: float32 ``(n, POSE_DIM)``, laid out as ``ugg.conventions``
-    says (translation | rot6d | 22 joints). ``contact_anchors``: float32
+    ``hand_poses``: float32 ``(n, hand.pose_dim)``, laid out as ``ugg.conventions``
+    says (translation | rot6d | the hand's joints; the width is checked against the hand by its consumer). ``contact_anchors``: float32
     ``(n, N_CONTACTS, 3)`` object points the hand touches (DESIGN §3), or
     ``None`` when the generator has none (a replayed dataset).
     """
@@ -37,8 +37,8 @@ class Candidates:
 
     def __post_init__(self) -> None:
         poses = self.hand_poses
-        if poses.dtype != np.float32 or poses.ndim != 2 or poses.shape[1] != POSE_DIM:
-            raise ValueError(f"hand_poses must be float32 (n, {POSE_DIM}), got {poses.dtype} {poses.shape}")
+        if poses.dtype != np.float32 or poses.ndim != 2 or poses.shape[1] <= N_TRANSLATION + N_ROT6D:
+            raise ValueError(f"hand_poses must be float32 (n, 9 + joints), got {poses.dtype} {poses.shape}")
         if not np.isfinite(poses).all():
             raise ValueError("hand_poses contain non-finite values")
         anchors = self.contact_anchors

@@ -1,7 +1,8 @@
-"""The ShadowHand model: kinematics, geometry, distances, squeeze and simulator export.
+"""Hand models: the registry of hands, kinematics, geometry, distances, squeeze and simulator export.
 
-Importing ``ugg.hand`` is cheap: the names below load their submodule (and
-torch) on first access, and no simulator is imported until a loader is called.
+Every function takes the hand (``get_hand("shadow")``, ``get_hand("leap")``, ...) first;
+no hand is implied. Importing ``ugg.hand`` is cheap: the names below load their
+submodule (and torch) on first access, and no simulator is imported until a loader is called.
 """
 
 from __future__ import annotations
@@ -9,7 +10,8 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "ugg.hand.description": ("JOINT_NAMES", "LINK_NAMES", "JOINT_LOWER", "JOINT_UPPER", "MJCF_DIGEST", "hand_description"),
+    "ugg.hand.registry": ("DEFAULT_HAND", "Hand", "HandSpec", "get_hand", "hand_ids", "register_hand"),
+    "ugg.hand.description": ("ParseSpec", "parse_hand"),
     "ugg.hand.kinematics": ("LinkFrames", "forward_kinematics", "link_frames_in_palm", "split_pose", "to_palm_frame"),
     "ugg.hand.geometry": (
         "HandPoints",

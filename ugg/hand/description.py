@@ -1,17 +1,15 @@
-"""The ShadowHand as described by its MJCF: links, joints, collision primitives, meshes.
+"""A hand as described by its MJCF: links, joints, collision primitives, meshes.
 
-This module is the one source of truth for the hand's structure. It parses the
-MJCF shipped as package data of ``gymnasium_robotics`` (no network, no copy in
-this repository) into plain frozen dataclasses with float64 numpy arrays; the
-torch kinematics, the geometry and the simulator export are all built from it.
+This module parses an MJCF (any hand: see ``ugg.hand.registry`` for the
+registered ones and what each is read from) into plain frozen dataclasses with
+float64 numpy arrays; the torch kinematics, the geometry and the simulator
+export are all built from it. Nothing here knows a particular hand: what
+differs between hands (the file, the root body, which default classes collide,
+the joint order) comes in a :class:`ParseSpec`.
 
-Which file is read, and why: ``robot.xml`` holds the bodies and ``shared.xml``
-the default classes, but neither declares the compiler settings that give
-their numbers a meaning (``angle="radian"``, ``meshdir``); those live only in
-the scene files that include them. The loader therefore starts from the reach
-scene (``hand/reach.xml``), resolves its ``<include>`` elements the way MuJoCo
-does, and keeps the subtree under the ``robot0:palm`` body. The two wrist
-joints lie above the palm, so rooting the hand at the palm holds them at 0.
+The parser resolves ``<include>`` elements the way MuJoCo does, applies the
+default classes, and keeps the subtree under the root body; joints above the
+root are held at 0 by rooting the hand there (the ShadowHand's two wrist joints).
 
 Frames: every link frame is the MJCF body frame. ``Link.pos``/``Link.quat`` give
 the body frame in its parent's frame (quaternions w, x, y, z); joint axes are in
@@ -20,9 +18,7 @@ the link's own frame; all hinge joints of this hand sit at the body origin.
 
 from __future__ import annotations
 
-import functools
 import hashlib
-import importlib.util
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -30,26 +26,23 @@ from pathlib import Path
 
 import numpy as np
 
-from ugg.conventions import N_FINGER_JOINTS
 
-#: The 22 finger joints in the order of the pose vector (DESIGN §3), as the MJCF
-#: names them. The loader checks the file against this tuple.
-JOINT_NAMES: tuple[str, ...] = tuple(
-    f"robot0:{name}"
-    for name in (
-        "FFJ3", "FFJ2", "FFJ1", "FFJ0",
-        "MFJ3", "MFJ2", "MFJ1", "MFJ0",
-        "RFJ3", "RFJ2", "RFJ1", "RFJ0",
-        "LFJ4", "LFJ3", "LFJ2", "LFJ1", "LFJ0",
-        "THJ4", "THJ3", "THJ2", "THJ1", "THJ0",
-    )
-)
-assert len(JOINT_NAMES) == N_FINGER_JOINTS
+@dataclass(frozen=True)
+class ParseSpec:
+    """What the parser needs to know of one hand's MJCF.
 
-ROOT_BODY = "robot0:palm"
-COLLISION_CLASS = "robot0:DC_Hand"
-VISUAL_CLASS = "robot0:D_Vizual"
-_SCENE_FILE = "reach.xml"
+    ``root_body``: the body whose subtree is the hand (its frame is the pose's
+    palm frame). ``collision_classes``: the default classes whose geoms are the
+    collision geometry (capsules, boxes and convex meshes). ``visual_classes``:
+    those whose mesh geoms are display meshes (empty: the collision geometry is
+    shown). ``joint_names``: the expected joint order (the MJCF's document order
+    under the root); ``None`` accepts the file's.
+    """
+
+    root_body: str
+    collision_classes: tuple[str, ...]
+    visual_classes: tuple[str, ...] = ()
+    joint_names: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -99,8 +92,12 @@ class Primitive:
     """A collision primitive in its link's frame.
 
     ``kind`` is ``"capsule"`` (``size`` = radius, half-length of the segment,
-    which lies along the primitive's z axis, MuJoCo's convention) or ``"box"``
-    (``size`` = the three half-extents).
+    which lies along the primitive's z axis, MuJoCo's convention), ``"box"``
+    (``size`` = the three half-extents) or ``"mesh"``: the convex hull of a mesh
+    file, as MuJoCo collides meshes (``size`` empty; ``vertices`` (V, 3) and
+    triangles ``faces`` (F, 3) of the hull, ``planes`` (P, 4) its distinct face
+    planes n . x <= d with unit outward n, all in the primitive's frame).
+    ``file`` is the mesh file (``None`` for capsules and boxes).
     """
 
     name: str
@@ -109,6 +106,10 @@ class Primitive:
     pos: np.ndarray
     quat: np.ndarray
     size: np.ndarray
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+    planes: np.ndarray | None = None
+    file: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -125,13 +126,16 @@ class VisualMesh:
 
 @dataclass(frozen=True)
 class HandDescription:
-    """The parsed hand. Links are in MJCF document order, palm first; link ``k + 1`` carries joint ``k``."""
+    """The parsed hand. Links are in MJCF document order, root first; link ``k + 1`` carries joint ``k``."""
 
     links: tuple[Link, ...]
     primitives: tuple[Primitive, ...]
     visual_meshes: tuple[VisualMesh, ...]
     source_files: tuple[Path, ...]
     digest: str
+    #: Link index pairs (i < j) whose contacts the MJCF excludes (``<contact><exclude>``): they
+    #: touch or overlap by design, so self-penetration does not count them and simulators do not collide them.
+    excluded_pairs: frozenset[tuple[int, int]] = frozenset()
 
     @property
     def link_names(self) -> tuple[str, ...]:
@@ -140,30 +144,6 @@ class HandDescription:
     @property
     def joint_names(self) -> tuple[str, ...]:
         return tuple(link.joint.name for link in self.links if link.joint is not None)
-
-
-def hand_asset_dir() -> Path:
-    """The ``envs/assets`` folder of the installed ``gymnasium_robotics``.
-
-    Found from the package's import spec rather than by importing it:
-    ``import gymnasium_robotics`` registers every environment and imports
-    MuJoCo (a quarter of a second and a printed warning in every worker),
-    which a kinematics module has no need for.
-    """
-    spec = importlib.util.find_spec("gymnasium_robotics")
-    if spec is None or not spec.submodule_search_locations:
-        raise ModuleNotFoundError(
-            "gymnasium_robotics is not installed; the ShadowHand model is read from its package data"
-        )
-    assets = Path(next(iter(spec.submodule_search_locations))) / "envs" / "assets"
-    if not (assets / "hand" / "robot.xml").is_file():
-        raise FileNotFoundError(f"no ShadowHand MJCF under {assets / 'hand'}")
-    return assets
-
-
-def scene_path() -> Path:
-    """The MJCF scene the hand is read from (also loadable by ``mujoco.MjModel.from_xml_path``)."""
-    return hand_asset_dir() / "hand" / _SCENE_FILE
 
 
 # --------------------------------------------------------------------------- parsing
@@ -278,8 +258,44 @@ def _inertial(body: ET.Element, compiler: _Compiler, name: str) -> Inertial:
     )
 
 
-def parse_hand(scene: Path) -> HandDescription:
-    """Parse the hand rooted at ``robot0:palm`` out of an MJCF scene that includes it."""
+def _convex_hull(vertices: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(hull vertices (V, 3), hull triangles (F, 3), distinct face planes (P, 4)) of a point set."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(vertices)
+    used = np.unique(hull.simplices)
+    remap = np.full(len(vertices), -1)
+    remap[used] = np.arange(len(used))
+    planes = []
+    for equation in hull.equations:  # n . x + offset <= 0 inside, n unit outward
+        plane = np.concatenate([equation[:3], [-equation[3]]])
+        if not any(np.allclose(plane, other, atol=1e-9) for other in planes):
+            planes.append(plane)
+    if len(used) < 4:
+        raise ValueError(f"mesh {what}: a convex hull needs at least 4 vertices")
+    return vertices[used].copy(), remap[hull.simplices], np.array(planes)
+
+
+def _read_obj_vertices(path: Path) -> np.ndarray:
+    """The vertex positions of a Wavefront OBJ file (extra per-vertex numbers, such as colours, ignored)."""
+    rows = [line.split()[1:4] for line in path.read_text().splitlines() if line.startswith("v ")]
+    if not rows:
+        raise ValueError(f"{path}: no vertices")
+    return np.array(rows, dtype=np.float64)
+
+
+def _mesh_vertices(path: Path, scale: np.ndarray) -> np.ndarray:
+    if path.suffix.lower() == ".obj":
+        vertices = _read_obj_vertices(path)
+    else:
+        import trimesh
+
+        vertices = np.asarray(trimesh.load(path, force="mesh").vertices, dtype=np.float64)
+    return vertices * scale
+
+
+def parse_hand(scene: Path, spec: ParseSpec) -> HandDescription:
+    """Parse the hand rooted at ``spec.root_body`` out of an MJCF scene that holds it."""
     read: list[Path] = []
     root = _resolve_includes(scene, read)
     compiler = _Compiler(root, scene.parent)
@@ -290,22 +306,23 @@ def parse_hand(scene: Path) -> HandDescription:
         if "name" in mesh.attrib
     }
 
-    # The palm inherits the default class of the enclosing bodies (childclass).
+    # The root inherits the default class of the enclosing bodies (childclass).
     palm, palm_class = None, "main"
     stack: list[tuple[ET.Element, str]] = [(body, "main") for body in root.find("worldbody").findall("body")]
     while stack:
         body, inherited = stack.pop()
         inherited = body.attrib.get("childclass", inherited)
-        if body.attrib.get("name") == ROOT_BODY:
+        if body.attrib.get("name") == spec.root_body:
             palm, palm_class = body, inherited
             break
         stack.extend((child, inherited) for child in body.findall("body"))
     if palm is None:
-        raise ValueError(f"no body named {ROOT_BODY} in {scene}")
+        raise ValueError(f"no body named {spec.root_body} in {scene}")
 
     links: list[Link] = []
     primitives: list[Primitive] = []
     visuals: list[VisualMesh] = []
+    collision_meshes: list[Path] = []
 
     def visit(body: ET.Element, parent: int, inherited: str) -> None:
         inherited = body.attrib.get("childclass", inherited)
@@ -313,7 +330,7 @@ def parse_hand(scene: Path) -> HandDescription:
         index = len(links)
         joints = body.findall("joint")
         joint = None
-        # The palm's own joint is the wrist joint WRJ0: held at 0 by rooting the hand here.
+        # The root's own joint (the ShadowHand's wrist joint WRJ0) is held at 0 by rooting the hand there.
         if parent >= 0:
             if len(joints) != 1:
                 raise ValueError(f"body {name}: expected exactly one joint, found {len(joints)}")
@@ -345,16 +362,24 @@ def parse_hand(scene: Path) -> HandDescription:
         for geom in body.findall("geom"):
             attrs = defaults.attributes(geom, inherited)
             geom_name = attrs.get("name", f"{name}:geom")
-            if attrs["class"] == COLLISION_CLASS:
+            if attrs["class"] in spec.collision_classes:
                 kind = attrs.get("type", "sphere")
-                if "fromto" in attrs or kind not in ("capsule", "box"):
-                    raise ValueError(f"geom {geom_name}: expected a capsule or box given by pos/size")
+                if "fromto" in attrs or kind not in ("capsule", "box", "mesh"):
+                    raise ValueError(f"geom {geom_name}: expected a capsule, box or mesh given by pos/size")
+                pos, quat = _floats(attrs.get("pos", "0 0 0"), 3), compiler.orientation(attrs, geom_name)
+                if kind == "mesh":
+                    if attrs.get("mesh") not in meshes:
+                        raise ValueError(f"geom {geom_name}: unknown mesh {attrs.get('mesh')!r}")
+                    file, scale = meshes[attrs["mesh"]]
+                    vertices, faces, planes = _convex_hull(_mesh_vertices(file, scale), geom_name)
+                    collision_meshes.append(file)
+                    primitives.append(
+                        Primitive(geom_name, index, kind, pos, quat, np.zeros(0), vertices, faces, planes, file)
+                    )
+                    continue
                 size = _floats(attrs["size"], 2 if kind == "capsule" else 3)
-                primitives.append(
-                    Primitive(geom_name, index, kind, _floats(attrs.get("pos", "0 0 0"), 3),
-                              compiler.orientation(attrs, geom_name), size)
-                )
-            elif attrs["class"] == VISUAL_CLASS:
+                primitives.append(Primitive(geom_name, index, kind, pos, quat, size))
+            elif attrs["class"] in spec.visual_classes:
                 file, scale = meshes[attrs["mesh"]]
                 visuals.append(
                     VisualMesh(geom_name, index, file, scale, _floats(attrs.get("pos", "0 0 0"), 3),
@@ -364,48 +389,27 @@ def parse_hand(scene: Path) -> HandDescription:
             visit(child, index, inherited)
 
     visit(palm, -1, palm_class)
-    # The palm is the root: its own offset from the wrist is not part of the hand.
+    # The root is the palm frame: its own offset from its parent is not part of the hand.
     links[0] = Link(links[0].name, -1, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), None, links[0].inertial)
 
+    # The digest covers every MJCF file read and the collision mesh files (not the display meshes).
     digest = hashlib.sha256()
-    for path in read:
+    for path in read + sorted(set(collision_meshes)):
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
-    description = HandDescription(tuple(links), tuple(primitives), tuple(visuals), tuple(read), digest.hexdigest())
-    if description.joint_names != JOINT_NAMES:
-        raise ValueError(f"the MJCF's finger joints {description.joint_names} differ from JOINT_NAMES")
+    index_of = {link.name: index for index, link in enumerate(links)}
+    excluded = set()
+    for contact in root.findall("contact"):
+        for exclude in contact.findall("exclude"):
+            first, second = exclude.attrib.get("body1"), exclude.attrib.get("body2")
+            if first in index_of and second in index_of:
+                excluded.add(tuple(sorted((index_of[first], index_of[second]))))
+    description = HandDescription(
+        tuple(links), tuple(primitives), tuple(visuals), tuple(read + sorted(set(collision_meshes))), digest.hexdigest(),
+        frozenset(excluded),
+    )
+    if spec.joint_names is not None and description.joint_names != spec.joint_names:
+        raise ValueError(f"the MJCF's joints {description.joint_names} differ from the expected {spec.joint_names}")
+    if not description.joint_names:
+        raise ValueError(f"{scene}: the body {spec.root_body} has no jointed bodies below it")
     return description
-
-
-@functools.cache
-def hand_description() -> HandDescription:
-    """The installed ShadowHand, parsed once per process."""
-    return parse_hand(scene_path())
-
-
-def _limits() -> tuple[np.ndarray, np.ndarray]:
-    links = hand_description().links[1:]
-    lower = np.array([link.joint.lower for link in links])
-    upper = np.array([link.joint.upper for link in links])
-    lower.setflags(write=False)
-    upper.setflags(write=False)
-    return lower, upper
-
-
-def _read_only(values: np.ndarray) -> np.ndarray:
-    values.setflags(write=False)
-    return values
-
-
-#: Link names in FK output order (palm first, then MJCF document order).
-LINK_NAMES: tuple[str, ...] = hand_description().link_names
-#: Joint limits (rad) in JOINT_NAMES order, read from the MJCF; read-only arrays.
-JOINT_LOWER, JOINT_UPPER = _limits()
-#: The MJCF's joint dynamics in JOINT_NAMES order (read-only): armature (kg m²), damping
-#: (N m s/rad), frictionloss (N m).
-JOINT_ARMATURE, JOINT_DAMPING, JOINT_FRICTIONLOSS = (
-    _read_only(np.array([getattr(link.joint, key) for link in hand_description().links[1:]]))
-    for key in ("armature", "damping", "frictionloss")
-)
-#: Digest of every MJCF file the hand was read from; keys the simulator-export cache.
-MJCF_DIGEST: str = hand_description().digest

@@ -16,8 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
-from ugg.hand.description import JOINT_NAMES
+from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
 from ugg.hand.rotations import euler_sxyz_to_matrix, matrix_to_rot6d
 
 TRANSLATION_KEYS = ("WRJTx", "WRJTy", "WRJTz")
@@ -73,17 +72,22 @@ def load_dexgraspnet_records(path: str | Path) -> np.ndarray:
 
 
 def read_dexgraspnet_grasps(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """(poses (n, 31) float32, scales (n,) float64) of a DexGraspNet grasp file, in file order.
+    """(ShadowHand poses (n, 31) float32, scales (n,) float64) of a DexGraspNet grasp file, in file order.
+
+    DexGraspNet's grasps are ShadowHand grasps: the pose is in the ``shadow`` hand's layout.
 
     The file is read by :func:`load_dexgraspnet_records`, which unpickles numpy arrays and plain
     data only, so an untrusted file cannot run code.
     """
+    from ugg.hand.registry import get_hand
+
+    hand = get_hand("shadow")
     records = load_dexgraspnet_records(path)
     qpos = [record["qpos"] for record in records]
-    poses = np.empty((len(records), POSE_DIM), dtype=np.float64)
+    poses = np.empty((len(records), hand.pose_dim), dtype=np.float64)
     poses[:, POSE_TRANSLATION] = [[q[key] for key in TRANSLATION_KEYS] for q in qpos]
     rotation = euler_sxyz_to_matrix(np.array([[q[key] for key in EULER_KEYS] for q in qpos]).reshape(-1, 3))
     poses[:, POSE_ROT6D] = matrix_to_rot6d(rotation)
-    poses[:, POSE_JOINTS] = [[q[name] for name in JOINT_NAMES] for q in qpos]
+    poses[:, POSE_JOINTS] = [[q[name] for name in hand.joint_names] for q in qpos]
     scales = np.array([float(record["scale"]) for record in records], dtype=np.float64)
     return poses.astype(np.float32), scales

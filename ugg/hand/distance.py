@@ -1,8 +1,11 @@
 """Signed distance to the hand and the penetration, limit and contact energies built on it.
 
 Sign convention: INSIDE POSITIVE. The hand's signed distance at a point is the
-maximum over the 18 collision primitives of the primitive's signed distance
-(the union), computed analytically for capsules and boxes. All functions are
+maximum over its collision primitives of the primitive's signed distance (the
+union), computed analytically for capsules and boxes; for a convex mesh it is
+minus the largest excess over its face planes, exact inside the mesh (so
+penetration depths are exact) and a lower bound on the gap outside (exact where
+the nearest feature is a face). All functions take the hand first, are
 differentiable in torch, batched over hands, and follow the dtype and device
 of the pose. Distances are in metres; points are in the world (object) frame.
 """
@@ -15,9 +18,9 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ugg.hand.description import JOINT_LOWER, JOINT_UPPER, hand_description
 from ugg.hand.geometry import HandPoints, Primitives, points_in_world, primitive_frames, primitives, surface_points
 from ugg.hand.kinematics import LinkFrames, link_frames_in_palm, split_pose, to_palm_frame
+from ugg.hand.registry import Hand
 
 
 def capsule_signed_distance(local: torch.Tensor, radius: torch.Tensor, half_length: torch.Tensor) -> torch.Tensor:
@@ -34,6 +37,42 @@ def box_signed_distance(local: torch.Tensor, half_extent: torch.Tensor) -> torch
     return -(torch.linalg.vector_norm(torch.relu(excess), dim=-1) + torch.clamp(excess.amax(dim=-1), max=0))
 
 
+def mesh_signed_distance(local: torch.Tensor, planes: torch.Tensor) -> torch.Tensor:
+    """Inside-positive distance of mesh-frame points (..., 3) to the convex mesh n . x <= d of its
+    face planes (..., P, 4), broadcast against the points' leading dimensions: minus the largest
+    plane excess (exact inside, a lower bound on the gap outside)."""
+    excess = (local[..., None, :] * planes[..., :3]).sum(-1) - planes[..., 3]
+    return -excess.amax(dim=-1)
+
+
+def _kind_distances(local: torch.Tensor, prims: Primitives) -> torch.Tensor:
+    """Inside-positive distances (..., G) of points (..., G, 3) given in each primitive's frame."""
+    capsules, meshes = prims.n_capsules, prims.n_meshes
+    boxes_end = len(prims.names) - meshes
+    parts = [
+        capsule_signed_distance(local[..., :capsules, :], prims.radius[:capsules], prims.half_length[:capsules]),
+        box_signed_distance(local[..., capsules:boxes_end, :], prims.half_extent[capsules:boxes_end]),
+    ]
+    if meshes:
+        parts.append(mesh_signed_distance(local[..., boxes_end:, :], prims.planes))
+    return torch.cat(parts, dim=-1)
+
+
+def selected_distance(local: torch.Tensor, prims: Primitives, prim: torch.Tensor) -> torch.Tensor:
+    """Inside-positive distances (...,) of points (..., 3) in the frames of primitives ``prim`` (...,)
+    (indices, broadcast against the points' leading dimensions)."""
+    distance = torch.where(
+        prims.is_capsule[prim],
+        capsule_signed_distance(local, prims.radius[prim], prims.half_length[prim]),
+        box_signed_distance(local, prims.half_extent[prim]),
+    )
+    if prims.n_meshes:
+        first_mesh = len(prims.names) - prims.n_meshes
+        mesh_index = (prim - first_mesh).clamp(min=0)
+        distance = torch.where(prims.is_mesh[prim], mesh_signed_distance(local, prims.planes[mesh_index]), distance)
+    return distance
+
+
 def placed_primitive_distances(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
     """Inside-positive distances (B, N, G) from points (B, N, 3) to primitives placed at frames (B, G, ...).
 
@@ -46,14 +85,7 @@ def placed_primitive_distances(points: torch.Tensor, frames: LinkFrames, prims: 
     stacked_rotation = frames.rotation.transpose(-3, -2).reshape(batch, 3, 3 * count)
     offset = (frames.translation[..., None, :] @ frames.rotation).reshape(batch, 1, 3 * count)
     local = (points @ stacked_rotation - offset).reshape(*points.shape[:-1], count, 3)
-    capsules = prims.n_capsules
-    return torch.cat(
-        [
-            capsule_signed_distance(local[..., :capsules, :], prims.radius[:capsules], prims.half_length[:capsules]),
-            box_signed_distance(local[..., capsules:, :], prims.half_extent[capsules:]),
-        ],
-        dim=-1,
-    )
+    return _kind_distances(local, prims)
 
 
 @torch.no_grad()
@@ -63,10 +95,23 @@ def approximate_primitive_distances(points: torch.Tensor, frames: LinkFrames, pr
     return torch.cat(_approximate_capsule_and_box_distances(points, frames, prims), dim=-1)
 
 
+def _placed_mesh_distances(points: torch.Tensor, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
+    """Inside-positive distances (B, N, M) from points (B, N, 3) to the convex meshes placed at the
+    last M of ``frames`` (B, G, ...)."""
+    first = len(prims.names) - prims.n_meshes
+    rotation, translation = frames.rotation[:, first:], frames.translation[:, first:]
+    # Each plane in the points' frame: n' = R n, d' = d + n' . t.
+    normal = (rotation[:, :, None] @ prims.planes[None, ..., :3, None]).squeeze(-1)  # (B, M, P, 3)
+    offset = prims.planes[None, ..., 3] + (normal * translation[:, :, None, :]).sum(-1)  # (B, M, P)
+    excess = torch.einsum("bnk,bmpk->bnmp", points, normal) - offset[:, None]
+    return -excess.amax(dim=-1)
+
+
 def _approximate_capsule_and_box_distances(
     points: torch.Tensor, frames: LinkFrames, prims: Primitives
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Inside-positive distances (B, N, C) to the capsules and (B, N, K) to the boxes, fast.
+    """Inside-positive distances (B, N, C) to the capsules and (B, N, K + M) to the boxes and the
+    convex meshes, fast.
 
     One matmul of the points in homogeneous form gives every capsule's axial
     coordinate and squared centre distance, and every box-frame coordinate; the
@@ -79,10 +124,11 @@ def _approximate_capsule_and_box_distances(
     millimetre) for points on it, which are deep inside.
     """
     capsules = prims.n_capsules
+    boxes_end = len(prims.names) - prims.n_meshes
     axis = frames.rotation[:, :capsules, :, 2]  # (B, C, 3)
     centre = frames.translation[:, :capsules]
-    box_rotation = frames.rotation[:, capsules:]  # (B, K, 3, 3)
-    box_offset = -(frames.translation[:, capsules:, None, :] @ box_rotation).squeeze(-2)  # (B, K, 3)
+    box_rotation = frames.rotation[:, capsules:boxes_end]  # (B, K, 3, 3)
+    box_offset = -(frames.translation[:, capsules:boxes_end, None, :] @ box_rotation).squeeze(-2)  # (B, K, 3)
     # Columns: axial coordinate a.x - a.c, then -2 c.x + |c|^2, then R^T x - R^T t for each box.
     weights = torch.cat(
         [
@@ -100,7 +146,11 @@ def _approximate_capsule_and_box_distances(
     capsule_distance = prims.radius[:capsules] - squared.clamp_(min=0).sqrt_()
 
     local = projected[..., 2 * capsules :].unflatten(-1, (-1, 3))
-    return capsule_distance, box_signed_distance(local, prims.half_extent[capsules:])
+    box_distance = box_signed_distance(local, prims.half_extent[capsules:boxes_end])
+    if prims.n_meshes:
+        # Convex meshes count with the boxes: both are "flat" primitives after the capsules.
+        box_distance = torch.cat([box_distance, _placed_mesh_distances(points, frames, prims)], dim=-1)
+    return capsule_distance, box_distance
 
 
 @torch.no_grad()
@@ -112,6 +162,10 @@ def _deepest_primitive(points: torch.Tensor, frames: LinkFrames, prims: Primitiv
     a micrometre; the caller recomputes the chosen one exactly.
     """
     capsule_distance, box_distance = _approximate_capsule_and_box_distances(points, frames, prims)
+    if capsule_distance.shape[-1] == 0:
+        return box_distance.argmax(dim=-1)
+    if box_distance.shape[-1] == 0:
+        return capsule_distance.argmax(dim=-1)
     capsule_best, capsule_index = capsule_distance.max(dim=-1)
     box_best, box_index = box_distance.max(dim=-1)
     return torch.where(box_best > capsule_best, box_index + prims.n_capsules, capsule_index)
@@ -139,16 +193,12 @@ def placed_union_distance(points: torch.Tensor, frames: LinkFrames, prims: Primi
     hand = torch.arange(points.shape[0], device=points.device)[:, None]
     rotation = frames.rotation[hand, deepest]
     local = ((points - frames.translation[hand, deepest])[..., None, :] @ rotation).squeeze(-2)
-    return torch.where(
-        prims.is_capsule[deepest],
-        capsule_signed_distance(local, prims.radius[deepest], prims.half_length[deepest]),
-        box_signed_distance(local, prims.half_extent[deepest]),
-    )
+    return selected_distance(local, prims, deepest)
 
 
 class HandPlacement(NamedTuple):
-    """What the distance terms need of hands (B, 31), computed once: the palm's ``translation``
-    (B, 3) and ``rotation`` (B, 3, 3) in the object (world) frame, the ``joints`` (B, 22), and
+    """What the distance terms need of hands (B, D), computed once: the palm's ``translation``
+    (B, 3) and ``rotation`` (B, 3, 3) in the object (world) frame, the ``joints`` (B, J), and
     the ``links`` (B, L, ...) and collision primitives' ``frames`` (B, G, ...) in the palm frame."""
 
     translation: torch.Tensor
@@ -158,47 +208,47 @@ class HandPlacement(NamedTuple):
     frames: LinkFrames
 
 
-def hand_placement(pose: torch.Tensor, prims: Primitives) -> HandPlacement:
-    """The palm, link and primitive frames of hands (B, 31), differentiable in the pose: one
-    forward kinematics pass for every term evaluated on it."""
-    translation, rotation, joints = split_pose(pose)
-    links = link_frames_in_palm(joints)
+def hand_placement(hand: Hand, pose: torch.Tensor, prims: Primitives) -> HandPlacement:
+    """The palm, link and primitive frames of hands (B, hand.pose_dim), differentiable in the pose:
+    one forward kinematics pass for every term evaluated on it."""
+    translation, rotation, joints = split_pose(hand, pose)
+    links = link_frames_in_palm(hand, joints)
     return HandPlacement(translation, rotation, joints, links, primitive_frames(links, prims))
 
 
-def _palm_frame_inputs(pose: torch.Tensor, points: torch.Tensor):
-    _, _, joints = split_pose(pose)
-    prims = primitives(pose.device, pose.dtype)
-    return to_palm_frame(pose, points), primitive_frames(link_frames_in_palm(joints), prims), prims
+def _palm_frame_inputs(hand: Hand, pose: torch.Tensor, points: torch.Tensor):
+    _, _, joints = split_pose(hand, pose)
+    prims = primitives(hand, pose.device, pose.dtype)
+    return to_palm_frame(hand, pose, points), primitive_frames(link_frames_in_palm(hand, joints), prims), prims
 
 
-def primitive_signed_distances(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+def primitive_signed_distances(hand: Hand, pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Inside-positive distances (B, N, G) from world points (B, N, 3) or (N, 3) to each
-    collision primitive of hands (B, 31); G follows ``geometry.primitives(...).names``."""
-    return placed_primitive_distances(*_palm_frame_inputs(pose, points))
+    collision primitive of hands (B, D); G follows ``geometry.primitives(hand, ...).names``."""
+    return placed_primitive_distances(*_palm_frame_inputs(hand, pose, points))
 
 
-def hand_signed_distance(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+def hand_signed_distance(hand: Hand, pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Inside-positive signed distance (B, N) from world points (B, N, 3) or (N, 3) to hands
-    (B, 31): the maximum over primitives of ``primitive_signed_distances``."""
-    return placed_union_distance(*_palm_frame_inputs(pose, points))
+    (B, D): the maximum over primitives of ``primitive_signed_distances``."""
+    return placed_union_distance(*_palm_frame_inputs(hand, pose, points))
 
 
-def max_penetration(pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
+def max_penetration(hand: Hand, pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
     """Deepest object point inside each hand (B,), metres, 0 when none is inside (DESIGN §4)."""
-    return torch.clamp(hand_signed_distance(pose, object_points).amax(dim=-1), min=0)
+    return torch.clamp(hand_signed_distance(hand, pose, object_points).amax(dim=-1), min=0)
 
 
-def pen_sum(pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
+def pen_sum(hand: Hand, pose: torch.Tensor, object_points: torch.Tensor) -> torch.Tensor:
     """DexGraspNet's E_pen (B,): the sum over object points of their depth inside the hand."""
-    return torch.relu(hand_signed_distance(pose, object_points)).sum(dim=-1)
+    return torch.relu(hand_signed_distance(hand, pose, object_points)).sum(dim=-1)
 
 
-def anchor_distance(pose: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
+def anchor_distance(hand: Hand, pose: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
     """Unsigned distance (B, K) from contact anchors (B, K, 3) or (K, 3) to the hand surface (the
     paper's contact loss term before summing): the depth for anchors inside the hand, the gap outside."""
-    prims = primitives(pose.device, pose.dtype)
-    return placed_anchor_distance(hand_placement(pose, prims), anchors, prims)
+    prims = primitives(hand, pose.device, pose.dtype)
+    return placed_anchor_distance(hand_placement(hand, pose, prims), anchors, prims)
 
 
 def placed_anchor_distance(placement: HandPlacement, anchors: torch.Tensor, prims: Primitives) -> torch.Tensor:
@@ -208,18 +258,18 @@ def placed_anchor_distance(placement: HandPlacement, anchors: torch.Tensor, prim
     return placed_union_distance(palm_anchors, placement.frames, prims).abs()
 
 
-def joint_limit_violation(joints: torch.Tensor) -> torch.Tensor:
-    """DexGraspNet's E_joints (B,): summed radians by which joints (B, 22) exceed their limits."""
-    lower = torch.tensor(JOINT_LOWER, dtype=joints.dtype, device=joints.device)
-    upper = torch.tensor(JOINT_UPPER, dtype=joints.dtype, device=joints.device)
+def joint_limit_violation(hand: Hand, joints: torch.Tensor) -> torch.Tensor:
+    """DexGraspNet's E_joints (B,): summed radians by which joints (B, J) exceed their limits."""
+    lower = torch.tensor(hand.joint_lower, dtype=joints.dtype, device=joints.device)
+    upper = torch.tensor(hand.joint_upper, dtype=joints.dtype, device=joints.device)
     return (torch.relu(joints - upper) + torch.relu(lower - joints)).sum(dim=-1)
 
 
-@functools.cache
-def _geometric_parents() -> np.ndarray:
+@functools.lru_cache(maxsize=16)
+def _geometric_parents(hand: Hand) -> np.ndarray:
     """For each link, the nearest link above it that carries collision geometry (-1: none)."""
-    links = hand_description().links
-    has_geometry = {primitive.link for primitive in hand_description().primitives}
+    links = hand.description.links
+    has_geometry = {primitive.link for primitive in hand.description.primitives}
     parents = np.full(len(links), -1)
     for index, link in enumerate(links):
         parent = link.parent
@@ -229,7 +279,7 @@ def _geometric_parents() -> np.ndarray:
     return parents
 
 
-def self_collision_pairs(point_links: np.ndarray, device: torch.device) -> torch.Tensor:
+def self_collision_pairs(hand: Hand, point_links: np.ndarray, device: torch.device) -> torch.Tensor:
     """(P, G) mask of the (hand point, primitive) pairs that count as self-penetration.
 
     Excluded: a point against its own link, and against the nearest link with
@@ -237,18 +287,20 @@ def self_collision_pairs(point_links: np.ndarray, device: torch.device) -> torch
     (a middle phalanx's base sits inside the proximal's end cap; the proximal
     capsules reach 2 mm into the palm box).
     """
-    primitive_links = primitives(torch.device("cpu"), torch.float64).link.numpy()
-    parents = _geometric_parents()
-    point_links = point_links[:, None]
+    primitive_links = primitives(hand, torch.device("cpu"), torch.float64).link.numpy()
+    parents = _geometric_parents(hand)
+    point_links = np.asarray(point_links)[:, None]
     counted = (
         (point_links != primitive_links)
         & (parents[point_links] != primitive_links)
         & (point_links != parents[primitive_links])
     )
+    for first, second in hand.description.excluded_pairs:
+        counted &= ~(((point_links == first) & (primitive_links == second)) | ((point_links == second) & (primitive_links == first)))
     return torch.as_tensor(counted, device=device)
 
 
-def self_penetration(pose: torch.Tensor, hand_points: HandPoints | None = None) -> torch.Tensor:
+def self_penetration(hand: Hand, pose: torch.Tensor, hand_points: HandPoints | None = None) -> torch.Tensor:
     """Self-penetration energy (B,), metres: the summed depth of hand surface points inside
     primitives of other links (same link and adjacent links excluded, see
     ``self_collision_pairs``). Zero for any pose without interpenetration.
@@ -256,13 +308,13 @@ def self_penetration(pose: torch.Tensor, hand_points: HandPoints | None = None) 
     DexGraspNet penalises pairs of keypoints closer than 2 cm; measuring the depth
     of surface points against the analytic primitives instead is exact (zero on
     every collision-free pose) and needs no hand-picked keypoints.
-    ``hand_points`` defaults to ``surface_points(512)``.
+    ``hand_points`` defaults to ``surface_points(hand, 512)``.
     """
-    hand_points = surface_points(512) if hand_points is None else hand_points
-    _, _, joints = split_pose(pose)
-    frames = link_frames_in_palm(joints)
-    prims = primitives(pose.device, pose.dtype)
+    hand_points = surface_points(hand, 512) if hand_points is None else hand_points
+    _, _, joints = split_pose(hand, pose)
+    frames = link_frames_in_palm(hand, joints)
+    prims = primitives(hand, pose.device, pose.dtype)
     points, _ = points_in_world(frames, hand_points)  # in the palm frame, as the frames are
     depth = torch.relu(placed_primitive_distances(points, primitive_frames(frames, prims), prims))
-    counted = self_collision_pairs(hand_points.link, pose.device)
+    counted = self_collision_pairs(hand, hand_points.link, pose.device)
     return (depth * counted).sum(dim=(-2, -1))

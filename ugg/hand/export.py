@@ -1,8 +1,10 @@
 """Physics description of the hand for SAPIEN and PyBullet: a generated URDF.
 
 The URDF has the MJCF's link frames (link = body, same names), its hinge axes
-and limits (joints keep their MJCF names), the MJCF inertials, and the
-``DC_Hand`` capsules and boxes as collision shapes. It has no ``<visual>``
+and limits (joints keep their MJCF names), the MJCF inertials, and the hand's
+collision capsules, boxes and convex meshes as collision shapes (a convex mesh
+as an OBJ of its hull written beside the URDF, which both loaders collide as
+that convex hull). It has no ``<visual>``
 elements: SAPIEN 3's URDF loader needs a render device as soon as one is present.
 The root link is the palm, the root of the pose vector; loaders fix it.
 
@@ -14,8 +16,8 @@ Joint dynamics: URDF has no joint armature, and neither loader applies what
 URDF's ``<dynamics>`` could carry (SAPIEN's drops the friction and sets the
 damping as a drive that the trials replace; PyBullet's is overridden by
 ``changeDynamics``), so the URDF carries none and the MJCF's values
-(``ugg.hand.description``: ``JOINT_ARMATURE``, ``JOINT_DAMPING``,
-``JOINT_FRICTIONLOSS``) are set on the loaded hand: in SAPIEN by
+(``Hand.joint_armature``, ``Hand.joint_damping``, ``Hand.joint_frictionloss``)
+are set on the loaded hand: in SAPIEN by
 :func:`set_sapien_joint_dynamics` (armature exactly; damping as drive damping
 against a zero velocity target, which is MuJoCo's passive damping; the
 friction loss has no PhysX counterpart: PhysX's joint friction is a unitless
@@ -40,10 +42,8 @@ from pathlib import Path
 import numpy as np
 
 from ugg.files import atomic_write_bytes
-from ugg.hand.description import JOINT_ARMATURE, JOINT_DAMPING, JOINT_NAMES, MJCF_DIGEST, hand_description
+from ugg.hand.registry import Hand
 from ugg.hand.rotations import matrix_to_euler_sxyz, quaternion_to_matrix
-
-ROBOT_NAME = "ugg_shadowhand"
 
 
 def default_cache_dir() -> Path:
@@ -68,10 +68,22 @@ def _origin(parent: ET.Element, pos: np.ndarray, quat: np.ndarray) -> None:
     ET.SubElement(parent, "origin", xyz=_vector(pos), rpy=_vector(rpy))
 
 
-def urdf_text() -> str:
+def _mesh_obj_text(primitive) -> str:
+    """An OBJ of a convex primitive's hull (17 significant digits: the hull exactly)."""
+    lines = [f"v {_vector(vertex)}" for vertex in primitive.vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in primitive.faces]
+    return "\n".join(lines) + "\n"
+
+
+def _mesh_file_name(hand: Hand, primitive) -> str:
+    text = _mesh_obj_text(primitive)
+    return f"{hand.spec.urdf_name}-{primitive.name}-{hashlib.sha256(text.encode()).hexdigest()[:8]}.obj"
+
+
+def urdf_text(hand: Hand) -> str:
     """The URDF of the hand (deterministic for a given MJCF)."""
-    description = hand_description()
-    robot = ET.Element("robot", name=ROBOT_NAME)
+    description = hand.description
+    robot = ET.Element("robot", name=f"ugg_{hand.spec.urdf_name}")
     for index, link in enumerate(description.links):
         element = ET.SubElement(robot, "link", name=link.name)
         inertial = ET.SubElement(element, "inertial")
@@ -88,6 +100,8 @@ def urdf_text() -> str:
             if primitive.kind == "capsule":
                 radius, half_length = primitive.size
                 ET.SubElement(geometry, "capsule", radius=_number(radius), length=_number(2 * half_length))
+            elif primitive.kind == "mesh":
+                ET.SubElement(geometry, "mesh", filename=_mesh_file_name(hand, primitive))
             else:
                 ET.SubElement(geometry, "box", size=_vector(2 * primitive.size))
     for link in description.links[1:]:
@@ -101,32 +115,36 @@ def urdf_text() -> str:
     return ET.tostring(robot, encoding="unicode") + "\n"
 
 
-def physics_urdf(cache_dir: str | Path | None = None) -> Path:
-    """Path of the hand's URDF in ``cache_dir`` (default ``default_cache_dir()``), written on first use.
+def physics_urdf(hand: Hand, cache_dir: str | Path | None = None) -> Path:
+    """Path of the hand's URDF in ``cache_dir`` (default ``default_cache_dir()``), written on first use
+    with the OBJ files of its convex meshes beside it.
 
     Written to a temporary file and renamed into place, so concurrent workers
-    never read a half-written file.
+    never read a half-written file; the meshes are written before the URDF that names them.
     """
-    text = urdf_text()
+    text = urdf_text(hand)
     folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    path = folder / f"shadowhand-{MJCF_DIGEST[:16]}-{hashlib.sha256(text.encode()).hexdigest()[:8]}.urdf"
+    path = folder / f"{hand.spec.urdf_name}-{hand.digest[:16]}-{hashlib.sha256(text.encode()).hexdigest()[:8]}.urdf"
     if not path.is_file():
         folder.mkdir(parents=True, exist_ok=True)
+        for primitive in hand.description.primitives:
+            if primitive.kind == "mesh" and not (folder / _mesh_file_name(hand, primitive)).is_file():
+                atomic_write_bytes(folder / _mesh_file_name(hand, primitive), _mesh_obj_text(primitive).encode())
         atomic_write_bytes(path, text.encode())
     return path
 
 
-def joint_permutation(simulator_joint_names) -> np.ndarray:
-    """Indices ``order`` with ``simulator_qpos = joints[..., order]`` for joints in JOINT_NAMES
+def joint_permutation(hand: Hand, simulator_joint_names) -> np.ndarray:
+    """Indices ``order`` with ``simulator_qpos = joints[..., order]`` for joints in ``hand.joint_names``
     order, given the simulator's joint names in its own order (e.g. SAPIEN's active joints,
     which come in build order). Back: ``joints[..., order] = simulator_qpos``."""
     names = list(simulator_joint_names)
-    if sorted(names) != sorted(JOINT_NAMES):
-        raise ValueError(f"simulator joints {names} are not the hand's joints {JOINT_NAMES}")
-    return np.array([JOINT_NAMES.index(name) for name in names])
+    if sorted(names) != sorted(hand.joint_names):
+        raise ValueError(f"simulator joints {names} are not the {hand.id} hand's joints {hand.joint_names}")
+    return np.array([hand.joint_names.index(name) for name in names])
 
 
-def set_sapien_joint_dynamics(articulation, *, armature: bool = True, damping: bool = True) -> None:
+def set_sapien_joint_dynamics(hand: Hand, articulation, *, armature: bool = True, damping: bool = True) -> None:
     """Give a SAPIEN articulation of the hand the MJCF's joint armature and/or damping, by joint name.
 
     The armature is set as is (kg m², added to each joint's generalised
@@ -136,16 +154,16 @@ def set_sapien_joint_dynamics(articulation, *, armature: bool = True, damping: b
     drives. Joints that are not the hand's are refused.
     """
     for joint in articulation.get_active_joints():
-        if joint.name not in JOINT_NAMES:
-            raise ValueError(f"joint {joint.name!r} is not one of the hand's joints")
-        k = JOINT_NAMES.index(joint.name)
+        if joint.name not in hand.joint_names:
+            raise ValueError(f"joint {joint.name!r} is not one of the {hand.id} hand's joints")
+        k = hand.joint_names.index(joint.name)
         if armature:
-            joint.set_armature(np.array([JOINT_ARMATURE[k]], np.float32))
+            joint.set_armature(np.array([hand.joint_armature[k]], np.float32))
         if damping:
-            joint.set_drive_properties(joint.stiffness, joint.damping + float(JOINT_DAMPING[k]))
+            joint.set_drive_properties(joint.stiffness, joint.damping + float(hand.joint_damping[k]))
 
 
-def load_in_sapien(scene, cache_dir: str | Path | None = None, *, armature: bool = True, damping: bool = True):
+def load_in_sapien(hand: Hand, scene, cache_dir: str | Path | None = None, *, armature: bool = True, damping: bool = True):
     """Load the hand into a SAPIEN 3 scene with its root (palm) fixed and the MJCF's joint dynamics.
 
     Returns (articulation, order) with ``order`` from ``joint_permutation`` for its
@@ -155,22 +173,22 @@ def load_in_sapien(scene, cache_dir: str | Path | None = None, *, armature: bool
     """
     loader = scene.create_urdf_loader()
     loader.fix_root_link = True
-    articulation = loader.load(str(physics_urdf(cache_dir)))
-    set_sapien_joint_dynamics(articulation, armature=armature, damping=damping)
-    return articulation, joint_permutation(joint.name for joint in articulation.get_active_joints())
+    articulation = loader.load(str(physics_urdf(hand, cache_dir)))
+    set_sapien_joint_dynamics(hand, articulation, armature=armature, damping=damping)
+    return articulation, joint_permutation(hand, (joint.name for joint in articulation.get_active_joints()))
 
 
-def load_in_pybullet(client: int, cache_dir: str | Path | None = None) -> tuple[int, np.ndarray]:
+def load_in_pybullet(hand: Hand, client: int, cache_dir: str | Path | None = None) -> tuple[int, np.ndarray]:
     """Load the hand into a PyBullet client with its base (palm) fixed and the URDF inertias.
 
     Returns (body id, joint indices): ``joint_indices[k]`` is PyBullet's index of
-    JOINT_NAMES[k] (also the index of the link it moves). Place the palm with
+    ``hand.joint_names[k]`` (also the index of the link it moves). Place the palm with
     ``set_pybullet_root_pose``, not ``resetBasePositionAndOrientation`` directly.
     """
     import pybullet
 
     body = pybullet.loadURDF(
-        str(physics_urdf(cache_dir)),
+        str(physics_urdf(hand, cache_dir)),
         useFixedBase=True,
         flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
         physicsClientId=client,
@@ -179,10 +197,10 @@ def load_in_pybullet(client: int, cache_dir: str | Path | None = None) -> tuple[
         pybullet.getJointInfo(body, index, physicsClientId=client)[1].decode()
         for index in range(pybullet.getNumJoints(body, physicsClientId=client))
     ]
-    return body, np.array([names.index(name) for name in JOINT_NAMES])
+    return body, np.array([names.index(name) for name in hand.joint_names])
 
 
-def set_pybullet_joint_dynamics(client: int, body: int, joint_indices, *, damping: bool = True) -> None:
+def set_pybullet_joint_dynamics(hand: Hand, client: int, body: int, joint_indices, *, damping: bool = True) -> None:
     """Give the hand loaded by :func:`load_in_pybullet` the MJCF's joint damping (``jointDamping``:
     Bullet applies -damping x joint velocity as a joint torque each step), or none (``damping=False``).
 
@@ -191,7 +209,7 @@ def set_pybullet_joint_dynamics(client: int, body: int, joint_indices, *, dampin
     import pybullet
 
     for k, index in enumerate(joint_indices):
-        value = float(JOINT_DAMPING[k]) if damping else 0.0
+        value = float(hand.joint_damping[k]) if damping else 0.0
         pybullet.changeDynamics(body, int(index), jointDamping=value, physicsClientId=client)
 
 

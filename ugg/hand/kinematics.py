@@ -1,9 +1,10 @@
-"""Batched, differentiable forward kinematics of the ShadowHand in torch.
+"""Batched, differentiable forward kinematics of a hand in torch.
 
-Hand pose (B, 31) = translation (3, metres) | rot6d (6) | 22 joint angles (rad,
-``JOINT_NAMES`` order), the layout of ``ugg.conventions``. Translation and
-rotation place the palm (``robot0:palm`` body frame) in the world; the output
-gives every link's body frame, in ``LINK_NAMES`` order (palm first).
+Hand pose (B, hand.pose_dim) = translation (3, metres) | rot6d (6) | the hand's
+joint angles (rad, ``hand.joint_names`` order), the layout of ``ugg.conventions``.
+Translation and rotation place the root (palm) body frame in the world; the
+output gives every link's body frame, in ``hand.link_names`` order (root first).
+Every function takes the hand (``ugg.hand.registry.Hand``) first.
 
 Dtype and device follow the pose tensor (float32 or float64; CPU or CUDA). The
 kinematic tree is parsed from the MJCF (body offsets, joint axes) in float64 and
@@ -19,8 +20,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
-from ugg.hand.description import hand_description
+from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
+from ugg.hand.registry import Hand
 from ugg.hand.rotations import quaternion_to_matrix, rot6d_to_matrix
 
 
@@ -54,9 +55,9 @@ class KinematicTree:
     moves: torch.Tensor
 
 
-@functools.cache
-def _tree_float64() -> KinematicTree:
-    links = hand_description().links
+@functools.lru_cache(maxsize=8)
+def _tree_float64(hand: Hand) -> KinematicTree:
+    links = hand.description.links
     offset_rotation = quaternion_to_matrix(np.stack([link.quat for link in links]))
     offset_translation = np.stack([link.pos for link in links])
     axis = np.stack([link.joint.axis for link in links[1:]])
@@ -79,10 +80,10 @@ def _tree_float64() -> KinematicTree:
     )
 
 
-@functools.lru_cache(maxsize=8)
-def kinematic_tree(device: torch.device, dtype: torch.dtype) -> KinematicTree:
-    """The kinematic constants cast to ``device``/``dtype`` (cached)."""
-    tree = _tree_float64()
+@functools.lru_cache(maxsize=16)
+def kinematic_tree(hand: Hand, device: torch.device, dtype: torch.dtype) -> KinematicTree:
+    """The hand's kinematic constants cast to ``device``/``dtype`` (cached)."""
+    tree = _tree_float64(hand)
     return KinematicTree(
         parents=tree.parents,
         **{
@@ -93,16 +94,18 @@ def kinematic_tree(device: torch.device, dtype: torch.dtype) -> KinematicTree:
     )
 
 
-def split_pose(pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(translation (B, 3), palm rotation matrix (B, 3, 3), joints (B, 22)) of a pose (B, 31)."""
-    if pose.shape[-1] != POSE_DIM:
-        raise ValueError(f"a hand pose has {POSE_DIM} numbers, got shape {tuple(pose.shape)}")
+def split_pose(hand: Hand, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(translation (B, 3), palm rotation matrix (B, 3, 3), joints (B, J)) of poses (B, hand.pose_dim)."""
+    if pose.shape[-1] != hand.pose_dim:
+        raise ValueError(f"a {hand.id} hand pose has {hand.pose_dim} numbers, got shape {tuple(pose.shape)}")
     return pose[..., POSE_TRANSLATION], rot6d_to_matrix(pose[..., POSE_ROT6D]), pose[..., POSE_JOINTS]
 
 
-def link_frames_in_palm(joints: torch.Tensor) -> LinkFrames:
-    """Every link's frame in the palm frame for joint angles (B, 22)."""
-    tree = kinematic_tree(joints.device, joints.dtype)
+def link_frames_in_palm(hand: Hand, joints: torch.Tensor) -> LinkFrames:
+    """Every link's frame in the palm frame for joint angles (B, hand.n_joints)."""
+    if joints.shape[-1] != hand.n_joints:
+        raise ValueError(f"the {hand.id} hand has {hand.n_joints} joints, got shape {tuple(joints.shape)}")
+    tree = kinematic_tree(hand, joints.device, joints.dtype)
     angle = joints[..., None, None]
     eye = torch.eye(3, dtype=joints.dtype, device=joints.device)
     joint_rotation = eye + torch.sin(angle) * tree.skew + (1 - torch.cos(angle)) * tree.skew_squared
@@ -118,17 +121,17 @@ def link_frames_in_palm(joints: torch.Tensor) -> LinkFrames:
     return LinkFrames(torch.stack(rotations, dim=-3), torch.stack(translations, dim=-2))
 
 
-def forward_kinematics(pose: torch.Tensor) -> LinkFrames:
-    """World frames of all links (B, L, ...) for hand poses (B, 31)."""
-    translation, rotation, joints = split_pose(pose)
-    local = link_frames_in_palm(joints)
+def forward_kinematics(hand: Hand, pose: torch.Tensor) -> LinkFrames:
+    """World frames of all links (B, L, ...) for hand poses (B, hand.pose_dim)."""
+    translation, rotation, joints = split_pose(hand, pose)
+    local = link_frames_in_palm(hand, joints)
     return LinkFrames(
         rotation[..., None, :, :] @ local.rotation,
         (rotation[..., None, :, :] @ local.translation[..., None]).squeeze(-1) + translation[..., None, :],
     )
 
 
-def to_palm_frame(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+def to_palm_frame(hand: Hand, pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """World points (B, N, 3) or (N, 3) expressed in each hand's palm frame: (B, N, 3)."""
-    translation, rotation, _ = split_pose(pose)
+    translation, rotation, _ = split_pose(hand, pose)
     return (points - translation[..., None, :]) @ rotation

@@ -12,10 +12,10 @@ surface point cloud with outward normals, and a hand point p whose nearest
 object point is o with normal n lies at signed distance (p - o) . n
 (negative inside). A link touches when that distance is below
 ``contact_threshold``. The wanted displacement of its contact point is
-``-depth * n``; one step on the 22 finger joints approaches all of them at once:
+``-depth * n``; one step on the hand's joints approaches all of them at once:
 
 - ``"dls"``: damped least squares, dq = (J^T J + damping I)^-1 J^T e, with J the
-  (3 x 22) contact-point Jacobians of the touching links stacked, e their
+  (3 x J) contact-point Jacobians of the touching links stacked, e their
   displacements. Probe finding: 5 mm depth by this step gave 83 % of the
   DexGraspNet sample holding in all six directions, against 59 % unsqueezed.
 - ``"gradient"``: DexGraspNet's validator, dq = gradient_gain * J^T e (its
@@ -36,9 +36,9 @@ from typing import Literal, NamedTuple
 import numpy as np
 import torch
 
-from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
 from ugg.hand.geometry import points_in_world, surface_points
 from ugg.hand.kinematics import forward_kinematics, kinematic_tree, split_pose
+from ugg.hand.registry import Hand
 
 
 @dataclass(frozen=True)
@@ -102,16 +102,17 @@ def _nearest(queries: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
 
 @torch.no_grad()
 def find_contacts(
+    hand: Hand,
     pose: torch.Tensor,
     object_points: torch.Tensor,
     object_normals: torch.Tensor,
     params: SqueezeParams = SqueezeParams(),
 ) -> Contacts:
-    """Each finger link's contact point on hands (B, 31) against an object given as surface
+    """Each finger link's contact point on hands (B, hand.pose_dim) against an object given as surface
     points (N, 3) with unit outward normals (N, 3), all in the world frame and of the
     pose's dtype and device."""
-    samples = surface_points(params.hand_points)
-    frames = forward_kinematics(pose)
+    samples = surface_points(hand, params.hand_points)
+    frames = forward_kinematics(hand, pose)
     world, _ = points_in_world(frames, samples)
     nearest = _nearest(world, object_points)
     normal = object_normals[nearest]
@@ -135,34 +136,35 @@ def find_contacts(
     )
 
 
-def contact_jacobian(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """d(world point)/d(joint angles) (B, L, 3, 22) of one point fixed to each link, given in
-    the world (B, L, 3) at hand poses (B, 31). Joint k turns link k + 1 and everything
+def contact_jacobian(hand: Hand, pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """d(world point)/d(joint angles) (B, L, 3, J) of one point fixed to each link, given in
+    the world (B, L, 3) at hand poses (B, hand.pose_dim). Joint k turns link k + 1 and everything
     below it about its world axis through the link's origin."""
-    tree = kinematic_tree(pose.device, pose.dtype)
-    frames = forward_kinematics(pose)
-    axis = (frames.rotation[:, 1:] @ tree.axis[..., None]).squeeze(-1)  # (B, 22, 3)
-    anchor = frames.translation[:, 1:]  # (B, 22, 3)
-    lever = points[:, :, None, :] - anchor[:, None, :, :]  # (B, L, 22, 3)
+    tree = kinematic_tree(hand, pose.device, pose.dtype)
+    frames = forward_kinematics(hand, pose)
+    axis = (frames.rotation[:, 1:] @ tree.axis[..., None]).squeeze(-1)  # (B, J, 3)
+    anchor = frames.translation[:, 1:]  # (B, J, 3)
+    lever = points[:, :, None, :] - anchor[:, None, :, :]  # (B, L, J, 3)
     columns = torch.linalg.cross(axis[:, None].expand_as(lever), lever, dim=-1)
     return (columns * tree.moves[None, :, :, None]).transpose(-2, -1)
 
 
 @torch.no_grad()
 def squeeze(
+    hand: Hand,
     pose: torch.Tensor,
     object_points: torch.Tensor,
     object_normals: torch.Tensor,
     params: SqueezeParams = SqueezeParams(),
 ) -> torch.Tensor:
-    """Squeezed joint angles (B, 22) for hands (B, 31) grasping an object given as surface
+    """Squeezed joint angles (B, J) for hands (B, hand.pose_dim) grasping an object given as surface
     points (N, 3) with unit outward normals (N, 3), world frame, of the pose's dtype and
     device. See the module docstring."""
-    contacts = find_contacts(pose, object_points, object_normals, params)
-    _, _, joints = split_pose(pose)
-    jacobian = contact_jacobian(pose, contacts.point) * contacts.touching[..., None, None]
+    contacts = find_contacts(hand, pose, object_points, object_normals, params)
+    _, _, joints = split_pose(hand, pose)
+    jacobian = contact_jacobian(hand, pose, contacts.point) * contacts.touching[..., None, None]
     displacement = -params.depth * contacts.normal * contacts.touching[..., None]
-    jacobian = jacobian.flatten(1, 2)  # (B, 3L, 22)
+    jacobian = jacobian.flatten(1, 2)  # (B, 3L, J)
     jt_e = (jacobian.transpose(1, 2) @ displacement.flatten(1, 2)[..., None]).squeeze(-1)
     if params.method == "dls":
         eye = torch.eye(joints.shape[-1], dtype=pose.dtype, device=pose.device)
@@ -170,6 +172,6 @@ def squeeze(
     else:
         step = params.gradient_gain * jt_e
     step = step.clamp(-params.max_joint_step, params.max_joint_step)
-    lower = torch.tensor(JOINT_LOWER, dtype=pose.dtype, device=pose.device)
-    upper = torch.tensor(JOINT_UPPER, dtype=pose.dtype, device=pose.device)
+    lower = torch.tensor(hand.joint_lower, dtype=pose.dtype, device=pose.device)
+    upper = torch.tensor(hand.joint_upper, dtype=pose.dtype, device=pose.device)
     return torch.minimum(torch.maximum(joints + step, lower), upper)

@@ -48,7 +48,9 @@ def joint_angle_entropy(
     """The entropy of joint angles (n, J) over the joint ranges ``lower``/``upper`` (J,) (default:
     the ShadowHand's 22 finger joint limits). Raises ``ValueError`` for no grasps or mismatched shapes."""
     if lower is None or upper is None:
-        from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
+        from ugg.hand.registry import DEFAULT_HAND, get_hand
+
+        JOINT_LOWER, JOINT_UPPER = get_hand(DEFAULT_HAND).joint_lower, get_hand(DEFAULT_HAND).joint_upper
 
         lower = JOINT_LOWER if lower is None else lower
         upper = JOINT_UPPER if upper is None else upper

@@ -103,7 +103,8 @@ class GraspContacts:
 
 
 def grasp_contacts(
-    poses: np.ndarray, object_points: np.ndarray, object_normals: np.ndarray, params: Q1Params = Q1Params()
+    poses: np.ndarray, object_points: np.ndarray, object_normals: np.ndarray, params: Q1Params = Q1Params(),
+    hand=None,
 ) -> list[GraspContacts]:
     """The contacts (see the module docstring) of hands ``poses`` (B, 31) on one object given as
     surface samples (N, 3) with outward normals (N, 3), scaled object frame, metres."""
@@ -111,12 +112,14 @@ def grasp_contacts(
 
     from ugg.hand.geometry import points_in_world, surface_points
     from ugg.hand.kinematics import forward_kinematics
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
     from ugg.seed.object_surface import ObjectSurface
 
+    hand = get_hand(DEFAULT_HAND if hand is None else hand)
     poses = torch.as_tensor(np.asarray(poses, np.float64).reshape(-1, np.shape(poses)[-1]))
-    samples = surface_points(params.hand_points)
+    samples = surface_points(hand, params.hand_points)
     with torch.no_grad():
-        world, _ = points_in_world(forward_kinematics(poses), samples)
+        world, _ = points_in_world(forward_kinematics(hand, poses), samples)
         surface = ObjectSurface(torch.as_tensor(np.asarray(object_points, np.float64)),
                                 torch.as_tensor(np.asarray(object_normals, np.float64)))
         query = surface.query(world)
@@ -135,10 +138,12 @@ def grasp_contacts(
 
 
 def q1(
-    poses: np.ndarray, object_points: np.ndarray, object_normals: np.ndarray, params: Q1Params = Q1Params()
+    poses: np.ndarray, object_points: np.ndarray, object_normals: np.ndarray, params: Q1Params = Q1Params(),
+    hand=None,
 ) -> np.ndarray:
-    """Q1 (B,) of hands ``poses`` (B, 31) on one object (surface samples (N, 3) and outward normals (N, 3))."""
+    """Q1 (B,) of hands ``poses`` (B, hand.pose_dim) on one object (surface samples (N, 3) and outward
+    normals (N, 3)). ``hand``: a registered hand or its id; ``None`` is the ShadowHand."""
     return np.array([
         epsilon_quality(c.points, c.normals, params)
-        for c in grasp_contacts(poses, object_points, object_normals, params)
+        for c in grasp_contacts(poses, object_points, object_normals, params, hand=hand)
     ])

@@ -47,6 +47,7 @@ def keypoint_features(
     points: torch.Tensor,
     hand_pose: torch.Tensor,
     *,
+    hand=None,
     nearest: bool,
     normals: torch.Tensor | None = None,
     position_scale_m: float = TRANSLATION_RANGE_M,
@@ -68,8 +69,11 @@ def keypoint_features(
         raise ValueError("the signed distance (normals) is measured to the nearest point: pass nearest=True")
     from ugg.hand.geometry import keypoints, points_in_world
     from ugg.hand.kinematics import forward_kinematics
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
 
-    positions, facing = points_in_world(forward_kinematics(hand_pose), keypoints())
+    hand = get_hand(DEFAULT_HAND) if hand is None else hand
+
+    positions, facing = points_in_world(forward_kinematics(hand, hand_pose), keypoints(hand))
     features = [positions / position_scale_m, facing]
     if nearest:
         # Exact differences, not the matrix-product shortcut: its rounding at millimetres could

@@ -9,10 +9,10 @@ from ugg.conventions import N_CONTACTS
 from ugg.hand.distance import anchor_distance
 
 
-def contact_anchors(pose: torch.Tensor, points: torch.Tensor, eta_m: float, rng: np.random.Generator) -> np.ndarray:
+def contact_anchors(hand, pose: torch.Tensor, points: torch.Tensor, eta_m: float, rng: np.random.Generator) -> np.ndarray:
     """``N_CONTACTS`` anchors per hand: (B, N_CONTACTS, 3) float32, object frame, metres.
 
-    For each hand (B, 31), the anchors are drawn uniformly without replacement
+    For each hand (B, hand.pose_dim) of ``hand`` (a ``ugg.hand.registry.Hand``), the anchors are drawn uniformly without replacement
     from the object points (N, 3) within ``eta_m`` of the hand's surface
     (outside or inside it). Where fewer than ``N_CONTACTS`` points are that
     close, the anchors are the ``N_CONTACTS`` points nearest to the surface
@@ -20,7 +20,7 @@ def contact_anchors(pose: torch.Tensor, points: torch.Tensor, eta_m: float, rng:
     the object nowhere gets its nearest points).
     """
     with torch.no_grad():
-        gap = anchor_distance(pose, points.expand(pose.shape[0], -1, -1)).cpu().numpy()
+        gap = anchor_distance(hand, pose, points.expand(pose.shape[0], -1, -1)).cpu().numpy()
     cloud = points.cpu().numpy()
     anchors = np.empty((pose.shape[0], N_CONTACTS, 3), dtype=np.float32)
     for hand, distances in enumerate(gap):

@@ -1,4 +1,4 @@
-"""DexGraspNet's grasp energy on the project's differentiable ShadowHand.
+"""DexGraspNet's grasp energy on the project's differentiable hand (any registered hand).
 
 E = w_fc E_fc + w_dis E_dis + w_pen E_pen + w_spen E_spen + w_joints E_joints, per hand:
 
@@ -26,6 +26,7 @@ import torch
 
 from ugg.hand.distance import HandPlacement, hand_placement, joint_limit_violation
 from ugg.hand.geometry import HandPoints, primitives, surface_points
+from ugg.hand.registry import Hand
 from ugg.seed.object_surface import ObjectSurface
 from ugg.seed.params import EnergyWeights
 from ugg.seed.proximity import HandSelfPenetration, ObjectPenetration
@@ -59,7 +60,7 @@ def force_closure_residual(points: torch.Tensor, normals: torch.Tensor) -> torch
 
 
 class SeedEnergy:
-    """The energy of hands (B, 31) with chosen contact candidates (B, K) on one object.
+    """The energy of hands (B, hand.pose_dim) with chosen contact candidates (B, K) on one object.
 
     ``penetration_points`` (N, 3) are the object points whose depth in the hand
     is penalised (the catalogue's surface samples); ``candidates`` are the
@@ -74,19 +75,21 @@ class SeedEnergy:
 
     def __init__(
         self,
+        hand: Hand,
         surface: ObjectSurface,
         penetration_points: torch.Tensor,
         candidates: HandPoints,
         self_points: HandPoints | None = None,
     ):
+        self.hand = hand
         self.surface = surface
         self.penetration_points = penetration_points
         self.candidates = candidates
         like = penetration_points
-        self.prims = primitives(like.device, like.dtype)
+        self.prims = primitives(hand, like.device, like.dtype)
         self.object_penetration = ObjectPenetration(penetration_points)
         self.hand_self_penetration = HandSelfPenetration(
-            surface_points(512) if self_points is None else self_points, self.prims
+            hand, surface_points(hand, 512) if self_points is None else self_points, self.prims
         )
         self._candidate_link = torch.tensor(np.asarray(candidates.link), device=like.device)
         self._candidate_points = torch.tensor(np.asarray(candidates.points), dtype=like.dtype, device=like.device)
@@ -96,8 +99,8 @@ class SeedEnergy:
         return len(self.candidates.link)
 
     def placement(self, pose: torch.Tensor) -> HandPlacement:
-        """The palm, link and primitive frames of hands (B, 31), differentiable in the pose."""
-        return hand_placement(pose, self.prims)
+        """The palm, link and primitive frames of hands (B, D), differentiable in the pose."""
+        return hand_placement(self.hand, pose, self.prims)
 
     def contact_points(self, placement: HandPlacement, contact_index: torch.Tensor) -> torch.Tensor:
         """Object-frame positions (B, K, 3) of the chosen candidates (B, K)."""
@@ -118,5 +121,5 @@ class SeedEnergy:
                 placement.translation, placement.rotation, placement.frames, self.prims
             ),
             spen=self.hand_self_penetration.depth_sum(placement.links, placement.frames, self.prims),
-            joints=joint_limit_violation(placement.joints),
+            joints=joint_limit_violation(self.hand, placement.joints),
         )

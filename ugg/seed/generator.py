@@ -43,19 +43,22 @@ class SeedGenerator(Generator):
 
     id = "seed-v3"
 
-    def __init__(self, params: SeedParams | None = None, *, num_threads: int = 1):
+    def __init__(self, params: SeedParams | None = None, *, num_threads: int = 1, hand: str = "shadow"):
         if num_threads < 1:
             raise ValueError(f"num_threads must be at least 1, got {num_threads}")
         self.params = SeedParams() if params is None else params
         self.num_threads = num_threads
+        #: The registered hand (``ugg.hand.registry``) whose grasps this generator optimises.
+        self.hand_id = hand
 
     def sample(self, obj: ObjectInstance, n: int, seed: int) -> Candidates:
         """``n`` optimised grasps of ``obj`` with their contact anchors (see the module docstring)."""
         if n < 0 or seed < 0:
             raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
+        from ugg.hand.registry import get_hand
         from ugg.seed.synthesis import synthesise
         from ugg.torch_threads import torch_threads
 
         with torch_threads(self.num_threads):
-            poses, anchors = synthesise(obj, n, seed, self.params)
+            poses, anchors = synthesise(get_hand(self.hand_id), obj, n, seed, self.params)
         return Candidates(hand_poses=poses, contact_anchors=anchors)

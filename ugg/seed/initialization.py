@@ -16,33 +16,22 @@ import trimesh
 from scipy.spatial.transform import Rotation
 from scipy.stats import truncnorm
 
-from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
-from ugg.hand.description import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER
+from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
+from ugg.hand.registry import Hand
 from ugg.objects.instance import ObjectInstance
 
-#: The open hand the joints are jittered about (DexGraspNet's ShadowHand prior):
-#: fingers slightly curled at the middle joint, thumb rotated towards the palm.
-OPEN_HAND_JOINTS: dict[str, float] = {
-    "robot0:FFJ3": 0.1, "robot0:FFJ1": 0.6,
-    "robot0:MFJ1": 0.6,
-    "robot0:RFJ3": -0.1, "robot0:RFJ1": 0.6,
-    "robot0:LFJ3": -0.2, "robot0:LFJ1": 0.6,
-    "robot0:THJ3": 1.2, "robot0:THJ1": -0.2,
-}
-
-#: Palm frame → approach frame, whose +z is the approach direction: a -60° turn
-#: about the palm's x axis, so the approach axis lies between the palm normal
-#: (-y, 30° away) and the fingers (+z, 60° away), DexGraspNet's choice: the
-#: object ends up in front of the palm, under the curled fingers.
-PALM_IN_APPROACH_FRAME: np.ndarray = Rotation.from_euler("x", -np.pi / 3).as_matrix()
+# The open hand the joints are jittered about and the palm's approach frame are the hand's
+# (``Hand.open_joints``, ``Hand.spec.palm_in_approach_frame()``): for the ShadowHand DexGraspNet's
+# prior (fingers slightly curled at the middle joint, thumb rotated towards the palm) and a -60°
+# turn about the palm's x axis, so the object ends up in front of the palm, under the curled fingers.
 
 #: Dense samples per palm drawn on the inflated hull before the farthest-point pick.
 _DENSE_PER_PALM = 100
 
 
-def open_hand_joints() -> np.ndarray:
-    """The open pose (22,) in ``JOINT_NAMES`` order, radians (0 for unlisted joints)."""
-    return np.array([OPEN_HAND_JOINTS.get(name, 0.0) for name in JOINT_NAMES])
+def open_hand_joints(hand: Hand) -> np.ndarray:
+    """The open pose (J,) in ``hand.joint_names`` order, radians (0 for unlisted joints)."""
+    return hand.open_joints
 
 
 def farthest_points(points: np.ndarray, count: int, first: int) -> np.ndarray:
@@ -56,6 +45,7 @@ def farthest_points(points: np.ndarray, count: int, first: int) -> np.ndarray:
 
 
 def initial_poses(
+    hand: Hand,
     obj: ObjectInstance,
     n: int,
     rng: np.random.Generator,
@@ -65,7 +55,7 @@ def initial_poses(
     tilt_range_rad: tuple[float, float],
     joint_jitter: float,
 ) -> np.ndarray:
-    """``n`` starting hand poses (n, POSE_DIM) float64 around ``obj``, drawn from ``rng``.
+    """``n`` starting hand poses (n, hand.pose_dim) float64 around ``obj``, drawn from ``rng``.
 
     ``joint_jitter`` is the standard deviation of the joint noise as a fraction
     of each joint's range; distances are in metres, angles in radians.
@@ -92,15 +82,16 @@ def initial_poses(
     approach_frame = (towards * jitter).as_matrix()
     approach = approach_frame[:, :, 2]
     distance = rng.uniform(*distance_range_m, n)
-    palm_rotation = approach_frame @ PALM_IN_APPROACH_FRAME
+    palm_rotation = approach_frame @ hand.spec.palm_in_approach_frame()
 
-    mean = open_hand_joints()
-    sigma = joint_jitter * (JOINT_UPPER - JOINT_LOWER)
+    mean = open_hand_joints(hand)
+    lower, upper = hand.joint_lower, hand.joint_upper
+    sigma = joint_jitter * (upper - lower)
     joints = truncnorm.rvs(
-        (JOINT_LOWER - mean) / sigma, (JOINT_UPPER - mean) / sigma, loc=mean, scale=sigma, size=(n, len(mean)), random_state=rng
+        (lower - mean) / sigma, (upper - mean) / sigma, loc=mean, scale=sigma, size=(n, len(mean)), random_state=rng
     )
 
-    poses = np.empty((n, POSE_DIM))
+    poses = np.empty((n, hand.pose_dim))
     poses[:, POSE_TRANSLATION] = starts - distance[:, None] * approach
     poses[:, POSE_ROT6D] = np.concatenate([palm_rotation[:, :, 0], palm_rotation[:, :, 1]], axis=1)
     poses[:, POSE_JOINTS] = joints

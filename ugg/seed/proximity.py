@@ -22,9 +22,8 @@ import torch
 
 from ugg.hand.distance import (
     approximate_primitive_distances,
-    box_signed_distance,
-    capsule_signed_distance,
     placed_union_distance,
+    selected_distance,
     self_collision_pairs,
 )
 from ugg.hand.geometry import HandPoints, Primitives
@@ -146,11 +145,7 @@ def _first_true(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 def _distance_to(local: torch.Tensor, prims: Primitives, prim: torch.Tensor) -> torch.Tensor:
     """Inside-positive distances (T, S) of points (T, S, 3), given in the frames of primitives ``prim`` (T,)."""
-    return torch.where(
-        prims.is_capsule[prim][:, None],
-        capsule_signed_distance(local, prims.radius[prim][:, None], prims.half_length[prim][:, None]),
-        box_signed_distance(local, prims.half_extent[prim][:, None, :]),
-    )
+    return selected_distance(local, prims, prim[:, None].expand(local.shape[:-1]))
 
 
 def _into_primitive_frames(
@@ -223,7 +218,7 @@ class HandSelfPenetration:
     is measured only when the pair counts and the sphere reaches the primitive.
     """
 
-    def __init__(self, hand_points: HandPoints, prims: Primitives, cluster_size: int = 8):
+    def __init__(self, hand, hand_points: HandPoints, prims: Primitives, cluster_size: int = 8):
         groups = []
         for link in np.unique(hand_points.link):
             on_link = np.flatnonzero(hand_points.link == link)
@@ -233,7 +228,7 @@ class HandSelfPenetration:
         self.points = torch.tensor(np.asarray(hand_points.points), dtype=dtype, device=device)
         link_of_group = np.array([hand_points.link[group[0]] for group in groups])
         self.link = torch.as_tensor(link_of_group, device=device)
-        self.counted = self_collision_pairs(link_of_group, device)  # (C, G)
+        self.counted = self_collision_pairs(hand, link_of_group, device)  # (C, G)
 
     def depth_sum(self, links: LinkFrames, frames: LinkFrames, prims: Primitives) -> torch.Tensor:
         """``self_penetration`` (B,) for link frames ``links`` (B, L, ...) and primitive frames

@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ugg.conventions import N_CONTACTS, POSE_DIM, POSE_ROT6D
+from ugg.conventions import N_CONTACTS, POSE_ROT6D
 from ugg.hand.geometry import contact_candidates
+from ugg.hand.registry import Hand
 from ugg.hand.rotations import matrix_to_rot6d, rot6d_to_matrix
 from ugg.objects.instance import ObjectInstance
 from ugg.seed.anchors import contact_anchors
@@ -22,12 +23,16 @@ from ugg.seed.optimizer import adam_with_restarts
 from ugg.seed.params import SeedParams
 
 
-def synthesise(obj: ObjectInstance, n: int, seed: int, params: SeedParams) -> tuple[np.ndarray, np.ndarray]:
-    """Poses (n, 31) and contact anchors (n, N_c, 3) of ``n`` optimised grasps of ``obj``; batch ``k``
-    draws from streams seeded by ``(seed, k)`` (see :mod:`ugg.seed.generator`)."""
-    poses, anchors = [np.zeros((0, POSE_DIM), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
+def synthesise(
+    hand: Hand, obj: ObjectInstance, n: int, seed: int, params: SeedParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """Poses (n, hand.pose_dim) and contact anchors (n, N_c, 3) of ``n`` optimised grasps of ``obj``;
+    batch ``k`` draws from streams seeded by ``(seed, k)`` (see :mod:`ugg.seed.generator`)."""
+    poses, anchors = [np.zeros((0, hand.pose_dim), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
     points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
-    energy = SeedEnergy(ObjectSurface.of(obj), points, contact_candidates(per_link=params.candidates_per_link))
+    energy = SeedEnergy(
+        hand, ObjectSurface.of(obj), points, contact_candidates(hand, per_link=params.candidates_per_link)
+    )
     for batch, start in enumerate(range(0, n, params.batch_size)):
         count = min(params.batch_size, n - start)
         init_stream, torch_stream, anchor_stream = np.random.SeedSequence([seed, batch]).spawn(3)
@@ -35,7 +40,7 @@ def synthesise(obj: ObjectInstance, n: int, seed: int, params: SeedParams) -> tu
         generator = torch.Generator().manual_seed(int(torch_stream.generate_state(1, np.uint64)[0]))
         pose = _orthonormal_rot6d(_optimise(obj, energy, count, init_rng, generator, params))
         poses.append(pose.numpy())
-        anchors.append(contact_anchors(pose, points, params.anchor_eta_m, np.random.default_rng(anchor_stream)))
+        anchors.append(contact_anchors(hand, pose, points, params.anchor_eta_m, np.random.default_rng(anchor_stream)))
     return np.concatenate(poses), np.concatenate(anchors)
 
 
@@ -43,9 +48,10 @@ def _optimise(
     obj: ObjectInstance, energy: SeedEnergy, count: int, init_rng: np.random.Generator, generator: torch.Generator,
     params: SeedParams,
 ) -> torch.Tensor:
-    """Optimised poses (count, 31) of one batch."""
+    """Optimised poses (count, D) of one batch."""
     def start() -> tuple[torch.Tensor, torch.Tensor]:
         pose = initial_poses(
+            energy.hand,
             obj,
             count,
             init_rng,

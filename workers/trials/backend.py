@@ -26,7 +26,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ugg.conventions import DIRECTION_NAMES, DIRECTIONS, N_FINGER_JOINTS, POSE_DIM
+from ugg.conventions import DIRECTION_NAMES, DIRECTIONS
 from ugg.objects.instance import ObjectInstance
 from workers.trials.labels import N_DIRECTIONS, STATUS_OK, TrialLabels
 from workers.trials.protocol import GravityProtocol, GravityProtocolBase
@@ -97,7 +97,7 @@ class SlotEngine(ABC):
     @abstractmethod
     def body_poses(self, slot: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """(position, quaternion w-first) in the trial's object frame of the object (key
-        ``"object"``) and of every hand link frame (key: its name in ``LINK_NAMES``)."""
+        ``"object"``) and of every hand link frame (key: its name in ``hand.link_names``)."""
 
     def close(self) -> None:  # noqa: B027 - optional hook: engines without resources keep it
         """Release the engine's resources (the scene, a physics client)."""
@@ -181,7 +181,7 @@ def register_backend(backend_id: str, *, engine: str, current: bool = False):
 class TrialBackend(ABC):
     """Labels grasp candidates of one object by the six-direction gravity trial.
 
-    ``run(obj, poses)``: ``poses`` (n, 31) in ``obj``'s scaled object frame
+    ``run(obj, poses)``: ``poses`` (n, hand.pose_dim) in ``obj``'s scaled object frame
     (``ugg.conventions`` layout) → :class:`TrialLabels` of n rows, in order.
     ``run`` raises only for a malformed call (wrong shape); a candidate that is
     non-finite, fails its preparation, raises in the engine or goes non-finite
@@ -202,7 +202,11 @@ class TrialBackend(ABC):
     #: steps several of them in one call; each backend says what suits it.
     default_slots: ClassVar[int] = 1
 
-    def __init__(self, protocol: GravityProtocolBase | None = None, *, slots: int | None = None):
+    def __init__(self, protocol: GravityProtocolBase | None = None, *, slots: int | None = None, hand: str = "shadow"):
+        from ugg.hand.registry import get_hand
+
+        #: The simulated hand (``ugg.hand.registry``): its export, joint dynamics and pose width.
+        self.hand = get_hand(hand)
         self.protocol = protocol if protocol is not None else self.protocol_class()
         if type(self.protocol) is not self.protocol_class:
             raise ValueError(f"{type(self).__name__} runs {self.protocol_class.PROTOCOL_ID}, "
@@ -244,17 +248,17 @@ class TrialBackend(ABC):
 
     def run(self, obj: ObjectInstance, poses: np.ndarray) -> TrialLabels:
         poses = np.asarray(poses, dtype=np.float64)
-        if poses.ndim != 2 or poses.shape[1] != POSE_DIM:
-            raise ValueError(f"poses must be (n, {POSE_DIM}), got {poses.shape}")
+        if poses.ndim != 2 or poses.shape[1] != self.hand.pose_dim:
+            raise ValueError(f"poses must be (n, {self.hand.pose_dim}) for the {self.hand.id} hand, got {poses.shape}")
         n = len(poses)
         errors: list[str | None] = [None if np.isfinite(p).all() else "error: non-finite hand pose" for p in poses]
         usable = [i for i in range(n) if errors[i] is None]
 
         from workers.trials.prepare import prepare_candidates
 
-        prepared = prepare_candidates(obj, poses[usable], self.protocol)
+        prepared = prepare_candidates(self.hand, obj, poses[usable], self.protocol)
         prep_wall = np.zeros(n)
-        squeezed = np.full((n, N_FINGER_JOINTS), np.nan)
+        squeezed = np.full((n, self.hand.n_joints), np.nan)
         penetration = np.full(n, np.nan)
         pen_sum = np.full(n, np.nan)
         for row, i in enumerate(usable):

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ugg.conventions import DIRECTIONS, N_FINGER_JOINTS
+from ugg.conventions import DIRECTIONS
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -58,7 +58,7 @@ class TrialLabels:
     backend: str
     protocol: str
     protocol_params: str
-    squeezed_qpos: np.ndarray  # (n, 22) float32, rad
+    squeezed_qpos: np.ndarray  # (n, J) float32, rad, the hand's joints
     dir_contact: np.ndarray  # (n, 6) bool
     dir_held: np.ndarray  # (n, 6) bool
     dir_displacement_m: np.ndarray  # (n, 6) float32
@@ -73,7 +73,7 @@ class TrialLabels:
     def __post_init__(self) -> None:
         n = len(self.status)
         expected = {
-            "squeezed_qpos": ((n, N_FINGER_JOINTS), np.float32),
+            "squeezed_qpos": ((n, self.squeezed_qpos.shape[1] if self.squeezed_qpos.ndim == 2 else -1), np.float32),
             "dir_contact": ((n, N_DIRECTIONS), np.bool_),
             "dir_held": ((n, N_DIRECTIONS), np.bool_),
             "dir_displacement_m": ((n, N_DIRECTIONS), np.float32),

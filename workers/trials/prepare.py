@@ -56,8 +56,9 @@ def squeeze_params(protocol: GravityProtocolBase):
     )
 
 
-def prepare_candidates(obj: ObjectInstance, poses: np.ndarray, protocol: GravityProtocolBase) -> Prepared:
-    """Penetration of the given poses, squeezed joint angles and palm poses of candidates (m, 31).
+def prepare_candidates(hand, obj: ObjectInstance, poses: np.ndarray, protocol: GravityProtocolBase) -> Prepared:
+    """Penetration of the given poses, squeezed joint angles and palm poses of candidates
+    (m, hand.pose_dim) of ``hand`` (a ``ugg.hand.registry.Hand``).
 
     Penetration is measured at the candidate pose itself (the squeeze pushes
     fingers into the object on purpose). A chunk that raises is retried one
@@ -69,7 +70,7 @@ def prepare_candidates(obj: ObjectInstance, poses: np.ndarray, protocol: Gravity
     out = {
         "palm_position": np.full((m, 3), np.nan),
         "palm_quaternion": np.full((m, 4), np.nan),
-        "squeezed_joints": np.full((m, POSE_JOINTS.stop - POSE_JOINTS.start), np.nan),
+        "squeezed_joints": np.full((m, hand.n_joints), np.nan),
         "max_penetration_m": np.full(m, np.nan),
         "pen_sum_m": np.full(m, np.nan),
     }
@@ -77,11 +78,11 @@ def prepare_candidates(obj: ObjectInstance, poses: np.ndarray, protocol: Gravity
     for first in range(0, m, CHUNK):
         rows = range(first, min(first + CHUNK, m))
         try:
-            _prepare_rows(obj, poses, protocol, list(rows), out)
+            _prepare_rows(hand, obj, poses, protocol, list(rows), out)
         except Exception:
             for row in rows:
                 try:
-                    _prepare_rows(obj, poses, protocol, [row], out)
+                    _prepare_rows(hand, obj, poses, protocol, [row], out)
                 except Exception as exc:
                     errors[row] = f"error: preparing the hand: {type(exc).__name__}: {exc}"
     for row in range(m):
@@ -90,10 +91,9 @@ def prepare_candidates(obj: ObjectInstance, poses: np.ndarray, protocol: Gravity
     return Prepared(**out, error=tuple(errors), wall_s=time.perf_counter() - tic)
 
 
-def _prepare_rows(obj: ObjectInstance, poses: np.ndarray, protocol: GravityProtocolBase, rows: list[int], out: dict) -> None:
+def _prepare_rows(hand, obj: ObjectInstance, poses: np.ndarray, protocol: GravityProtocolBase, rows: list[int], out: dict) -> None:
     import torch
 
-    from ugg.hand.description import JOINT_LOWER, JOINT_UPPER
     from ugg.hand.distance import max_penetration, pen_sum
     from ugg.hand.rotations import matrix_to_quaternion, rot6d_to_matrix
     from ugg.hand.squeeze import squeeze
@@ -102,14 +102,14 @@ def _prepare_rows(obj: ObjectInstance, poses: np.ndarray, protocol: GravityProto
     points = torch.from_numpy(np.ascontiguousarray(obj.points, dtype=np.float64))
     normals = torch.from_numpy(np.ascontiguousarray(obj.normals, dtype=np.float64))
     with torch.no_grad():
-        out["max_penetration_m"][rows] = max_penetration(pose, points).numpy()
-        out["pen_sum_m"][rows] = pen_sum(pose, points).numpy()
+        out["max_penetration_m"][rows] = max_penetration(hand, pose, points).numpy()
+        out["pen_sum_m"][rows] = pen_sum(hand, pose, points).numpy()
         params = squeeze_params(protocol)
         if params is None:
             # Unsqueezed, the joints are still driven inside their limits like squeezed ones.
-            joints = np.clip(poses[rows][:, POSE_JOINTS], JOINT_LOWER, JOINT_UPPER)
+            joints = np.clip(poses[rows][:, POSE_JOINTS], hand.joint_lower, hand.joint_upper)
         else:
-            joints = squeeze(pose, points, normals, params).numpy()
+            joints = squeeze(hand, pose, points, normals, params).numpy()
     out["squeezed_joints"][rows] = joints
     out["palm_position"][rows] = poses[rows][:, POSE_TRANSLATION]
     out["palm_quaternion"][rows] = matrix_to_quaternion(rot6d_to_matrix(poses[rows][:, POSE_ROT6D]))

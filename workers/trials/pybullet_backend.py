@@ -131,7 +131,7 @@ class PybulletGravityBackend(TrialBackend):
                              "links at the protocol's step; use mjcf_joint_damping=False")
 
     def _make_engine(self) -> SlotEngine:
-        return PybulletEngine(self.protocol, self.slots, self.engine_settings)
+        return PybulletEngine(self.protocol, self.slots, self.engine_settings, hand=self.hand)
 
 
 @register_backend("pybullet-gravity-v2.1", engine="pybullet", current=True)
@@ -189,8 +189,11 @@ def _import_pybullet():
 class PybulletEngine(SlotEngine):
     """One PyBullet DIRECT client per slot, each holding one hand and the current object."""
 
-    def __init__(self, protocol: GravityProtocolBase, n_slots: int, settings: dict = ENGINE_SETTINGS):
+    def __init__(self, protocol: GravityProtocolBase, n_slots: int, settings: dict = ENGINE_SETTINGS, *, hand):
+        from ugg.hand.registry import get_hand
+
         self._p = _import_pybullet()
+        self.hand = get_hand(hand)
         self.protocol = protocol
         self.settings = settings
         self.n_slots = n_slots
@@ -246,7 +249,7 @@ class PybulletEngine(SlotEngine):
         from ugg.hand.export import load_in_pybullet
 
         p = self._p
-        body, joint_indices = load_in_pybullet(client)
+        body, joint_indices = load_in_pybullet(self.hand, client)
         each = math.sqrt(self.protocol.friction)
         for link in range(-1, p.getNumJoints(body, physicsClientId=client)):
             p.changeDynamics(

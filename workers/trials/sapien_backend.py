@@ -61,7 +61,7 @@ class SapienGravityBackend(TrialBackend):
     protocol_class = GravityProtocolV2
 
     def _make_engine(self) -> SlotEngine:
-        return SapienEngine(self.protocol, self.slots)
+        return SapienEngine(self.protocol, self.slots, self.hand)
 
 
 @register_backend("sapien-gravity-v1", engine="sapien", current=True)
@@ -94,20 +94,21 @@ class SapienEngine(SlotEngine):
     segfaults, and ``clone_links`` orders the links differently.
     """
 
-    def __init__(self, protocol: GravityProtocolBase, n_slots: int):
+    def __init__(self, protocol: GravityProtocolBase, n_slots: int, hand):
         import sapien
 
         from ugg.hand.export import joint_permutation, physics_urdf, set_sapien_joint_dynamics
 
         physx = sapien.physx
         self._sapien = sapien
+        self.hand = hand
         self._set_joint_dynamics = set_sapien_joint_dynamics
         self.protocol = protocol
         self.n_slots = n_slots
         self.material = physx.PhysxMaterial(protocol.friction, protocol.friction, ENGINE_SETTINGS["restitution"])
         loader = sapien.Scene([physx.PhysxCpuSystem()]).create_urdf_loader()
         loader.fix_root_link = True
-        (self._hand_builder,), _, _ = loader.parse(str(physics_urdf()))
+        (self._hand_builder,), _, _ = loader.parse(str(physics_urdf(hand)))
         for link_builder in self._hand_builder.link_builders:
             # Same id group (g3) and a common ignore bit (g2): a hand's links never collide with each other.
             link_builder.collision_groups = [1, 1, 1, 1]
@@ -115,7 +116,7 @@ class SapienEngine(SlotEngine):
                 record.material = self.material
         probe = self._new_scene(direction=5)
         hand = self._build_hand(probe)
-        self._qpos_order = joint_permutation(joint.name for joint in hand.active_joints)
+        self._qpos_order = joint_permutation(self.hand, (joint.name for joint in hand.active_joints))
         self._parts: list[np.ndarray] = []
         # Per slot, the object's (entity, body), cooked once per object and moved into each trial's scene.
         self._objects: list[tuple[object, object]] = []
@@ -148,12 +149,10 @@ class SapienEngine(SlotEngine):
         return scene
 
     def _build_hand(self, scene):
-        from ugg.hand.description import hand_description
-
         self._hand_builder.set_scene(scene)
         hand = self._hand_builder.build(fix_root_link=True)
         built = sum(len(link.collision_shapes) for link in hand.links)
-        expected = len(hand_description().primitives)
+        expected = len(self.hand.description.primitives)
         if built != expected:
             raise RuntimeError(f"SAPIEN built {built} of the hand's {expected} collision shapes")
         for link in hand.links:
@@ -162,7 +161,7 @@ class SapienEngine(SlotEngine):
             joint.set_drive_properties(self.protocol.drive_stiffness, self.protocol.drive_damping)
         dynamics = self.protocol.joint_dynamics()
         if dynamics.armature or dynamics.damping:
-            self._set_joint_dynamics(hand, armature=dynamics.armature, damping=dynamics.damping)
+            self._set_joint_dynamics(self.hand, hand, armature=dynamics.armature, damping=dynamics.damping)
         return hand
 
     def _build_object(self):

@@ -5,9 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ugg.conventions import POSE_DIM, POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
+from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
 from ugg.reference_data import DEXGRASPNET_SAMPLE, MISSING
 from workers.trials.calibration import instance_from_parts
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 SPHERE_RADIUS_M = 0.03
 #: Palm box half-thickness (MJCF C_palm0): the palmar face lies at y = -this in the palm frame.
@@ -51,9 +54,9 @@ def _finger_distance(poses: np.ndarray, points, finger: str) -> np.ndarray:
     from ugg.hand.distance import primitive_signed_distances
     from ugg.hand.geometry import primitives
 
-    names = primitives(torch.device("cpu"), torch.float64).names
+    names = primitives(SHADOW, torch.device("cpu"), torch.float64).names
     columns = [i for i, name in enumerate(names) if name.startswith(f"robot0:C_{finger}")]
-    distances = primitive_signed_distances(torch.from_numpy(poses), points)
+    distances = primitive_signed_distances(SHADOW, torch.from_numpy(poses), points)
     return distances[:, :, columns].amax(dim=(1, 2)).numpy()
 
 
@@ -63,10 +66,9 @@ def power_grasp(sphere) -> np.ndarray:
     fingers each flexed (J2 = J1 = J0) until they touch it, the thumb opposed across it."""
     import torch
 
-    from ugg.hand.description import JOINT_NAMES
 
-    index = {name.split(":")[1]: k for k, name in enumerate(JOINT_NAMES)}
-    pose = np.zeros(POSE_DIM)
+    index = {name.split(":")[1]: k for k, name in enumerate(SHADOW.joint_names)}
+    pose = np.zeros(SHADOW.pose_dim)
     pose[POSE_TRANSLATION] = -SPHERE_IN_PALM  # the object (sphere) frame is the world
     pose[POSE_ROT6D] = [1, 0, 0, 0, 1, 0]
     for name, angle in zip(("THJ4", "THJ3", "THJ2", "THJ1", "THJ0"), OPPOSED_THUMB):

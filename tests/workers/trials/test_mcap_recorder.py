@@ -2,9 +2,11 @@ import json
 
 import pytest
 
-from ugg.hand.description import LINK_NAMES, hand_description
 from workers.mcap_recorder import OBJECT_FRAME, SCENE_TOPIC, TRANSFORM_TOPIC, record_trial
 from workers.trials import make_backend
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 EVERY = 10
 
@@ -22,7 +24,7 @@ def test_recording_has_the_foxglove_channels_schemas_and_counts(recorded):
     from mcap.reader import make_reader
 
     backend, path, recording, _ = recorded
-    bodies = len(LINK_NAMES) + 1  # every hand link and the object
+    bodies = len(SHADOW.link_names) + 1  # every hand link and the object
     steps = backend.protocol.physics_steps
     with path.open("rb") as stream:
         reader = make_reader(stream)
@@ -41,11 +43,11 @@ def test_recording_has_the_foxglove_channels_schemas_and_counts(recorded):
     scene = next(data for topic, data in messages if topic == SCENE_TOPIC)
     frames = {entity["frame_id"] for entity in scene["entities"]}
     assert OBJECT_FRAME in frames
-    assert frames - {OBJECT_FRAME} == {LINK_NAMES[p.link] for p in hand_description().primitives}
+    assert frames - {OBJECT_FRAME} == {SHADOW.link_names[p.link] for p in SHADOW.description.primitives}
     obj_entity = next(e for e in scene["entities"] if e["frame_id"] == OBJECT_FRAME)
     assert len(obj_entity["triangles"]) == 1 and len(obj_entity["triangles"][0]["points"]) % 3 == 0
     last = [data for topic, data in messages if topic == TRANSFORM_TOPIC][-bodies:]
-    assert {t["child_frame_id"] for t in last} == set(LINK_NAMES) | {OBJECT_FRAME}
+    assert {t["child_frame_id"] for t in last} == set(SHADOW.link_names) | {OBJECT_FRAME}
     assert last[0]["timestamp"]["sec"] * 10**9 + last[0]["timestamp"]["nsec"] == pytest.approx(
         steps * backend.protocol.physics_dt_s * 1e9, abs=1e3
     )

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from tests.workers.trials.conftest import moved_back
-from ugg.hand.description import JOINT_ARMATURE, JOINT_NAMES
 from workers.trials import GravityProtocolV1, GravityProtocolV2, make_backend
 from workers.trials.calibration import pushed_off
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 COLUMNS = ("backend", "protocol", "protocol_params", "squeezed_qpos", "dir_contact", "dir_held",
            "dir_displacement_m", "dir_rotation_deg", "max_penetration_m", "pen_sum_m", "success",
@@ -60,13 +62,13 @@ def test_the_simulated_hand_joints_carry_the_armature_of_the_version(name, spher
 
     backend = make_backend(name)
     engine = backend.engine_for(sphere)
-    prepared = prepare_candidates(sphere, power_grasp[None], backend.protocol)
+    prepared = prepare_candidates(SHADOW, sphere, power_grasp[None], backend.protocol)
     engine.start(0, SlotStart(prepared.palm_position[0], prepared.palm_quaternion[0],
                               prepared.squeezed_joints[0], direction=0))
     engine.step(2)
     hand = engine._slots[0].hand  # the articulation this trial simulates
     armature = {joint.name: joint.armature.item() for joint in hand.active_joints}
-    expected = JOINT_ARMATURE if backend.protocol.joint_dynamics().armature else np.zeros(len(JOINT_NAMES))
-    np.testing.assert_allclose([armature[joint] for joint in JOINT_NAMES], expected, rtol=1e-6)
+    expected = SHADOW.joint_armature if backend.protocol.joint_dynamics().armature else np.zeros(len(SHADOW.joint_names))
+    np.testing.assert_allclose([armature[joint] for joint in SHADOW.joint_names], expected, rtol=1e-6)
     assert all(joint.damping == backend.protocol.drive_damping for joint in hand.active_joints)
     backend.close()

@@ -4,6 +4,9 @@ import numpy as np
 import pytest
 
 from workers.trials import make_backend
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 HELD_LABELS = ("dir_held", "dir_contact", "success", "success_all6", "max_penetration_m", "squeezed_qpos", "status")
 
@@ -57,7 +60,7 @@ def test_a_slot_is_at_rest_only_after_the_quiet_time(name, sphere, power_grasp):
 
     backend = make_backend(name)
     engine = backend.engine_for(sphere)
-    prepared = prepare_candidates(sphere, power_grasp[None], backend.protocol)
+    prepared = prepare_candidates(SHADOW, sphere, power_grasp[None], backend.protocol)
     engine.start(0, SlotStart(prepared.palm_position[0], prepared.palm_quaternion[0], prepared.squeezed_joints[0], 4))
     rest = []
     for _ in range(20):
