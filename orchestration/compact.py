@@ -85,7 +85,8 @@ def compact(root_uri: str, *, target_rows: int = 100_000, prune: bool = False) -
                     covers = [[p, s] for p, s, _ in group]
                     metadata = {**(tables[0].schema.metadata or {}), COVERS_KEY: json.dumps(covers).encode()}
                     metadata.pop(b"ugg.shard", None)
-                    table = pa.concat_tables(tables).replace_schema_metadata(metadata)
+                    # Shards of schema 1.0 lack the hand columns: promoted, they read as null (ShadowHand rows).
+                    table = pa.concat_tables(tables, promote_options="default").replace_schema_metadata(metadata)
                     data = parquet_bytes(table)
                     sha = hashlib.sha256(data).hexdigest()
                     path = COMPACT_SHARD.format(round=k, digest=sha[:16])

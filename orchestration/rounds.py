@@ -62,6 +62,8 @@ class RoundRequest:
     #: ``(source uri, object id)`` computed from the files' content (``refresh``), so that a file
     #: changed under the same name is catalogued again (``orchestration.catalogue.add_objects``).
     content_ids: tuple[tuple[str, str], ...] = ()
+    #: The registered hand (``ugg.hand.registry``) of every candidate and label: a round holds one hand.
+    hand: str = "shadow"
 
 
 @dataclass
@@ -160,10 +162,10 @@ def run_round(
 
     root = Root.open(request.root)
     inputs, identity, backend, protocol_json, scorer = round_inputs(
-        request.generator, request.backend, request.protocol, request.seed, request.disc, request.keep)
+        request.generator, request.backend, request.protocol, request.seed, request.disc, request.keep, hand=request.hand)
     sources = list(request.sources) if request.sources is not None else resolve_objects(request.objects)
     # A replay decides scales and counts per object from its records; a sampler takes the requested ones.
-    replayed = make_generator(request.generator) if identity.decides_counts else None
+    replayed = make_generator(request.generator, request.hand) if identity.decides_counts else None
     recorded = {src.uri: replayed.recorded_counts(src.name) for src in sources} if replayed else {}
     replay = any(counts is not None for counts in recorded.values())
     scales_needed = {s for counts in recorded.values() for s in (counts or {})} if replay else set(request.scales)
@@ -246,30 +248,32 @@ def run_round(
 
 
 def round_inputs(generator: str, backend: str, protocol: str | None, seed: int, disc: str | None = None,
-                 keep: int | None = None):
-    """``(RoundInputs, generator identity, backend id, protocol JSON, scorer or None)`` of a request: what fixes a round."""
+                 keep: int | None = None, *, hand: str = "shadow"):
+    """``(RoundInputs, generator identity, backend id, protocol JSON, scorer or None)`` of a request: what fixes a
+    round, for the registered hand ``hand`` (a round holds one hand)."""
     from ugg.generators import describe_generator
+    from ugg.hand.registry import get_hand
     from ugg.objects.mesh import PrepareParams
     from workers.decompose import CoacdParams
     from workers.trials import protocol_json_for, resolve_backend
 
     protocol_json = protocol_json_for(backend, protocol)
     backend_id = resolve_backend(backend, protocol)
-    identity = describe_generator(generator)
+    identity = describe_generator(generator, hand)
     if keep is not None and disc is None:
         raise ValueError("--keep needs --disc: candidates are ranked by a discriminator")
     scorer = None
     if disc is not None:
         from workers.scorers import describe_scorer
 
-        scorer = describe_scorer(disc, keep)
+        scorer = describe_scorer(disc, keep, hand=hand)
     protocol_params = json.loads(protocol_json)
     catalogue_params = {"prepare": json.loads(PrepareParams().to_json()), "decompose": json.loads(CoacdParams().key_json())}
     inputs = RoundInputs(
         generator=identity.id, generator_params=json.loads(identity.params_json),
         checkpoint_sha256=identity.checkpoint_sha256, block_size=identity.block_size, backend=backend_id,
         protocol=protocol_params["id"], protocol_params=protocol_params, seed=seed, catalogue_params=catalogue_params,
-        scorer=None if scorer is None else scorer.as_inputs(),
+        scorer=None if scorer is None else scorer.as_inputs(), hand=get_hand(hand).identity,
     )
     return inputs, identity, backend_id, protocol_json, scorer
 

@@ -61,12 +61,13 @@ def check_objects(spec: str, param_hint: str) -> None:
         raise bad(param_hint, str(exc)) from None
 
 
-def check_generator(spec: str, param_hint: str = "--generator") -> None:
-    """The generator spec parses (checked without building the generator: no torch)."""
+def check_generator(spec: str, param_hint: str = "--generator", *, hand: str = "shadow") -> None:
+    """The generator spec parses and gives grasps of ``hand`` (checked without building the generator
+    where a cheaper check exists: no torch)."""
     from ugg.generators import check_generator as check_spec
 
     try:
-        check_spec(spec)
+        check_spec(spec, hand)
     except (ValueError, FileNotFoundError) as exc:
         raise bad(param_hint, str(exc)) from None
 

@@ -17,6 +17,9 @@ _EXPORTS = {
     "TABLES": "schemas.tables",
     "SchemaError": "schemas.tables",
     "empty": "schemas.tables",
+    "grasps_schema": "schemas.tables",
+    "grasps_schema_of": "schemas.tables",
+    "grasps_width": "schemas.tables",
     "validate": "schemas.tables",
     "SCHEMA_VERSION": "schemas.version",
 }

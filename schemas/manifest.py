@@ -22,6 +22,10 @@ from typing import Any
 from schemas.codec import decoding, read_document
 from ugg.conventions import scale_key
 
+#: The registry's default hand (``ugg.hand.registry.DEFAULT_HAND``, kept here so that reading a
+#: manifest imports no hand code; tests/schemas checks the two agree).
+_DEFAULT_HAND = "shadow"
+
 #: Version of the manifest layout (2: parts and draws; 1 had one fixed shard plan per round).
 #: ``compacted`` is optional (absent means none), so adding it kept the version.
 MANIFEST_VERSION = "2.0"
@@ -47,10 +51,24 @@ class RoundInputs:
     catalogue_params: dict[str, Any]
     #: The candidate scorer (discriminator) and its keep rule, when the round ranks candidates.
     scorer: dict[str, Any] | None = None
+    #: The hand of every row (``Hand.identity``: registry id and 16 hex of its MJCF digest); ``None`` in
+    #: manifests written before hands were recorded, whose rounds are ShadowHand rounds.
+    hand: dict[str, str] | None = None
 
     def digest(self) -> str:
-        text = json.dumps(asdict(self), sort_keys=True, separators=(",", ":"))
+        """16 hex of sha256 over the inputs. A round of the default hand (the ShadowHand) digests as it
+        did before hands were recorded, so its existing roots resume unchanged; another hand's
+        identity (id and MJCF digest) is part of the digest."""
+        values = asdict(self)
+        if values["hand"] is None or values["hand"].get("id") == _DEFAULT_HAND:
+            del values["hand"]
+        text = json.dumps(values, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @property
+    def hand_id(self) -> str:
+        """The registry id of the round's hand (the default hand for rounds that record none)."""
+        return self.hand["id"] if self.hand else _DEFAULT_HAND
 
     def differences(self, other: RoundInputs) -> list[str]:
         """Names of the fields that differ, for a refusal message a user can act on."""

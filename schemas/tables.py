@@ -4,6 +4,14 @@ Three tables: ``objects`` (the catalogue, one row per object and scale),
 ``grasps`` (labelled candidates, the shards) and ``errors`` (quarantined inputs
 and failed work). Each schema carries its table name and the schema version in
 its metadata, so a Parquet file says what it is.
+
+The ``grasps`` table's pose columns are as wide as the hand of its rows
+(``hand_pose``: 3 + 6 + the hand's joints; ``squeezed_qpos``: the joints):
+:func:`grasps_schema` gives the schema for a joint count, ``GRASPS`` is the
+ShadowHand's (22 joints, 31 floats; the only hand before schema 1.1). Since 1.1
+a row names its hand (``hand``: the registry id, ``hand_digest``: 16 hex of the
+sha256 of the hand's MJCF files); both are null in shards of schema 1.0, which
+are ShadowHand rows. A shard holds the rows of one hand.
 """
 
 from __future__ import annotations
@@ -12,10 +20,6 @@ import pyarrow as pa
 
 from schemas.version import SCHEMA_VERSION, SCHEMA_VERSION_KEY, TABLE_NAME_KEY, major
 from ugg.conventions import N_CONTACTS, N_POINTS, N_ROT6D, N_TRANSLATION
-
-#: The joints of the hand whose rows the ``grasps`` table holds: the ShadowHand (issue 32 moves the
-#: width to the hand a row names).
-SHADOW_JOINTS = 22
 
 N_DIRECTIONS = 6
 
@@ -54,7 +58,17 @@ OBJECTS = _with_metadata(
     ],
 )
 
-GRASPS = _with_metadata(
+def grasps_schema(n_joints: int) -> pa.Schema:
+    """The ``grasps`` schema for rows of a hand with ``n_joints`` joints (cached per width)."""
+    if n_joints not in _GRASPS_BY_WIDTH:
+        if not (isinstance(n_joints, int) and n_joints >= 1):
+            raise ValueError(f"a hand has at least one joint, got {n_joints!r}")
+        _GRASPS_BY_WIDTH[n_joints] = _grasps_schema(n_joints)
+    return _GRASPS_BY_WIDTH[n_joints]
+
+
+def _grasps_schema(n_joints: int) -> pa.Schema:
+    return _with_metadata(
     "grasps",
     [
         pa.field("grasp_id", pa.string(), nullable=False),
@@ -66,13 +80,16 @@ GRASPS = _with_metadata(
         pa.field("generator", pa.string(), nullable=False),
         pa.field("generator_params", pa.string(), nullable=False),
         pa.field("seed", pa.int64(), nullable=False),
-        pa.field("hand_pose", _fixed(pa.float32(), N_TRANSLATION + N_ROT6D + SHADOW_JOINTS), nullable=False),
+        # The hand (registry id) and 16 hex of its MJCF digest; null only in shards of schema 1.0 (ShadowHand).
+        pa.field("hand", pa.string(), nullable=True),
+        pa.field("hand_digest", pa.string(), nullable=True),
+        pa.field("hand_pose", _fixed(pa.float32(), N_TRANSLATION + N_ROT6D + n_joints), nullable=False),
         pa.field("contact_anchors", _fixed(pa.float32(), 3 * N_CONTACTS), nullable=True),
         pa.field("disc_score", pa.float32(), nullable=True),
         pa.field("backend", pa.string(), nullable=False),
         pa.field("protocol", pa.string(), nullable=False),
         pa.field("protocol_params", pa.string(), nullable=False),
-        pa.field("squeezed_qpos", _fixed(pa.float32(), SHADOW_JOINTS), nullable=False),
+        pa.field("squeezed_qpos", _fixed(pa.float32(), n_joints), nullable=False),
         pa.field("dir_contact", _fixed(pa.bool_(), N_DIRECTIONS), nullable=False),
         pa.field("dir_held", _fixed(pa.bool_(), N_DIRECTIONS), nullable=False),
         pa.field("dir_displacement_m", _fixed(pa.float32(), N_DIRECTIONS), nullable=False),
@@ -84,7 +101,16 @@ GRASPS = _with_metadata(
         pa.field("sim_time_s", pa.float32(), nullable=False),
         pa.field("status", pa.string(), nullable=False),
     ],
-)
+    )
+
+
+_GRASPS_BY_WIDTH: dict[int, pa.Schema] = {}
+
+#: The joints of the ShadowHand, the default hand, whose rows every shard of schema 1.0 holds
+#: (checked against the registry's ShadowHand in tests/schemas).
+SHADOW_JOINTS = 22
+#: The ShadowHand's ``grasps`` schema (``grasps_schema(hand.n_joints)`` for another hand).
+GRASPS = grasps_schema(SHADOW_JOINTS)
 
 #: Columns that measure the machine, not the grasp: excluded from determinism checks.
 GRASPS_TIMING_COLUMNS: tuple[str, ...] = ("sim_time_s",)
@@ -141,6 +167,8 @@ def validate(table: pa.Table, expected: str | pa.Schema | None = None, *, check_
         schema = TABLES[expected]
     else:
         schema = expected
+    if schema is GRASPS:  # the grasps table is as wide as its hand
+        schema = grasps_schema_of(table.schema)
     name = _table_name(schema) or "<table>"
 
     for field in schema:
@@ -165,6 +193,20 @@ def validate(table: pa.Table, expected: str | pa.Schema | None = None, *, check_
         if major(version.decode()) != major(SCHEMA_VERSION):
             raise SchemaError(name, None, f"schema_version {version.decode()}, this code reads {SCHEMA_VERSION}")
     return table
+
+
+def grasps_width(schema: pa.Schema) -> int | None:
+    """The joint count of a ``grasps`` table (from its ``squeezed_qpos`` width), or None when it has none."""
+    index = schema.get_field_index("squeezed_qpos")
+    if index < 0 or not pa.types.is_fixed_size_list(schema.field(index).type):
+        return None
+    return schema.field(index).type.list_size
+
+
+def grasps_schema_of(schema: pa.Schema) -> pa.Schema:
+    """The ``grasps`` schema of the width a table (or Parquet file) has: the ShadowHand's when it has none."""
+    width = grasps_width(schema)
+    return grasps_schema(width) if width else GRASPS
 
 
 def _check_no_null_children(table: str, column: str, values: pa.ChunkedArray) -> None:

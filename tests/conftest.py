@@ -152,6 +152,23 @@ def gen_labelled_root(builtin8_root, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def leap_labelled_root(tmp_path_factory) -> Path:
+    """Two small meshes, 4 candidates each at one scale, of the LEAP Hand, labelled in SAPIEN with cheap seed settings."""
+    import trimesh
+
+    base = tmp_path_factory.mktemp("leap-labelled")
+    meshes = base / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box(extents=(1.0, 0.7, 0.5)).export(meshes / "box.obj")
+    trimesh.creation.cylinder(radius=0.4, height=1.0).export(meshes / "can.obj")
+    root = base / "root"
+    run_cli("label", "--root", str(root), "--objects", str(meshes), "--hand", "leap",
+            "--generator", "seed:iterations=20,batch_size=4", "--scales", "0.08", "--candidates-per-object", "4",
+            "--shards", "2", "--executor", "inline")
+    return root
+
+
+@pytest.fixture(scope="session")
 def small_labelled_root(tmp_path_factory) -> Path:
     """Four small meshes, 3 candidates each at one scale, labelled in SAPIEN with cheap seed settings."""
     import trimesh

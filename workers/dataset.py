@@ -165,11 +165,44 @@ class Dataset:
         return self.grasps_dataset_of(self.shard_paths(rounds))
 
     def grasps_dataset_of(self, shard_paths: Sequence[str]) -> pads.Dataset:
-        """Given root-relative shard paths as one ``pyarrow.dataset`` (schema ``grasps``)."""
+        """Given root-relative shard paths as one ``pyarrow.dataset`` (schema ``grasps`` as wide as their
+        hand's pose; the hand columns null in shards of schema 1.0).
+
+        The shards must hold one hand's rows (one pose width): a read across hands is refused in one
+        line naming the widths; read each hand's rounds on their own (``rounds_of_hand``).
+        """
         import pyarrow.dataset as pads
+        import pyarrow.parquet as pq
+
+        from schemas import grasps_schema, grasps_width
 
         paths = [self.root.path(p) for p in shard_paths]
-        return pads.dataset(paths, schema=GRASPS, format="parquet", filesystem=self.root.fs)
+        # A round holds one hand: the first shard of each round's folder says the round's width.
+        first_of_round = {}
+        for relative, path in zip(shard_paths, paths):
+            first_of_round.setdefault(relative.rsplit("/", 1)[0], path)
+        widths = set()
+        for path in first_of_round.values():
+            with self.root.fs.open_input_file(path) as handle:
+                widths.add(grasps_width(pq.read_schema(handle)))
+        if len(widths) > 1:
+            raise ValueError(f"the shards hold rows of hands with {sorted(widths)} joints: read one hand's rounds at a time")
+        width = widths.pop() if widths else None
+        schema = grasps_schema(width) if width else GRASPS
+        return pads.dataset(paths, schema=schema, format="parquet", filesystem=self.root.fs)
+
+    def hand_of_round(self, round_index: int) -> str:
+        """The registry id of the hand a round's rows are for (rounds made before hands were recorded:
+        the default hand)."""
+        from ugg.hand.registry import DEFAULT_HAND
+
+        hand = self.manifest(round_index).inputs.hand
+        return hand["id"] if hand else DEFAULT_HAND
+
+    def rounds_of_hand(self, hand_id: str, rounds: Sequence[int] | None = None) -> list[int]:
+        """The rounds (of ``rounds``, default all) whose rows are the hand ``hand_id``'s."""
+        chosen = self.rounds() if rounds is None else list(rounds)
+        return [k for k in chosen if self.hand_of_round(k) == hand_id]
 
     def grasps(
         self, rounds: Sequence[int] | None = None, columns: Sequence[str] | None = None, filter: pc.Expression | None = None
@@ -245,10 +278,11 @@ class Dataset:
         return read_errors(self.root, scope)
 
     # --- summary ------------------------------------------------------------------
-    def info(self) -> dict:
-        """Rounds, rows, success rates, objects and errors, as plain data (``dataset info``)."""
+    def info(self, hand: str | None = None) -> dict:
+        """Rounds, rows, success rates, objects and errors, as plain data (``dataset info``); each round
+        names its hand, ``hands`` sums them per hand. ``hand``: only that hand's rounds."""
         rounds = []
-        for k in self.rounds():
+        for k in self.rounds() if hand is None else self.rounds_of_hand(hand):
             manifest = self.manifest(k)
             table = self.grasps([k], ["object_id", "success", "success_all6", "status"])
             rows = table.num_rows
@@ -256,6 +290,7 @@ class Dataset:
                 "round": k,
                 "status": manifest.status,
                 "generator": manifest.inputs.generator,
+                "hand": manifest.inputs.hand_id,
                 "backend": manifest.inputs.backend,
                 "protocol": manifest.inputs.protocol,
                 "parts": len(manifest.parts),
@@ -275,6 +310,7 @@ class Dataset:
             "catalogue_errors": self.errors(CATALOGUE_ERROR_SCOPE).num_rows,
             "rounds": rounds,
             "rows": sum(r["rows"] for r in rounds),
+            "hands": _per_hand(rounds),
         }
 
     def versions_info(self) -> list[dict]:
@@ -306,6 +342,23 @@ def join_on_scale_key(grasps: pa.Table, objects: pa.Table, object_columns: Seque
     for name in object_columns:
         result = result.append_column(name, objects.column(name).take(object_rows))
     return result
+
+
+def _per_hand(rounds: list[dict]) -> dict[str, dict]:
+    """Rows and success rates summed over each hand's rounds (a round holds one hand)."""
+    hands: dict[str, dict] = {}
+    for r in rounds:
+        h = hands.setdefault(r["hand"], {"rounds": [], "rows": 0, "successes": 0.0, "successes_all6": 0.0})
+        h["rounds"].append(r["round"])
+        h["rows"] += r["rows"]
+        h["successes"] += (r["success_rate"] or 0.0) * r["rows"]
+        h["successes_all6"] += (r["success_all6_rate"] or 0.0) * r["rows"]
+    return {
+        name: {"rounds": h["rounds"], "rows": h["rows"],
+               "success_rate": h["successes"] / h["rows"] if h["rows"] else None,
+               "success_all6_rate": h["successes_all6"] / h["rows"] if h["rows"] else None}
+        for name, h in hands.items()
+    }
 
 
 def _mean(values: pa.ChunkedArray) -> float:

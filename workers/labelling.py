@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pyarrow as pa
 
-from schemas import GRASPS, validate
+from schemas import GRASPS, grasps_schema, validate
 from schemas.layout import SHARD, SHARD_ERRORS
 from ugg.conventions import N_CONTACTS
 from ugg.generators.base import GeneratorIdentity
@@ -203,6 +203,8 @@ class SimulateStage:
 
     backend: str
     protocol_json: str
+    #: The registered hand simulated (the round generator's hand).
+    hand: str = "shadow"
     name: str = "simulate"
     resources: Resources = field(default_factory=lambda: Resources(cpus=1.0))
     _engine: object = field(default=None, init=False, repr=False)
@@ -212,11 +214,13 @@ class SimulateStage:
         if self._engine is None:
             from workers.trials import make_backend, protocol_from_json
 
-            self._engine = make_backend(self.backend, protocol_from_json(self.protocol_json))
+            self._engine = make_backend(self.backend, protocol_from_json(self.protocol_json), hand=self.hand)
 
     def process(self, work: ShardWork) -> ShardWork:
         self.setup()
         job = work.job
+        if job.generator.hand != self.hand:
+            raise ValueError(f"shard {job.shard} is for hand {job.generator.hand!r}, this worker simulates {self.hand!r}")
         tables, errors, trials = list(work.tables), list(work.errors), work.trials
         for entry in work.sampled:
             item = entry.item
@@ -261,7 +265,7 @@ def round_chain(
     stages = [SampleStage(generator, gpus=sample_gpus)]
     if scorer is not None:
         stages.append(ScoreStage(scorer))
-    stages += [SimulateStage(backend, protocol_json), WriteStage()]
+    stages += [SimulateStage(backend, protocol_json, hand=generator.hand), WriteStage()]
     return Chain(tuple(stages))
 
 
@@ -299,8 +303,16 @@ def _fixed(values: np.ndarray, value_type: pa.DataType, width: int) -> pa.FixedS
     return pa.FixedSizeListArray.from_arrays(pa.array(flat, value_type), width)
 
 
+def _hand_schema(hand_id: str) -> tuple[pa.Schema, str]:
+    """The ``grasps`` schema of a hand's rows and the hand's 16-hex MJCF digest."""
+    from ugg.hand.registry import get_hand
+
+    hand = get_hand(hand_id)
+    return grasps_schema(hand.n_joints), hand.identity["digest"]
+
+
 def shard_rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels) -> pa.Table:
-    """The ``grasps`` rows of one labelled draw."""
+    """The ``grasps`` rows of one labelled draw (of the round generator's hand)."""
     index = np.arange(item.first, item.first + item.count) if entry.indices is None else np.asarray(entry.indices)
     n = len(index)
     poses = np.asarray(entry.hand_poses, np.float32)
@@ -312,6 +324,7 @@ def shard_rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels) -> 
         anchors = _fixed(np.asarray(entry.contact_anchors, np.float32), pa.float32(), 3 * N_CONTACTS)
     scores = pa.nulls(n, pa.float32()) if entry.disc_scores is None else pa.array(np.asarray(entry.disc_scores, np.float32))
     identity = job.generator
+    schema, hand_digest = _hand_schema(identity.hand)
     columns = {
         "grasp_id": [grasp_id(item.object_id, item.scale, identity.key, job.round, item.seed, int(i)) for i in index],
         "object_id": [item.object_id] * n,
@@ -322,20 +335,23 @@ def shard_rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels) -> 
         "generator": [identity.id] * n,
         "generator_params": [identity.params_json] * n,
         "seed": pa.array(np.full(n, item.seed, np.int64)),
+        "hand": [identity.hand] * n,
+        "hand_digest": [hand_digest] * n,
         "hand_pose": _fixed(poses, pa.float32(), poses.shape[1]),
         "contact_anchors": anchors,
         "disc_score": scores,
         **labels.arrow_columns(),
     }
-    return pa.Table.from_pydict({f.name: columns[f.name] for f in GRASPS}, schema=GRASPS)
+    return pa.Table.from_pydict({f.name: columns[f.name] for f in schema}, schema=schema)
 
 
 def write_shard(work: ShardWork) -> ShardOutcome:
     """Write the quarantine, then the validated shard, both atomically; the shard's metadata ties it to the round."""
     job = work.job
-    table = pa.concat_tables(work.tables) if work.tables else GRASPS.empty_table()
+    schema = _hand_schema(job.generator.hand)[0]
+    table = pa.concat_tables(work.tables) if work.tables else schema.empty_table()
     metadata = {
-        **GRASPS.metadata, INPUTS_DIGEST_KEY: job.inputs_digest.encode(), SHARD_KEY: f"{job.part}/{job.shard}".encode(),
+        **schema.metadata, INPUTS_DIGEST_KEY: job.inputs_digest.encode(), SHARD_KEY: f"{job.part}/{job.shard}".encode(),
     }
     table = validate(table.replace_schema_metadata(metadata), "grasps")
     root = Root.open(job.root_uri)

@@ -54,8 +54,9 @@ def _read(location: str, name: str) -> bytes:
         raise ValueError(f"--disc {location}: no {name} there (a checkpoint folder holds model.safetensors and config.json)") from None
 
 
-def describe_scorer(spec: str, keep: int | None) -> ScorerIdentity:
-    """The identity of ``spec`` from its config.json alone (no weights loaded); ``ValueError`` if it is not a discriminator."""
+def describe_scorer(spec: str, keep: int | None, *, hand: str = "shadow") -> ScorerIdentity:
+    """The identity of ``spec`` from its config.json alone (no weights loaded); ``ValueError`` if it is not a
+    discriminator, or (one line naming both) a discriminator of another hand than ``hand``."""
     from ugg.disc.model import CHECKPOINT_KIND
 
     location = disc_location(spec)
@@ -67,7 +68,17 @@ def describe_scorer(spec: str, keep: int | None) -> ScorerIdentity:
         raise ValueError(f"--disc {location}/config.json: not a {CHECKPOINT_KIND} checkpoint")
     if keep is not None and keep < 1:
         raise ValueError(f"--keep must be at least 1, got {keep}")
+    recorded = checkpoint_hand(document)
+    if recorded != hand:
+        raise ValueError(f"--disc {location}: a discriminator of hand {recorded!r}, not {hand!r}")
     return ScorerIdentity(spec=spec, weights_sha256=str(document["weights_sha256"]), keep=keep)
+
+
+def checkpoint_hand(document: dict) -> str:
+    """The hand id a checkpoint's config.json records (``hand.id``); checkpoints made before hands were
+    recorded are the ShadowHand's."""
+    hand = document.get("hand")
+    return hand["id"] if isinstance(hand, dict) and "id" in hand else "shadow"
 
 
 def load_scorer(identity: ScorerIdentity):

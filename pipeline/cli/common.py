@@ -49,6 +49,17 @@ def _backend_names() -> tuple[str, ...]:
     return backend_names()
 
 
+def _hand_ids() -> tuple[str, ...]:
+    from ugg.hand.registry import hand_ids
+
+    return hand_ids()
+
+
+def hand_option(help: str = "The registered hand (ugg.hand.registry) whose grasps the command makes or reads; "
+                            "a round, a loop and a model hold one hand each."):
+    return click.option("--hand", type=RegistryChoice(_hand_ids), default="shadow", show_default=True, help=help)
+
+
 # --- options ------------------------------------------------------------------------------
 workers_option = click.option(
     "--workers", type=click.IntRange(min=1), default=None, help="CPUs of the embedded Ray (default: all of this machine)."
@@ -165,13 +176,13 @@ def split_ids(text: str | None) -> tuple[str, ...]:
 
 
 def check_labelling_inputs(root: str, objects_spec: str, generator: str, backend: str, protocol: str | None,
-                           scales: str | None) -> tuple[float, ...]:
+                           scales: str | None, hand: str = "shadow") -> tuple[float, ...]:
     """The checks of every command that labels: one ``error:`` line for bad input; the parsed scales."""
     from pipeline.inputs import check_backend, check_generator, check_objects, check_protocol, check_root
 
     check_root(root, must_exist=False)
     check_objects(objects_spec, "--objects")
-    check_generator(generator)
+    check_generator(generator, hand=hand)
     check_protocol(check_backend(backend), protocol)
     return parse_scales(scales)
 
@@ -190,7 +201,7 @@ def check_keep(keep: int | None, candidates_per_object: int | None = None, *, di
         raise bad("--keep", f"keeps {keep} of {candidates_per_object} candidates: at most --candidates-per-object")
 
 
-def check_disc(disc: str | None, keep: int | None, candidates_per_object: int | None = None) -> None:
+def check_disc(disc: str | None, keep: int | None, candidates_per_object: int | None = None, hand: str = "shadow") -> None:
     """``--disc`` names a discriminator checkpoint it can load, and ``--keep`` fits it (:func:`check_keep`)."""
     check_keep(keep, candidates_per_object, disc=disc)
     if disc is None:
@@ -199,7 +210,7 @@ def check_disc(disc: str | None, keep: int | None, candidates_per_object: int | 
     from workers.scorers import describe_scorer
 
     try:
-        describe_scorer(disc, keep)
+        describe_scorer(disc, keep, hand=hand)
     except ValueError as exc:
         raise bad("--disc", str(exc)) from None
 

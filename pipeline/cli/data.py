@@ -127,15 +127,26 @@ def dataset() -> None:
 @_json_option("Print one JSON object instead of a table.")
 @click.option("--version", "version_number", type=click.IntRange(min=1), default=None, metavar="N",
               help="Read exactly the files of dataset version N (checked by sha256).")
-def dataset_info(root: str, as_json: bool, version_number: int | None) -> None:
+@click.option("--hand", default=None, metavar="HAND",
+              help="Only the rounds of this registered hand (default: every hand, each round naming its hand and "
+                   "the totals given per hand).")
+def dataset_info(root: str, as_json: bool, version_number: int | None, hand: str | None) -> None:
     """Rounds, rows, success rates, objects, errors and versions of ROOT (read through the dataset reader)."""
     import json
 
     _check_root(root)
+    if hand is not None:
+        from pipeline.inputs import bad
+        from ugg.hand.registry import check_hand_id
+
+        try:
+            check_hand_id(hand)
+        except KeyError as exc:
+            raise bad("--hand", str(exc.args[0])) from None
     from workers.dataset import Dataset
 
     reader = Dataset.open(root, version=version_number)
-    info = reader.info() | {"versions": reader.versions_info()}
+    info = reader.info(hand=hand) | {"versions": reader.versions_info()}
     if as_json:
         click.echo(json.dumps(info, indent=2))
         return
@@ -143,14 +154,23 @@ def dataset_info(root: str, as_json: bool, version_number: int | None) -> None:
 
     table = Table(title=f"{info['rows']} rows in {len(info['rounds'])} rounds; {info['objects']} objects "
                         f"({info['catalogue_rows']} catalogue rows, {info['catalogue_errors']} quarantined meshes)")
-    for column in ("round", "status", "generator", "backend", "parts", "shards", "rows", "objects", "success", "all six", "errors"):
+    for column in ("round", "hand", "status", "generator", "backend", "parts", "shards", "rows", "objects", "success",
+                   "all six", "errors"):
         table.add_column(column)
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
     for r in info["rounds"]:
-        pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
-        table.add_row(str(r["round"]), r["status"], r["generator"], r["backend"], str(r["parts"]), str(r["shards"]),
-                      str(r["rows"]), str(r["objects"]), pct(r["success_rate"]), pct(r["success_all6_rate"]), str(r["errors"]))
+        table.add_row(str(r["round"]), r["hand"], r["status"], r["generator"], r["backend"], str(r["parts"]),
+                      str(r["shards"]), str(r["rows"]), str(r["objects"]), pct(r["success_rate"]),
+                      pct(r["success_all6_rate"]), str(r["errors"]))
     console = table_console()
     console.print(table)
+    if len(info["hands"]) > 1:
+        hands = Table(title="per hand")
+        for column in ("hand", "rounds", "rows", "success", "all six"):
+            hands.add_column(column)
+        for name, h in info["hands"].items():
+            hands.add_row(name, str(len(h["rounds"])), str(h["rows"]), pct(h["success_rate"]), pct(h["success_all6_rate"]))
+        console.print(hands)
     if info["versions"]:
         pinned = f" (this table: version {info['version']})" if info["version"] else ""
         versions = Table(title=f"{len(info['versions'])} dataset versions{pinned}")

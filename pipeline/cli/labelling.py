@@ -19,6 +19,7 @@ from pipeline.cli.common import (
     disc_option,
     execution_options,
     generator_option,
+    hand_option,
     keep_option,
     make_runner,
     objects_option,
@@ -55,27 +56,29 @@ trial_options = apply(backend_option(), protocol_option, seed_option())
 @click.option("--verbose", "-v", is_flag=True,
               help="Also the executor line, and the summary table when there was nothing to do.")
 @click.option("--json", "as_json", is_flag=True, help="Print the round's summary as one JSON object on stdout.")
+@hand_option("The registered hand (ugg.hand.registry: shadow, leap, ...) whose grasps the round samples and labels; "
+             "a round holds one hand.")
 @execution_options
 @click.pass_obj
 def label(ctx: CliContext, root: str, objects_spec: str, generator: str, shards: int, round_index: int,
           candidates_per_object: int, scales: str, backend: str, protocol: str | None, seed: int, force: bool,
           disc: str | None, keep: int | None, max_in_flight: int | None, record_mcap: float, verbose: bool,
-          as_json: bool, workers: int | None, address: str | None, executor: str) -> None:
+          as_json: bool, hand: str, workers: int | None, address: str | None, executor: str) -> None:
     """Sample candidates, label them in gravity trials and write Parquet shards.
 
     Safe to kill and rerun: completed shards are verified by sha256 and
     skipped; only missing or damaged shards are redone. A rerun that asks for
     more candidates, objects or scales labels only what is new.
     """
-    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
-    check_disc(disc, keep)
+    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales, hand)
+    check_disc(disc, keep, hand=hand)
     from orchestration.rounds import RoundRequest, round_lease, run_round
 
     check_leases_free(root, lambda where: [round_lease(where, round_index)])
     config = RoundRequest(
         root=root, objects=objects_spec, generator=generator, shards=shards, round=round_index,
         candidates_per_object=candidates_per_object, scales=parsed_scales, backend=backend, protocol=protocol,
-        seed=seed, force=force, record_mcap=record_mcap, disc=disc, keep=keep,
+        seed=seed, force=force, record_mcap=record_mcap, disc=disc, keep=keep, hand=hand,
     )
     with _run(executor, address, workers, ctx, announce=verbose, max_in_flight=max_in_flight) as (runner, progress):
         summary = run_round(config, runner=runner, on_event=progress.event)

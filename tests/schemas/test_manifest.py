@@ -71,3 +71,17 @@ def test_complete_manifest_must_list_every_shard_and_only_valid_ones():
     overlapping = _part(draws=[DrawRecord(0, "aa", "a", 0.1, 0, 4, 11), DrawRecord(1, "aa", "a", 0.1, 2, 4, 12)])
     with pytest.raises(ManifestError, match="drawn twice"):
         _manifest(parts=[overlapping]).check()
+
+
+def test_round_inputs_record_the_hand_and_a_shadowhand_round_digests_as_before_hands_were_recorded():
+    from schemas.manifest import _DEFAULT_HAND
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
+
+    assert _DEFAULT_HAND == DEFAULT_HAND
+    before = _inputs(hand=None)  # a manifest written before 1.1
+    shadow = _inputs(hand=get_hand("shadow").identity)
+    leap = _inputs(hand=get_hand("leap").identity)
+    assert shadow.digest() == before.digest() and shadow.hand_id == before.hand_id == "shadow"
+    assert leap.digest() != shadow.digest() and leap.hand_id == "leap" and "hand" in leap.differences(shadow)
+    other_digest = dataclasses.replace(leap, hand={"id": "leap", "digest": "0" * 16})
+    assert other_digest.digest() != leap.digest()

@@ -92,3 +92,34 @@ def test_extra_column_and_foreign_major_version_are_refused():
         validate(future, "grasps")
     with pytest.raises(SchemaError, match="no ugg table name"):
         validate(table.replace_schema_metadata({}))
+
+
+def test_grasps_pose_columns_follow_the_hand_and_name_it():
+    from schemas import grasps_schema
+    from schemas.tables import SHADOW_JOINTS
+    from ugg.hand.registry import get_hand
+
+    assert SHADOW_JOINTS == get_hand("shadow").n_joints and GRASPS is grasps_schema(SHADOW_JOINTS)
+    leap = grasps_table(3, hand="leap")
+    assert str(leap.schema.field("hand_pose").type) == "fixed_size_list<item: float>[25]"
+    assert str(leap.schema.field("squeezed_qpos").type) == "fixed_size_list<item: float>[16]"
+    assert leap.column("hand").to_pylist() == ["leap"] * 3
+    # validate reads the width off the table, from its own metadata as from the table name.
+    assert validate(leap, "grasps") is leap and validate(leap) is leap
+    mixed = leap.set_column(leap.schema.get_field_index("squeezed_qpos"), grasps_table(3).schema.field("squeezed_qpos"),
+                            grasps_table(3).column("squeezed_qpos"))
+    with pytest.raises(SchemaError, match="hand_pose"):
+        validate(mixed, "grasps")
+
+
+def test_a_shard_of_schema_1_0_still_reads_its_hand_columns_as_null(tmp_path):
+    """Schema 1.1 added the hand columns (a minor bump): a 1.0 shard, without them, reads through the
+    dataset reader with both null, which stands for the ShadowHand."""
+    import pyarrow.dataset as pads
+
+    assert SCHEMA_VERSION == "1.1"
+    old = grasps_table(2).drop_columns(["hand", "hand_digest"])
+    old = old.replace_schema_metadata({**GRASPS.metadata, SCHEMA_VERSION_KEY: b"1.0"})
+    pq.write_table(old, tmp_path / "old.parquet")
+    read = pads.dataset([str(tmp_path / "old.parquet")], schema=GRASPS, format="parquet").to_table()
+    assert read.column("hand").to_pylist() == [None, None] and read.column("hand_pose").equals(old.column("hand_pose"))

@@ -74,11 +74,17 @@ class GeneratorIdentity:
     gpus: float = 0.0
     #: True for a replay: its records, not the request, fix the scales and counts per object.
     decides_counts: bool = False
+    #: The registry id of the hand whose candidates it gives (``ugg.hand.registry``).
+    hand: str = "shadow"
 
     @property
     def key(self) -> str:
-        """16 hex of sha256 over id, params and checkpoint: equal keys, equal candidates."""
+        """16 hex of sha256 over id, params, checkpoint and (for a hand other than the default one) the
+        hand: equal keys, equal candidates. The ShadowHand's key is what it was before hands were a
+        parameter, so its grasp ids are unchanged."""
         text = f"{self.id}\x1f{self.params_json}\x1f{self.checkpoint_sha256 or ''}"
+        if self.hand != "shadow":
+            text += f"\x1fhand={self.hand}"
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -94,6 +100,8 @@ class Generator(abc.ABC):
     #: CPUs and GPUs one sampling worker holds (GPUs only where the cluster has them).
     cpus: ClassVar[float] = 1.0
     gpus: ClassVar[float] = 0.0
+    #: The registry id of the hand whose candidates it gives; a generator of one hand sets it.
+    hand_id: str = "shadow"
 
     @property
     def block_size(self) -> int:
@@ -106,7 +114,7 @@ class Generator(abc.ABC):
         return GeneratorIdentity(
             spec=spec, id=self.id, params_json=self.params_json(), checkpoint_sha256=self.checkpoint_sha256,
             block_size=self.block_size, cpus=self.cpus, gpus=self.gpus,
-            decides_counts=self.recorded_counts.__func__ is not Generator.recorded_counts,
+            decides_counts=self.recorded_counts.__func__ is not Generator.recorded_counts, hand=self.hand_id,
         )
 
     @abc.abstractmethod

@@ -26,15 +26,21 @@ def seed_params(spec: GeneratorSpec):
         raise ValueError(f"'{spec.format()}': {exc}") from None
 
 
-def _seed(spec: GeneratorSpec) -> Generator:
+def _seed(spec: GeneratorSpec, hand: str) -> Generator:
     from ugg.seed.generator import SeedGenerator
 
-    return SeedGenerator(seed_params(spec))
+    return SeedGenerator(seed_params(spec), hand=hand)
 
 
-def _dexgraspnet(spec: GeneratorSpec) -> Generator:
+def _only_shadow(name: str, hand: str) -> None:
+    if hand != "shadow":
+        raise ValueError(f"the '{name}' generator gives ShadowHand grasps (hand 'shadow'), not hand {hand!r}")
+
+
+def _dexgraspnet(spec: GeneratorSpec, hand: str) -> Generator:
     if not spec.directory or spec.overrides:
         raise ValueError("the 'dexgraspnet' generator needs a folder and takes no KEY=VALUE: 'dexgraspnet:DIR'")
+    _only_shadow("dexgraspnet", hand)
     from ugg.generators.dexgraspnet import DexGraspNetReplay
 
     return DexGraspNetReplay(spec.directory)
@@ -48,7 +54,7 @@ def ugg_overrides(spec: GeneratorSpec, quoted: str | None = None) -> dict[str, o
     return parse_overrides(spec, UGGParams, exclude=("checkpoint",), quoted=quoted)
 
 
-def _ugg(spec: GeneratorSpec) -> Generator:
+def _ugg(spec: GeneratorSpec, hand: str) -> Generator:
     """``ugg`` (the checkpoint shipped in ``ugg/checkpoints/gen-default``) or ``ugg:DIR`` (a
     ``ugg-generator`` checkpoint folder), either with comma-separated overrides of ``UGGParams``:
     ``ugg:DIR,sampler=ddpm,steps=200,tta_steps=0`` or ``ugg:,sampler=ddim`` for the shipped one
@@ -56,7 +62,11 @@ def _ugg(spec: GeneratorSpec) -> Generator:
     The folder is everything before the first comma."""
     from ugg.gen.generator import SHIPPED_CHECKPOINT, UGGGenerator
 
-    return UGGGenerator(spec.directory or SHIPPED_CHECKPOINT, **ugg_overrides(spec))
+    generator = UGGGenerator(spec.directory or SHIPPED_CHECKPOINT, **ugg_overrides(spec))
+    if generator.hand_id != hand:
+        raise ValueError(f"generator checkpoint {spec.directory or 'ugg (shipped)'} is for hand "
+                         f"{generator.hand_id!r}, not {hand!r}")
+    return generator
 
 
 @dataclass(frozen=True)
@@ -66,7 +76,7 @@ class GeneratorKind:
 
     form: str
     takes_directory: bool
-    factory: Callable[[GeneratorSpec], Generator]
+    factory: Callable[[GeneratorSpec, str], Generator]
     check: Callable[[GeneratorSpec], object] | None = None
 
 
@@ -90,37 +100,44 @@ def parse_spec(text: str) -> tuple[GeneratorKind, GeneratorSpec]:
     return kind, GeneratorSpec.parse(text, takes_directory=kind.takes_directory)
 
 
-def make_generator(spec: str) -> Generator:
-    """The generator a spec names: ``seed[:KEY=VALUE...]`` (seed-v3), ``dexgraspnet:DIR`` (replay)
-    or ``ugg[:DIR][,KEY=VALUE...]`` (ugg-v2 from a checkpoint, see ``_ugg``).
+def make_generator(spec: str, hand: str = "shadow") -> Generator:
+    """The generator a spec names for the registered hand ``hand``: ``seed[:KEY=VALUE...]`` (seed-v3,
+    any hand), ``dexgraspnet:DIR`` (replay, ShadowHand) or ``ugg[:DIR][,KEY=VALUE...]`` (ugg-v2 from a
+    checkpoint, the checkpoint's hand; see ``_ugg``).
 
-    Raises ``ValueError`` naming the known spec forms for anything else.
+    Raises ``ValueError`` naming the known spec forms for anything else, or one line naming both
+    hands for a generator of another hand.
     """
     kind, parsed = parse_spec(spec)
-    return kind.factory(parsed)
+    return kind.factory(parsed, hand)
 
 
-def check_generator(spec: str) -> None:
+def check_generator(spec: str, hand: str = "shadow") -> None:
     """Raise ``ValueError`` (the same message ``make_generator`` would give) for an unknown or
     malformed spec, without the cost of building the generator where a cheaper check exists."""
     kind, parsed = parse_spec(spec)
-    (kind.check or kind.factory)(parsed)
+    if kind.check is not None:
+        kind.check(parsed)
+        if parsed.name == "dexgraspnet":
+            _only_shadow("dexgraspnet", hand)
+    else:
+        kind.factory(parsed, hand)
 
 
-def describe_generator(spec: str) -> GeneratorIdentity:
+def describe_generator(spec: str, hand: str = "shadow") -> GeneratorIdentity:
     """The identity and resources of the generator a spec names, as data.
 
     The seed optimiser and the replay are cheap to construct (no weights), so
     their identity is read off an instance; a checkpointed generator reads its
     config only. Raises ``ValueError`` for an unknown or malformed spec.
     """
-    return make_generator(spec).identity(spec)
+    return make_generator(spec, hand).identity(spec)
 
 
 def build_generator(identity: GeneratorIdentity) -> Generator:
     """The generator of ``identity``, built in a sampling worker; refuses one that came out different
     (e.g. a checkpoint replaced between the driver's check and the worker's load)."""
-    generator = make_generator(identity.spec)
+    generator = make_generator(identity.spec, identity.hand)
     built = generator.identity(identity.spec)
     if built != identity:
         raise ValueError(f"generator {identity.spec!r} changed since the round was planned: {identity} != {built}")
