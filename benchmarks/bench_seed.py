@@ -37,8 +37,6 @@ from ugg.conventions import POSE_JOINTS, SCALES
 from ugg.objects.instance import ObjectInstance
 from ugg.hand.registry import get_hand
 
-SHADOW = get_hand("shadow")
-
 
 def joint_angle_entropy(joints: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[float, float]:
     """Mean and std over joints of the entropy (nats) of each joint's histogram over its range
@@ -74,15 +72,15 @@ def catalogued_instances(root_uri: str, source_uri: str, scales: list[float]) ->
     return [load_instance(root_uri, ref) for ref in sorted(refs, key=lambda r: r.scale)]
 
 
-def make_seed_generator(spec: str, threads: int):
-    """The seed generator of ``spec`` (the CLI's ``--generator`` form) on ``threads`` torch threads."""
+def make_seed_generator(spec: str, threads: int, hand: str = "shadow"):
+    """The seed generator of ``spec`` (the CLI's ``--generator`` form) for ``hand`` on ``threads`` torch threads."""
     from ugg.generators.registry import make_generator
     from ugg.seed import SeedGenerator
 
-    generator = make_generator(spec)
+    generator = make_generator(spec, hand)
     if not isinstance(generator, SeedGenerator):
         raise SystemExit(f"--generator {spec!r}: this benchmark measures the seed generator")
-    return SeedGenerator(generator.params, num_threads=threads)
+    return SeedGenerator(generator.params, num_threads=threads, hand=hand)
 
 
 def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], list[np.ndarray]]:
@@ -93,7 +91,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], l
 
     # The generator sets its own threads for a call; this covers the penetration and the trials.
     torch.set_num_threads(args.threads)
-    generator = make_seed_generator(args.generator, args.threads)
+    generator = make_seed_generator(args.generator, args.threads, args.hand)
     backend = None
     if args.backend != "none":
         from workers.trials import GravityProtocol, make_backend
@@ -101,7 +99,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], l
         protocol = GravityProtocol()
         if args.density is not None:
             protocol = dataclasses.replace(protocol, object_density_kg_m3=args.density)
-        backend = make_backend(args.backend, protocol)
+        backend = make_backend(args.backend, protocol, hand=args.hand)
     rows, poses_of_rows = [], []
     for obj in catalogued_instances(args.root, source_uri, [float(s) for s in args.scales.split(",")]):
         tic, cpu_tic = time.perf_counter(), time.process_time()
@@ -115,7 +113,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], l
         poses = candidates.hand_poses
         poses_of_rows.append(poses)
         with torch.no_grad():
-            penetration = max_penetration(SHADOW, 
+            penetration = max_penetration(get_hand(args.hand), 
                 torch.as_tensor(poses, dtype=torch.float64), torch.tensor(obj.points, dtype=torch.float64)
             )
         row["max_penetration_m"] = float(penetration.mean())
@@ -134,6 +132,7 @@ def run_object(args: argparse.Namespace, source_uri: str) -> tuple[list[dict], l
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--objects", default="builtin:16")
+    parser.add_argument("--hand", default="shadow", help="the registered hand (ugg.hand.registry) the seed optimises")
     parser.add_argument("--scales", default=",".join(str(s) for s in SCALES))
     parser.add_argument("--candidates", type=int, default=32, help="grasps per (object, scale)")
     parser.add_argument("--seed", type=int, default=0)
@@ -157,7 +156,7 @@ def main() -> None:
     from multiprocessing import get_context
 
 
-    generator = make_seed_generator(args.generator, args.threads)
+    generator = make_seed_generator(args.generator, args.threads, args.hand)
     print(f"{generator.id} {generator.params_json()} threads={args.threads} workers={args.workers}", flush=True)
     sources = catalogue(args.objects, [float(s) for s in args.scales.split(",")], args.root)
     tic = time.perf_counter()
@@ -173,7 +172,8 @@ def main() -> None:
     joints = poses[:, POSE_JOINTS]
 
     grasps = len(rows) * args.candidates
-    entropy_mean, entropy_std = joint_angle_entropy(joints, SHADOW.joint_lower, SHADOW.joint_upper)
+    hand = get_hand(args.hand)
+    entropy_mean, entropy_std = joint_angle_entropy(joints, hand.joint_lower, hand.joint_upper)
     summary = {
         "grasps": grasps,
         "workers": args.workers,

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from schemas.layout import CHECKPOINTS
 from workers.dataset import Dataset
-from workers.training_data import GraspSource, split_objects, training_rounds
+from workers.training_data import GraspSource, hand_rounds, split_objects
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,8 @@ class DiscTrainRequest:
     init_from: str | None = None
     #: ``DiscriminatorConfig`` fields in place of this version's defaults (e.g. ``{"hand_geometry": "pose"}``).
     model: dict = field(default_factory=dict)
+    #: The registered hand whose rounds it learns from (every round of it, or ``rounds``, all of it).
+    hand: str = "shadow"
 
 
 def default_out(root: Dataset, name: str) -> str:
@@ -60,7 +62,9 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     from ugg.disc.train import TrainConfig, train_discriminator
 
     dataset = Dataset.open(request.root, version=request.version)
-    rounds = training_rounds(dataset, request.rounds)
+    rounds = hand_rounds(dataset, request.rounds, request.hand)
+    if request.model.get("hand", request.hand) != request.hand:
+        raise ValueError(f"--model names hand {request.model['hand']!r}, --hand is {request.hand!r}")
     split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects or not split.validation_objects:
         raise ValueError(f"need objects on both sides of the split, got {len(split.train_objects)} train and "
@@ -81,9 +85,14 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
 
         # Checked as any checkpoint is (kind, schema, weights hash) before its config is trusted.
         warm_start, warm_document = load_discriminator(request.init_from)
+        if warm_start.config.hand != request.hand:
+            raise ValueError(f"--init-from {request.init_from}: a discriminator of hand {warm_start.config.hand!r}, "
+                             f"not {request.hand!r}")
         keyed.append(warm_document["weights_sha256"])  # a warm start is other training: its own default folder
     if request.model:  # so is another model
         keyed.append(sorted(request.model.items()))
+    if request.hand != "shadow":  # and another hand (a ShadowHand folder keeps its name)
+        keyed.append(["hand", request.hand])
     data_key = hashlib.sha256(json.dumps(keyed).encode()).hexdigest()[:12]
     out = request.out or default_out(dataset, f"{request.label}-{data_key}")
     batch_size, seed = request.batch_size, request.seed
@@ -96,7 +105,7 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     def validation_batches():
         return validation.batches(batch_size)
 
-    model = dict(request.model)
+    model = {**request.model, "hand": request.hand}
     if warm_start is not None:
         # A warm start goes on training its source's model: a checkpoint from before a config field
         # existed (e.g. a loop's previous round) keeps what that field's absence means.

@@ -68,17 +68,22 @@ def describe_scorer(spec: str, keep: int | None, *, hand: str = "shadow") -> Sco
         raise ValueError(f"--disc {location}/config.json: not a {CHECKPOINT_KIND} checkpoint")
     if keep is not None and keep < 1:
         raise ValueError(f"--keep must be at least 1, got {keep}")
-    recorded = checkpoint_hand(document)
-    if recorded != hand:
-        raise ValueError(f"--disc {location}: a discriminator of hand {recorded!r}, not {hand!r}")
+    from ugg.hand.registry import describe_mismatch, get_hand
+
+    mismatch = describe_mismatch(f"--disc {location}", checkpoint_hand_identity(document), get_hand(hand))
+    if mismatch:
+        raise ValueError(mismatch)
     return ScorerIdentity(spec=spec, weights_sha256=str(document["weights_sha256"]), keep=keep)
 
 
-def checkpoint_hand(document: dict) -> str:
-    """The hand id a checkpoint's config.json records (``hand.id``); checkpoints made before hands were
-    recorded are the ShadowHand's."""
+def checkpoint_hand_identity(document: dict) -> dict:
+    """The hand identity (id, and the MJCF digest where recorded) of a checkpoint's config.json: its
+    ``hand``, else its model config's ``hand``; checkpoints made before hands were recorded are the ShadowHand's."""
     hand = document.get("hand")
-    return hand["id"] if isinstance(hand, dict) and "id" in hand else "shadow"
+    if isinstance(hand, dict) and "id" in hand:
+        return hand
+    model = (document.get("config") or {}).get("model") or {}
+    return {"id": model.get("hand", "shadow")}
 
 
 def load_scorer(identity: ScorerIdentity):

@@ -170,6 +170,22 @@ def training_rounds(dataset: Dataset, rounds: Sequence[int] | None) -> list[int]
     return chosen
 
 
+def hand_rounds(dataset: Dataset, rounds: Sequence[int] | None, hand: str) -> list[int]:
+    """The rounds a trainer of ``hand`` reads: every round of that hand when ``rounds`` is ``None``; the
+    asked rounds otherwise, each of which must hold that hand (a model learns one hand)."""
+    if rounds is None:
+        chosen = dataset.rounds_of_hand(hand, training_rounds(dataset, None))
+        if not chosen:
+            raise ValueError(f"{dataset.root.uri} has no labelled rounds of hand {hand!r} "
+                             f"(its rounds hold {sorted({dataset.hand_of_round(k) for k in dataset.rounds()})})")
+        return chosen
+    chosen = training_rounds(dataset, rounds)
+    for k in chosen:
+        if dataset.hand_of_round(k) != hand:
+            raise ValueError(f"--rounds: round {k} holds hand {dataset.hand_of_round(k)!r}, not {hand!r} (--hand)")
+    return chosen
+
+
 def split_objects(dataset: Dataset, rounds: Sequence[int] | None, seed: int, fraction: float,
                   held_out: Sequence[str] = ()) -> Split:
     """The train/validation split of the objects that have rows in ``rounds``.

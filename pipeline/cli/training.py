@@ -9,6 +9,7 @@ from pipeline.cli.common import (
     Progress,
     address_option,
     apply,
+    hand_option,
     objects_option,
     parse_rounds,
     parse_scales,
@@ -77,10 +78,12 @@ def _check_root(root: str) -> None:
 @click.option("--out", default=None, metavar="DIR", help="Checkpoint folder (default: ROOT/checkpoints/disc/<label>-<data digest>).")
 @click.option("--model", "model_json", default=None, metavar="JSON",
               help='Model config fields in place of the defaults, e.g. \'{"hand_geometry": "pose"}\'.')
+@hand_option("The registered hand whose rounds the discriminator learns from (every round of it, or --rounds, "
+             "all of it); the checkpoint records it.")
 @click.pass_obj
 def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str, epochs: int, batch_size: int,
                validation_fraction: float, seed: int, out: str | None, ray_workers: int, version_number: int | None,
-               model_json: str | None, address: str | None) -> None:
+               model_json: str | None, hand: str, address: str | None) -> None:
     """Train the physics discriminator from ROOT's labelled shards (resumes after a kill).
 
     Locally it runs plain torch on the CPU; with --address (or RAY_ADDRESS) the same
@@ -95,7 +98,7 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
     request = DiscTrainRequest(root=root, rounds=parse_rounds(rounds), label=label_column, epochs=epochs, out=out,
                                seed=seed, validation_fraction=validation_fraction, batch_size=batch_size,
                                workers=ray_workers, address=cluster_address(address), version=version_number,
-                               model=model)
+                               model=model, hand=hand)
     with ray_session(request.address):
         result = run(request, log=ctx.say)
     _print_result(ctx, result)

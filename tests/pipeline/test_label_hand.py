@@ -52,3 +52,27 @@ def test_a_round_holds_one_hand_and_unknown_or_foreign_hands_fail_in_one_line(le
     assert unknown.returncode == 2 and "'allegro'" in unknown.stderr and "leap" in unknown.stderr
     replay = run_cli("label", "--root", str(root), "--hand", "leap", "--generator", f"dexgraspnet:{tmp_path}", check=False)
     assert replay.returncode == 2 and "ShadowHand" in replay.stderr and len(replay.stderr.strip().splitlines()) == 1
+
+
+def _splitting_seed(root) -> int:
+    """A seed whose validation split (fraction 0.5) puts objects on both sides."""
+    from workers.training_data import in_validation
+
+    objects = set(Dataset.open(str(root)).grasps([0], ["object_id"]).column("object_id").to_pylist())
+    return next(seed for seed in range(100) if 0 < sum(in_validation(o, seed, 0.5) for o in objects) < len(objects))
+
+
+def test_a_discriminator_learns_leap_rows_records_its_hand_and_is_refused_by_another_hand(leap_labelled_root, tmp_path):
+    from ugg.disc.model import load_discriminator
+
+    out = tmp_path / "disc"
+    train = ["--epochs", "1", "--batch-size", "4", "--validation-fraction", "0.5", "--seed", str(_splitting_seed(leap_labelled_root))]
+    run_cli("train-disc", "--root", str(leap_labelled_root), "--hand", "leap", "--out", str(out), *train)
+    model, document = load_discriminator(out)
+    assert model.config.hand == "leap" and document["hand"] == get_hand("leap").identity
+    assert model.joints_embedding.in_features == 16 and model.keypoint_identity.shape[0] == 1 + 71 + 4
+    # No ShadowHand rounds to learn from; a LEAP discriminator does not rank ShadowHand candidates.
+    none = run_cli("train-disc", "--root", str(leap_labelled_root), "--out", str(tmp_path / "x"), *train, check=False)
+    assert none.returncode != 0 and "no labelled rounds of hand 'shadow'" in none.stderr
+    refused = run_cli("label", "--root", str(tmp_path / "other"), "--objects", "builtin:1", "--disc", str(out), check=False)
+    assert refused.returncode == 2 and "hand 'leap', not 'shadow'" in refused.stderr

@@ -85,7 +85,7 @@ HAND_GEOMETRIES = (HAND_POSE_TOKENS, HAND_KEYPOINTS, HAND_KEYPOINTS_NEAREST, HAN
 
 #: What a stored config that lacks a key meant: the behaviour of the code before the key was
 #: added, so every checkpoint written earlier loads and scores as it did.
-_STORED_CONFIG_DEFAULTS = {"hand_geometry": HAND_POSE_TOKENS}
+_STORED_CONFIG_DEFAULTS = {"hand_geometry": HAND_POSE_TOKENS, "hand": "shadow"}
 
 
 @dataclass(frozen=True)
@@ -111,6 +111,9 @@ class DiscriminatorConfig:
     #: How the hand enters (one of ``HAND_GEOMETRIES``, see the module docstring). A stored
     #: config without this key is ``"pose"`` (:meth:`from_dict`).
     hand_geometry: str = HAND_KEYPOINTS_SIGNED
+    #: The registered hand (``ugg.hand.registry``) whose grasps it scores: it sizes the joint token and
+    #: the keypoints. A stored config without this key is the ShadowHand's.
+    hand: str = "shadow"
 
     def __post_init__(self) -> None:
         if self.hand_geometry not in HAND_GEOMETRIES:
@@ -167,9 +170,9 @@ class PhysicsDiscriminator(nn.Module):
         super().__init__()
         self.config = config or DiscriminatorConfig()
         config = self.config
-        from ugg.hand.registry import DEFAULT_HAND, get_hand
+        from ugg.hand.registry import get_hand
 
-        hand = get_hand(DEFAULT_HAND)  # the discriminator is the ShadowHand's (its config records no hand yet)
+        hand = get_hand(config.hand)
         JOINT_LOWER, JOINT_UPPER = hand.joint_lower, hand.joint_upper
 
         # Not persistent: the limits come from the installed MJCF, never from a checkpoint.
@@ -278,9 +281,12 @@ class PhysicsDiscriminator(nn.Module):
     ) -> torch.Tensor:
         """One token per hand keypoint ``(B, K, width)``: its features (:func:`keypoint_features`),
         which keypoint it is, and the shared position encoding of where it is."""
+        from ugg.hand.registry import get_hand
+
         features = keypoint_features(
             points,
             hand_pose,
+            hand=get_hand(self.config.hand),
             nearest=self.config.hand_geometry in (HAND_KEYPOINTS_NEAREST, HAND_KEYPOINTS_SIGNED),
             normals=normals if self.config.needs_normals else None,
             position_scale_m=self.config.position_scale_m,
@@ -315,8 +321,11 @@ def discriminator_checkpoint_files(
     """The checkpoint files of ``model``: its weights and a config.json whose ``config`` is
     ``{"model": DiscriminatorConfig, "train": train_config}``; ``extra`` adds top-level keys
     (a command line, the split, the objects held out)."""
+    from ugg.hand.registry import get_hand
+
     document = {
         "kind": CHECKPOINT_KIND,
+        "hand": get_hand(model.config.hand).identity,
         "config": {"model": model.config.to_dict(), "train": train_config or {}},
         "metrics": metrics or {},
         "data_digests": data_digests or {},

@@ -109,19 +109,17 @@ def pushed_off(poses: np.ndarray, seed: int, low_m: float = 0.01, high_m: float 
     return out
 
 
-#: The palm frame's +y axis points out of the back of the hand, away from any grasp.
-PALM_BACK_AXIS = 1
-
-
-def moved_back(poses: np.ndarray, distance_m: float) -> np.ndarray:
-    """The poses (n, 31) with the palm moved ``distance_m`` along its back (+y of the palm frame),
-    away from the grasp: at 10 cm no finger reaches the object, a negative control."""
+def moved_back(poses: np.ndarray, distance_m: float, hand: str = "shadow") -> np.ndarray:
+    """The poses (n, hand.pose_dim) with the palm moved ``distance_m`` out of the back of the hand (against
+    its palm direction, ``Hand.spec.palm_direction``: +y of the ShadowHand's palm frame, +z of the LEAP
+    Hand's), away from the grasp: at 10 cm no finger reaches the object, a negative control."""
     from ugg.conventions import POSE_ROT6D, POSE_TRANSLATION
+    from ugg.hand.registry import get_hand
     from ugg.hand.rotations import rot6d_to_matrix
 
     out = np.array(poses, dtype=np.float64, copy=True)
-    back = rot6d_to_matrix(out[:, POSE_ROT6D])[:, :, PALM_BACK_AXIS]
-    out[:, POSE_TRANSLATION] += distance_m * back
+    back = -np.asarray(get_hand(hand).spec.palm_direction, dtype=np.float64)
+    out[:, POSE_TRANSLATION] += distance_m * (rot6d_to_matrix(out[:, POSE_ROT6D]) @ back)
     return out
 
 
