@@ -75,6 +75,8 @@ class EvalRequest:
     name: str | None = None
     shards: int = 8
     q1: Q1Params = field(default_factory=Q1Params)
+    #: The registered hand of the generator's grasps (every labelled round of the evaluation holds it).
+    hand: str = "shadow"
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,7 @@ def plan_rows(request: EvalRequest) -> list[BreakdownRow]:
     (round 1); the last is scored by ``--disc``. The ``disc`` row is derived from the last round."""
     from ugg.generators import describe_generator
 
-    identity = describe_generator(request.generator)
+    identity = describe_generator(request.generator, request.hand)
     raw = raw_variant(request.generator, json.loads(identity.params_json))
     if raw is None:
         return [BreakdownRow("raw", request.generator, 0, request.disc)]
@@ -129,11 +131,12 @@ def eval_name(request: EvalRequest, rows: list[BreakdownRow]) -> str:
 
     digests = []
     for row in rows:
-        inputs = round_inputs(row.generator, request.backend, request.protocol, request.seed, row.disc)[0]
+        inputs = round_inputs(row.generator, request.backend, request.protocol, request.seed, row.disc,
+                              hand=hand)[0]
         digests.append(inputs.digest())
     from ugg.generators import describe_generator
 
-    generator_id = describe_generator(request.generator).id
+    generator_id = describe_generator(request.generator, request.hand).id
     return f"{generator_id}-{hashlib.sha256(' '.join(digests).encode()).hexdigest()[:10]}"
 
 
@@ -190,7 +193,7 @@ def run_eval(
             RoundRequest(root=eval_root.uri, objects=request.objects, generator=row.generator, shards=request.shards,
                          round=row.round, candidates_per_object=request.candidates_per_object, scales=request.scales,
                          backend=request.backend, protocol=request.protocol, seed=request.seed, disc=row.disc,
-                         sources=tuple(sources)),
+                         sources=tuple(sources), hand=request.hand),
             runner=runner, on_event=on_event,
         )
         summaries[row.name] = summary
@@ -225,7 +228,7 @@ def requested_rows(dataset, row: BreakdownRow, request: EvalRequest, object_ids:
     from ugg.generators import describe_generator
     from workers.plan import grasp_id
 
-    identity = describe_generator(row.generator)
+    identity = describe_generator(row.generator, request.hand)
     manifest = dataset.manifest(row.round)
     scales = {scale_key(s) for s in request.scales}
     index_of: dict[str, int] = {}
@@ -247,8 +250,8 @@ def requested_rows(dataset, row: BreakdownRow, request: EvalRequest, object_ids:
     return table.sort_by([("object_id", "ascending"), ("scale_key", "ascending"), ("candidate", "ascending")])
 
 
-def q1_of_rows(eval_root: Root, table, round_index: int, params: Q1Params) -> np.ndarray:
-    """Q1 of every row (``ugg.metrics.q1``), per (object, scale) at once; cached per round by grasp id."""
+def q1_of_rows(eval_root: Root, table, round_index: int, params: Q1Params, hand: str = "shadow") -> np.ndarray:
+    """Q1 of every row (``ugg.metrics.q1``) of ``hand``, per (object, scale) at once; cached per round by grasp id."""
     import pyarrow as pa
 
     from ugg.metrics.q1 import q1
@@ -269,22 +272,25 @@ def q1_of_rows(eval_root: Root, table, round_index: int, params: Q1Params) -> np
         for key in dict.fromkeys(keys[i] for i in missing):
             rows = [i for i in missing if keys[i] == key]
             sub = table.take(pa.array([rows[0]]))
-            values[rows] = q1(poses[rows], batch_points(sub, "points")[0], batch_points(sub, "normals")[0], params)
+            values[rows] = q1(poses[rows], batch_points(sub, "points")[0], batch_points(sub, "normals")[0], params,
+                              hand=hand)
         cached.update(zip(ids, values.tolist()))
         eval_root.write_table_atomic(cache_path, pa.table({"grasp_id": list(cached), "q1": list(cached.values())}))
     return values
 
 
-def table_of(table, q1_values: np.ndarray) -> dict:
+def table_of(table, q1_values: np.ndarray, hand: str = "shadow") -> dict:
     """The Table 1 columns of a set of labelled rows."""
     from ugg.conventions import POSE_JOINTS
+    from ugg.hand.registry import get_hand
     from ugg.metrics.entropy import joint_angle_entropy
 
     n = table.num_rows
     if not n:
         return {key: None for key in TABLE_KEYS} | {"candidates": 0}
     poses = np.asarray(table.column("hand_pose").combine_chunks().flatten().to_numpy(), np.float64).reshape(n, -1)
-    entropy = joint_angle_entropy(poses[:, POSE_JOINTS])
+    limits = get_hand(hand)
+    entropy = joint_angle_entropy(poses[:, POSE_JOINTS], limits.joint_lower, limits.joint_upper)
     return {
         "success": float(np.mean(table.column("success").to_numpy(zero_copy_only=False))),
         "success_all6": float(np.mean(table.column("success_all6").to_numpy(zero_copy_only=False))),
@@ -325,8 +331,8 @@ def compute_tables(eval_root: Root, request: EvalRequest, rows: list[BreakdownRo
     for row in rows:
         selected = requested_rows(dataset, row, request, object_ids)
         log(f"eval: Q1 of {selected.num_rows} {row.name} candidates")
-        q1_values = q1_of_rows(eval_root, selected, row.round, request.q1)
-        tables[row.name] = table_of(selected, q1_values)
+        q1_values = q1_of_rows(eval_root, selected, row.round, request.q1, request.hand)
+        tables[row.name] = table_of(selected, q1_values, request.hand)
         details[row.name] = {"per_object": _success_by(selected, "object_name"), "per_scale": _success_by(selected, "scale_key")}
         last = (selected, q1_values)
     if request.disc is not None and last is not None:
@@ -337,7 +343,7 @@ def compute_tables(eval_root: Root, request: EvalRequest, rows: list[BreakdownRo
         keys = list(zip(selected.column("object_id").to_pylist(), selected.column("scale_key").to_pylist()))
         kept = top_n_per_group(scores, keys, keep)
         chosen = selected.take(pa.array(kept))
-        tables["disc"] = table_of(chosen, q1_values[kept])
+        tables["disc"] = table_of(chosen, q1_values[kept], request.hand)
         details["disc"] = {"per_object": _success_by(chosen, "object_name"), "per_scale": _success_by(chosen, "scale_key")}
     return tables, details
 
@@ -381,14 +387,14 @@ def _document(request, rows, name, eval_root, tables, details, keep, sources) ->
     from ugg.generators import describe_generator
     from workers.dataset import Dataset
 
-    identity = describe_generator(request.generator)
+    identity = describe_generator(request.generator, request.hand)
     gen_location = generator_checkpoint(request.generator)
     gen_trained = training_objects(_config_of(gen_location)) if gen_location else set()
     disc_identity, disc_trained = None, set()
     if request.disc is not None:
         from workers.scorers import describe_scorer, disc_location
 
-        scorer = describe_scorer(request.disc, None)
+        scorer = describe_scorer(request.disc, None, hand=request.hand)
         disc_identity = {"spec": request.disc, "weights_sha256": scorer.weights_sha256, "keep": keep}
         disc_trained = training_objects(_config_of(disc_location(request.disc)))
     catalogue = Dataset(eval_root).catalogue(["object_id", "source", "name"])

@@ -108,7 +108,7 @@ def _successful_hands(root: str, count: int, seed: int) -> np.ndarray:
 
 def generate(mode: str, spec: str, out: str | Path, *, root: str | None = None, objects: str | None = None,
              scales: Sequence[float] = (0.1,), count: int = 16, seed: int = 0,
-             log: Callable[[str], None] = print) -> dict:
+             log: Callable[[str], None] = print, hand: str = "shadow") -> dict:
     """Sample ``count`` results per object (grasp mode) or in all (object, joint modes) into ``out``;
     returns a summary (also written as ``out/generate.json``)."""
     import torch
@@ -120,7 +120,7 @@ def generate(mode: str, spec: str, out: str | Path, *, root: str | None = None, 
         raise ValueError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
     if count < 1:
         raise ValueError(f"--count must be at least 1, got {count}")
-    generator = make_generator(spec)
+    generator = make_generator(spec, hand)
     if not isinstance(generator, UGGGenerator):
         raise ValueError(f"generate needs a UGG generator (ugg[:DIR]), not {spec!r}")
     out = Path(out)

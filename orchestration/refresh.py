@@ -62,6 +62,8 @@ class RefreshRequest:
     round: int | None = None
     shards: int = 8
     relabel: bool = False
+    #: The registered hand whose grasps it samples and labels (its rounds hold that hand).
+    hand: str = "shadow"
     #: A discriminator (folder, URI or ``default``) scoring every candidate, and the top n kept per (object, scale).
     disc: str | None = None
     keep: int | None = None
@@ -157,7 +159,7 @@ def refresh(
     # Bad input fails before the lease is taken.
     sources = resolve_objects(request.objects)
     inputs, identity, backend, _, _ = round_inputs(request.generator, request.backend, request.protocol, request.seed,
-                                                   request.disc, request.keep)
+                                                   request.disc, request.keep, hand=request.hand)
     if identity.decides_counts:
         raise ValueError(f"--generator {request.generator}: refresh labels sampled candidates; replay with 'label'")
     root = Root.open(request.root)
@@ -247,7 +249,7 @@ def refresh(
                     root=root.uri, objects=request.objects, generator=request.generator, shards=request.shards,
                     round=outcome.round, candidates_per_object=request.candidates_per_object,
                     scales=tuple(request.scales), backend=request.backend, protocol=request.protocol,
-                    seed=request.seed, disc=request.disc, keep=request.keep,
+                    seed=request.seed, disc=request.disc, keep=request.keep, hand=request.hand,
                     sources=tuple(todo) if todo else tuple(s for s in sources if content_ids.get(s.uri) in in_round),
                     content_ids=tuple(sorted(content_ids.items())),
                 ),
@@ -278,7 +280,7 @@ def refresh(
                 learnt[source.uri] = SourceRecord(sha256=learnt[source.uri].sha256, reason=reason)
         dataset = Dataset(root)
         if request.retrain_disc_after is not None:
-            outcome.retrained_disc = _retrain_disc_if_due(dataset, request.retrain_disc_after)
+            outcome.retrained_disc = _retrain_disc_if_due(dataset, request.retrain_disc_after, request.hand)
             if outcome.retrained_disc:
                 changed |= {"retrained_disc": outcome.retrained_disc}
         version = write_version(dataset, changed=changed, generator=identity.id, backend=backend,
@@ -287,7 +289,7 @@ def refresh(
     return outcome
 
 
-def _retrain_disc_if_due(dataset, after_rows: int) -> str | None:
+def _retrain_disc_if_due(dataset, after_rows: int, hand: str) -> str | None:
     """Train a discriminator on every round when ``after_rows`` rows arrived since the last one refresh trained.
 
     The last training's row count is in ``checkpoints/disc/refresh/trained_rows.json``; each training
@@ -302,7 +304,7 @@ def _retrain_disc_if_due(dataset, after_rows: int) -> str | None:
     trained = json.loads(dataset.root.read_bytes(marker))["rows"] if dataset.root.exists(marker) else 0
     if rows - trained < after_rows:
         return None
-    result = train_disc(DiscTrainRequest(root=dataset.root.uri), log=lambda message: None)
+    result = train_disc(DiscTrainRequest(root=dataset.root.uri, hand=hand), log=lambda message: None)
     dataset.root.write_bytes_atomic(marker, (json.dumps({"rows": rows, "checkpoint": result["out"]}) + "\n").encode())
     return result["out"]
 

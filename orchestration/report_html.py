@@ -708,11 +708,14 @@ def _grasp_views(dataset: Dataset, rounds: Sequence[int] | None, rows: _Rows, he
     from markupsafe import Markup
 
     wanted = sorted(str(rows.grasp_id[i]) for _, _, indices in picked for i in indices)
-    poses_table = dataset.grasps(rounds, ["grasp_id", "hand_pose"], pc.field("grasp_id").isin(wanted))
+    poses_table = dataset.grasps(rounds, ["grasp_id", "hand_pose", "hand"], pc.field("grasp_id").isin(wanted))
     pose_of = {gid: np.asarray(pose, np.float64) for gid, pose in zip(poses_table.column("grasp_id").to_pylist(),
                                                                        poses_table.column("hand_pose").to_pylist())}
+    # The rows' hand (null in shards of schema 1.0: the ShadowHand); the reader reads one hand's rounds.
+    hand_of = dict(zip(poses_table.column("grasp_id").to_pylist(), poses_table.column("hand").to_pylist()))
     for number, (object_id, scale, indices) in enumerate(picked):
-        hands, hand_faces = _hand_meshes(np.stack([pose_of[str(rows.grasp_id[i])] for i in indices]))
+        hands, hand_faces = _hand_meshes(np.stack([pose_of[str(rows.grasp_id[i])] for i in indices]),
+                                         hand=hand_of[str(rows.grasp_id[indices[0]])])
         figure = _grasp_figure(_object_geometry(dataset, object_id, scale),
                                [(rows, i, hand, hand_faces) for i, hand in zip(indices, hands)])
         div = figure.to_html(full_html=False, include_plotlyjs=False, div_id=f"grasp3d-{number}",

@@ -33,7 +33,7 @@ import numpy as np
 
 from schemas.layout import CHECKPOINTS
 from workers.dataset import Dataset, batch_points
-from workers.training_data import GraspSource, Split, split_objects, training_rounds
+from workers.training_data import GraspSource, Split, hand_rounds, split_objects
 
 #: Diffusion steps of each preset when ``--steps`` is not given.
 DEFAULT_STEPS = {"tiny": 300, "tiny-v2": 300, "cpu": 6000, "cpu-v2": 10000, "paper": 20000}
@@ -233,7 +233,9 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     if request.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {request.threads}")
     dataset = Dataset.open(request.root, version=request.version)
-    rounds = training_rounds(dataset, request.rounds)
+    # The generator learns ShadowHand grasps (it is not yet sized per hand): a root's rounds of other
+    # hands are not its data, and --rounds naming one is refused.
+    rounds = hand_rounds(dataset, request.rounds, "shadow")
     split: Split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects:
         raise ValueError(f"{dataset.root.uri}: no training objects left after holding out {len(split.validation_objects)}")

@@ -26,13 +26,15 @@ class LabelledGrasp:
     protocol_params: str
     dir_held: tuple[bool, ...]
     shard_path: str
+    #: The row's hand (``None`` in shards of schema 1.0: the ShadowHand).
+    hand: str | None = None
 
 
 def find_grasp(root: Root, grasp_id: str) -> LabelledGrasp:
     """The row of ``grasp_id`` in any round's shards; ``KeyError`` naming ROOT if absent."""
     from workers.dataset import Dataset
 
-    columns = ["grasp_id", "object_id", "scale", "hand_pose", "backend", "protocol_params", "dir_held"]
+    columns = ["grasp_id", "object_id", "scale", "hand_pose", "backend", "protocol_params", "dir_held", "hand"]
     row = Dataset(root).find_grasp(grasp_id, columns)
     return LabelledGrasp(
         grasp_id=grasp_id,
@@ -43,6 +45,7 @@ def find_grasp(root: Root, grasp_id: str) -> LabelledGrasp:
         protocol_params=row["protocol_params"],
         dir_held=tuple(row["dir_held"]),
         shard_path=row["shard_path"],
+        hand=row["hand"],
     )
 
 
@@ -69,5 +72,7 @@ def replay_grasp(root_uri: str, grasp_id: str, out: str | Path, backend: str | N
     root = Root.open(root_uri)
     grasp = find_grasp(root, grasp_id)
     obj = load_instance(root.uri, object_ref(root, grasp.object_id, grasp.scale))
-    engine = make_backend(backend or grasp.backend, protocol_from_json(grasp.protocol_params))
+    # The row's hand (null in shards of schema 1.0: the ShadowHand) is simulated and drawn.
+    hand = grasp.hand or "shadow"
+    engine = make_backend(backend or grasp.backend, protocol_from_json(grasp.protocol_params), hand=hand)
     return record_trial(engine, obj, grasp.hand_pose, out, direction=direction or default_direction(grasp.dir_held))

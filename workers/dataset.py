@@ -229,8 +229,11 @@ class Dataset:
                 ids = pq.read_table(handle, columns=["grasp_id"]).column("grasp_id")
                 hits = pc.index(ids, grasp_id).as_py()
                 if hits >= 0:
-                    row = pq.read_table(handle, columns=list(columns) if columns else None).slice(hits, 1)
-                    return row.to_pylist()[0] | {"shard_path": path}
+                    # A column added by a later schema (``hand`` in 1.1) reads as None from an older shard.
+                    present = pq.read_schema(handle).names
+                    wanted = [c for c in columns if c in present] if columns else None
+                    row = pq.read_table(handle, columns=wanted).slice(hits, 1).to_pylist()[0]
+                    return {c: None for c in (columns or ())} | row | {"shard_path": path}
         raise KeyError(f"no grasp '{grasp_id}' in the shards under {self.root.uri}")
 
     # --- catalogue ----------------------------------------------------------------

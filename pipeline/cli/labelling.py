@@ -130,11 +130,13 @@ def _print_summary(summary) -> None:
 @shards_option(help="Shards per labelled round.")
 @click.option("--json", "json_file", default=None, type=click.Path(dir_okay=False), metavar="FILE",
               help="Also write eval.json's content to FILE.")
+@hand_option("The registered hand of the generator's grasps; the evaluation's rounds, Q1 and entropy are that hand's.")
 @execution_options
 @click.pass_obj
 def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, disc: str | None, keep: int | None,
                  candidates_per_object: int, scales: str, backend: str, protocol: str | None, seed: int, name: str | None,
-                 shards: int, json_file: str | None, workers: int | None, address: str | None, executor: str) -> None:
+                 shards: int, json_file: str | None, hand: str, workers: int | None, address: str | None,
+                 executor: str) -> None:
     """The paper's Table 1 for GEN on SOURCE: success, success_all6, Q1, max penetration, joint-angle entropy,
     with the breakdown rows raw, + TTA and + discriminator top-n.
 
@@ -143,8 +145,8 @@ def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, 
     """
     from pipeline.inputs import bad
 
-    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
-    check_disc(disc, keep, candidates_per_object)
+    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales, hand)
+    check_disc(disc, keep, candidates_per_object, hand=hand)
     from orchestration.evaluate import (
         EvalRequest,
         check_name,
@@ -163,7 +165,7 @@ def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, 
             raise bad("--name", str(exc)) from None
     request = EvalRequest(root=root, generator=generator, objects=objects_spec, disc=disc, keep=keep,
                           candidates_per_object=candidates_per_object, scales=parsed_scales, backend=backend,
-                          protocol=protocol, seed=seed, name=name, shards=shards)
+                          protocol=protocol, seed=seed, name=name, shards=shards, hand=hand)
     rows = plan_rows(request)
     evaluation = eval_name(request, rows)
 
@@ -207,11 +209,12 @@ def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, 
 @keep_option("With --disc: simulate only the top N of each (object, scale)'s new candidates.")
 @click.option("--retrain-disc-after", type=click.IntRange(min=1), default=None, metavar="N",
               help="Retrain the discriminator on every round once N new rows arrived since refresh last trained it.")
+@hand_option("The registered hand whose grasps refresh samples and labels (its rounds hold that hand).")
 @execution_options
 @click.pass_obj
 def refresh(ctx: CliContext, root: str, objects_spec: str, generator: str, candidates_per_object: int, scales: str,
             backend: str, protocol: str | None, seed: int, round_index: int | None, shards: int, relabel: bool,
-            disc: str | None, keep: int | None, retrain_disc_after: int | None, workers: int | None,
+            disc: str | None, keep: int | None, retrain_disc_after: int | None, hand: str, workers: int | None,
             address: str | None, executor: str) -> None:
     """The nightly job: catalogue and label only what SOURCE has that ROOT lacks, then write a dataset version.
 
@@ -219,8 +222,8 @@ def refresh(ctx: CliContext, root: str, objects_spec: str, generator: str, candi
     inputs quarantined, the rest labelled), 75 another refresh holds ROOT,
     2 bad input.
     """
-    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
-    check_disc(disc, keep)
+    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales, hand)
+    check_disc(disc, keep, hand=hand)
     from orchestration.refresh import RefreshRequest
     from orchestration.refresh import refresh as run_refresh
 
@@ -235,7 +238,7 @@ def refresh(ctx: CliContext, root: str, objects_spec: str, generator: str, candi
     request = RefreshRequest(root=root, objects=objects_spec, generator=generator,
                              candidates_per_object=candidates_per_object, scales=parsed_scales,
                              backend=backend, protocol=protocol, seed=seed, round=round_index, shards=shards,
-                             relabel=relabel, disc=disc, keep=keep, retrain_disc_after=retrain_disc_after)
+                             relabel=relabel, disc=disc, keep=keep, retrain_disc_after=retrain_disc_after, hand=hand)
     try:
         with Progress(ctx.quiet) as progress:
             outcome = run_refresh(request, make_runner=runner_when_needed, on_event=progress.event)
@@ -282,13 +285,15 @@ def refresh(ctx: CliContext, root: str, objects_spec: str, generator: str, candi
 @trial_options
 @shards_option()
 @click.option("--force", is_flag=True, help="Start over a loop of this name that was made from other inputs.")
+@hand_option("The registered hand of the loop (it trains the UGG generator, sized for the ShadowHand only so far: "
+             "another hand is refused in one line).")
 @execution_options
 @click.pass_obj
 def loop(ctx: CliContext, root: str, objects_spec: str, rounds: int, name: str, preset: str, generator: str,
          candidates_per_object: int, keep: int | None, held_out: str | None, held_out_fraction: float | None,
          patience: int | None, gen_steps: int | None, gen_batch_size: int, disc_epochs: int, sampling: str,
-         scales: str, backend: str, protocol: str | None, seed: int, shards: int, force: bool, workers: int | None,
-         address: str | None, executor: str) -> None:
+         scales: str, backend: str, protocol: str | None, seed: int, shards: int, force: bool, hand: str,
+         workers: int | None, address: str | None, executor: str) -> None:
     """Generate, label, train the discriminator and the generator, round after round.
 
     Round 0 samples with --generator; round k > 0 with the generator trained
@@ -299,6 +304,9 @@ def loop(ctx: CliContext, root: str, objects_spec: str, rounds: int, name: str, 
     """
     from pipeline.inputs import bad
 
+    if hand != "shadow":
+        raise bad("--hand", f"the loop trains the UGG generator, which learns ShadowHand grasps only so far "
+                            f"(hand 'shadow'), not {hand!r}")
     parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
     if held_out and held_out_fraction is not None:
         raise bad("--held-out", "give --held-out or --held-out-fraction, not both")

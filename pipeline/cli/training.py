@@ -63,6 +63,14 @@ trainer_options = apply(
 )
 
 
+def _only_shadowhand_generators(hand: str) -> None:
+    """The UGG generator is sized for the ShadowHand only so far: another hand fails in one line."""
+    if hand != "shadow":
+        from pipeline.inputs import bad
+
+        raise bad("--hand", f"the UGG generator learns ShadowHand grasps only so far (hand 'shadow'), not {hand!r}")
+
+
 def _check_root(root: str) -> None:
     from pipeline.inputs import check_root
 
@@ -122,11 +130,13 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
               help="torch threads of a local run (more help only on an otherwise idle machine).")
 @seed_option("Seeds the split, the batch order and the noise.")
 @click.option("--out", default=None, metavar="DIR", help="Checkpoint folder (default: ROOT/checkpoints/gen/<preset>-<digest>).")
+@hand_option("The registered hand whose rounds the generator learns from. The UGG generator is sized for the "
+             "ShadowHand only so far: another hand is refused in one line.")
 @click.pass_obj
 def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps: int | None, batch_size: int,
               validation_fraction: float, held_out: str | None, init_from: str | None, retrain_vaes: bool,
               grasp_fraction: float | None, threads: int, seed: int, out: str | None,
-              ray_workers: int, version_number: int | None, address: str | None) -> None:
+              ray_workers: int, version_number: int | None, address: str | None, hand: str) -> None:
     """Train the UGG generator (hand VAE, object VAE, diffusion) from ROOT's successful rows.
 
     Each part resumes after a kill; a finished run returns at once. The result
@@ -135,6 +145,7 @@ def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps
     Train's TorchTrainer with the same training function.
     """
     _check_root(root)
+    _only_shadowhand_generators(hand)
     from orchestration.runtime import cluster_address
     from orchestration.train_gen import GenTrainRequest
     from orchestration.train_gen import train_gen as run
@@ -160,9 +171,10 @@ def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps
               help="Samples per (object, scale) in grasp mode, in all otherwise.")
 @seed_option()
 @click.option("--out", required=True, metavar="DIR", help="Folder for grasps.parquet, points/*.ply and generate.json.")
+@hand_option("The registered hand the generator's grasps are for (a checkpoint of another hand is refused).")
 @click.pass_obj
 def generate(ctx: CliContext, mode: str, generator_spec: str, root: str | None, objects_spec: str | None, scales: str,
-             count: int, seed: int, out: str) -> None:
+             count: int, seed: int, out: str, hand: str) -> None:
     """Sample a UGG generator in grasp, object or joint mode and write the results for inspection."""
     from pipeline.inputs import check_generator, check_objects, check_root
 
@@ -170,9 +182,9 @@ def generate(ctx: CliContext, mode: str, generator_spec: str, root: str | None, 
         check_root(root, must_exist=True)
     if objects_spec is not None:
         check_objects(objects_spec, "--objects")
-    check_generator(generator_spec)
+    check_generator(generator_spec, hand=hand)
     from orchestration.generate import generate as run
 
     summary = run(mode, generator_spec, out, root=root, objects=objects_spec, scales=parse_scales(scales), count=count,
-                  seed=seed, log=ctx.say)
+                  seed=seed, log=ctx.say, hand=hand)
     ctx.say(f"wrote {summary['rows']} rows to {out}")
