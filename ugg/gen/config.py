@@ -11,11 +11,12 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-#: The ShadowHand's joints: the generator is not yet sized per hand (issue 32).
-_SHADOW_JOINTS = 22
 from ugg.gen.denoiser import DenoiserConfig
 from ugg.gen.hand_vae import HandVAEConfig
 from ugg.gen.object_vae import ObjectVAEConfig
+
+#: The ShadowHand's joints: the generator is not yet sized per hand (issue 32).
+_SHADOW_JOINTS = 22
 
 
 @dataclass(frozen=True)
