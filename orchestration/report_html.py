@@ -612,19 +612,23 @@ def _pick_grasps(rows: _Rows, held_out: frozenset[str], max_objects: int, per_ob
     return picked
 
 
-def _hand_template():
+def _hand_template(hand):
     """The hand's collision primitives as one triangle mesh in primitive frames: (vertices, faces, primitive index)."""
     import numpy as np
     import trimesh
 
     from ugg.hand.geometry import primitives
 
-    prims = primitives(_cpu(), _float64())
+    prims = primitives(hand, _cpu(), _float64())
+    meshes = [p for p in hand.description.primitives if p.kind == "mesh"]
     vertices, faces, owner, offset = [], [], [], 0
     for g in range(len(prims.names)):
         if bool(prims.is_capsule[g]):
             mesh = trimesh.creation.capsule(height=2 * float(prims.half_length[g]), radius=float(prims.radius[g]),
                                             count=list(CAPSULE_SEGMENTS))
+        elif bool(prims.is_mesh[g]):
+            hull = meshes[g - (len(prims.names) - prims.n_meshes)]
+            mesh = trimesh.Trimesh(hull.vertices, hull.faces, process=False)
         else:
             mesh = trimesh.creation.box(extents=2 * prims.half_extent[g].numpy())
         vertices.append(np.asarray(mesh.vertices))
@@ -646,17 +650,20 @@ def _float64():
     return torch.float64
 
 
-def _hand_meshes(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World vertices (B, V, 3) of the hand's collision geometry at poses (B, 31), and the shared faces (F, 3)."""
+def _hand_meshes(poses: np.ndarray, hand=None) -> tuple[np.ndarray, np.ndarray]:
+    """World vertices (B, V, 3) of the hand's collision geometry at poses (B, hand.pose_dim), and the shared
+    faces (F, 3). ``hand``: a registered hand or its id; ``None`` is the ShadowHand (rows that record no hand)."""
     import torch
 
     from ugg.hand.geometry import primitive_frames, primitives
     from ugg.hand.kinematics import forward_kinematics
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
 
-    template, faces, owner = _hand_template()
+    hand = get_hand(DEFAULT_HAND if hand is None else hand)
+    template, faces, owner = _hand_template(hand)
     with torch.no_grad():
-        frames = primitive_frames(forward_kinematics(torch.as_tensor(poses, dtype=torch.float64)),
-                                  primitives(_cpu(), _float64()))
+        frames = primitive_frames(forward_kinematics(hand, torch.as_tensor(poses, dtype=torch.float64)),
+                                  primitives(hand, _cpu(), _float64()))
         rotation = frames.rotation[:, owner]  # (B, V, 3, 3)
         translation = frames.translation[:, owner]
         placed = (rotation @ torch.as_tensor(template)[None, :, :, None]).squeeze(-1) + translation
@@ -708,11 +715,14 @@ def _grasp_views(dataset: Dataset, rounds: Sequence[int] | None, rows: _Rows, he
     from markupsafe import Markup
 
     wanted = sorted(str(rows.grasp_id[i]) for _, _, indices in picked for i in indices)
-    poses_table = dataset.grasps(rounds, ["grasp_id", "hand_pose"], pc.field("grasp_id").isin(wanted))
+    poses_table = dataset.grasps(rounds, ["grasp_id", "hand_pose", "hand"], pc.field("grasp_id").isin(wanted))
     pose_of = {gid: np.asarray(pose, np.float64) for gid, pose in zip(poses_table.column("grasp_id").to_pylist(),
                                                                        poses_table.column("hand_pose").to_pylist())}
+    # The rows' hand (null in shards of schema 1.0: the ShadowHand); the reader reads one hand's rounds.
+    hand_of = dict(zip(poses_table.column("grasp_id").to_pylist(), poses_table.column("hand").to_pylist()))
     for number, (object_id, scale, indices) in enumerate(picked):
-        hands, hand_faces = _hand_meshes(np.stack([pose_of[str(rows.grasp_id[i])] for i in indices]))
+        hands, hand_faces = _hand_meshes(np.stack([pose_of[str(rows.grasp_id[i])] for i in indices]),
+                                         hand=hand_of[str(rows.grasp_id[indices[0]])])
         figure = _grasp_figure(_object_geometry(dataset, object_id, scale),
                                [(rows, i, hand, hand_faces) for i, hand in zip(indices, hands)])
         div = figure.to_html(full_html=False, include_plotlyjs=False, div_id=f"grasp3d-{number}",

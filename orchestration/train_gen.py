@@ -34,7 +34,7 @@ import numpy as np
 from schemas.layout import CHECKPOINTS
 from workers.storage import LocalMirror, public_uri
 from workers.dataset import Dataset, batch_points
-from workers.training_data import GraspSource, Split, split_objects, training_rounds
+from workers.training_data import GraspSource, Split, hand_rounds, split_objects
 
 #: Diffusion steps of each preset when ``--steps`` is not given.
 DEFAULT_STEPS = {"tiny": 300, "tiny-v2": 300, "cpu": 6000, "cpu-v2": 10000, "paper": 20000}
@@ -110,6 +110,13 @@ def _anchor_rng(grasp_id: str) -> np.random.Generator:
     return np.random.default_rng(int.from_bytes(hashlib.sha256(f"anchors|{grasp_id}".encode()).digest()[:8], "big"))
 
 
+def _hand_of(batch: dict):
+    """The hand of a batch's rows: the ShadowHand, the generator's only hand so far (issue 32)."""
+    from ugg.hand.registry import DEFAULT_HAND, get_hand
+
+    return get_hand(DEFAULT_HAND)
+
+
 def _with_anchors(batch: dict) -> dict:
     """``batch`` with contact anchors for the rows that have none, drawn from the hand surface within η."""
     missing = np.flatnonzero(~np.asarray(batch["anchor_mask"], dtype=bool))
@@ -121,7 +128,7 @@ def _with_anchors(batch: dict) -> dict:
 
     anchors = batch["anchors"].copy()
     for row in missing:
-        anchors[row] = contact_anchors(torch.as_tensor(batch["hand_pose"][row : row + 1]),
+        anchors[row] = contact_anchors(_hand_of(batch), torch.as_tensor(batch["hand_pose"][row : row + 1]),
                                        torch.as_tensor(batch["points"][row]), ANCHOR_ETA_M,
                                        _anchor_rng(batch["grasp_id"][row]))[0]
     return {**batch, "anchors": anchors}
@@ -227,7 +234,9 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     if request.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {request.threads}")
     dataset = Dataset.open(request.root, version=request.version)
-    rounds = training_rounds(dataset, request.rounds)
+    # The generator learns ShadowHand grasps (it is not yet sized per hand): a root's rounds of other
+    # hands are not its data, and --rounds naming one is refused.
+    rounds = hand_rounds(dataset, request.rounds, "shadow")
     split: Split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects:
         raise ValueError(f"{dataset.root.public_uri}: no training objects left after holding out {len(split.validation_objects)}")

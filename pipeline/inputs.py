@@ -75,13 +75,14 @@ def refuse_recorded_credentials(text: str, param_hint: str) -> None:
                                   "credentials: give them through the environment (AWS_ACCESS_KEY_ID, ...)")
 
 
-def check_generator(spec: str, param_hint: str = "--generator") -> None:
-    """The generator spec parses (checked without building the generator: no torch)."""
+def check_generator(spec: str, param_hint: str = "--generator", *, hand: str = "shadow") -> None:
+    """The generator spec parses and gives grasps of ``hand`` (checked without building the generator
+    where a cheaper check exists: no torch)."""
     from ugg.generators import check_generator as check_spec
 
     refuse_recorded_credentials(spec, param_hint)
     try:
-        check_spec(spec)
+        check_spec(spec, hand)
     except (ValueError, FileNotFoundError) as exc:
         raise bad(param_hint, str(exc)) from None
 

@@ -54,8 +54,9 @@ def _read(location: str, name: str) -> bytes:
         raise ValueError(f"--disc {location}: no {name} there (a checkpoint folder holds model.safetensors and config.json)") from None
 
 
-def describe_scorer(spec: str, keep: int | None) -> ScorerIdentity:
-    """The identity of ``spec`` from its config.json alone (no weights loaded); ``ValueError`` if it is not a discriminator."""
+def describe_scorer(spec: str, keep: int | None, *, hand: str = "shadow") -> ScorerIdentity:
+    """The identity of ``spec`` from its config.json alone (no weights loaded); ``ValueError`` if it is not a
+    discriminator, or (one line naming both) a discriminator of another hand than ``hand``."""
     from ugg.disc.model import CHECKPOINT_KIND
 
     location = disc_location(spec)
@@ -67,7 +68,22 @@ def describe_scorer(spec: str, keep: int | None) -> ScorerIdentity:
         raise ValueError(f"--disc {location}/config.json: not a {CHECKPOINT_KIND} checkpoint")
     if keep is not None and keep < 1:
         raise ValueError(f"--keep must be at least 1, got {keep}")
+    from ugg.hand.registry import describe_mismatch, get_hand
+
+    mismatch = describe_mismatch(f"--disc {location}", checkpoint_hand_identity(document), get_hand(hand))
+    if mismatch:
+        raise ValueError(mismatch)
     return ScorerIdentity(spec=spec, weights_sha256=str(document["weights_sha256"]), keep=keep)
+
+
+def checkpoint_hand_identity(document: dict) -> dict:
+    """The hand identity (id, and the MJCF digest where recorded) of a checkpoint's config.json: its
+    ``hand``, else its model config's ``hand``; checkpoints made before hands were recorded are the ShadowHand's."""
+    hand = document.get("hand")
+    if isinstance(hand, dict) and "id" in hand:
+        return hand
+    model = (document.get("config") or {}).get("model") or {}
+    return {"id": model.get("hand", "shadow")}
 
 
 def load_scorer(identity: ScorerIdentity):

@@ -22,7 +22,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ugg.conventions import N_CONTACTS, POSE_DIM, scale_key
+from ugg.conventions import N_CONTACTS, scale_key
 from workers.dataset import Dataset, batch_points, scale_key_array
 
 #: Columns a training batch reads from the shards.
@@ -136,7 +136,7 @@ class GraspSource:
     def _arrays(self, table: pa.Table) -> dict:
         keys = list(zip(table.column("object_id").to_pylist(), scale_key_array(table.column("scale")).to_pylist()))
         self._load_points(set(keys))
-        poses = table.column("hand_pose").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, POSE_DIM)
+        poses = table.column("hand_pose").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, table.schema.field("hand_pose").type.list_size)
         anchors_column = table.column("contact_anchors").combine_chunks()
         mask = ~np.asarray(anchors_column.is_null(), dtype=bool)
         anchors = np.zeros((len(table), N_CONTACTS, 3), np.float32)
@@ -167,6 +167,22 @@ def training_rounds(dataset: Dataset, rounds: Sequence[int] | None) -> list[int]
     missing = sorted(set(chosen) - set(dataset.rounds()))
     if missing:
         raise ValueError(f"--rounds: {dataset.root.public_uri} has no round {missing[0]} (it has {dataset.rounds()})")
+    return chosen
+
+
+def hand_rounds(dataset: Dataset, rounds: Sequence[int] | None, hand: str) -> list[int]:
+    """The rounds a trainer of ``hand`` reads: every round of that hand when ``rounds`` is ``None``; the
+    asked rounds otherwise, each of which must hold that hand (a model learns one hand)."""
+    if rounds is None:
+        chosen = dataset.rounds_of_hand(hand, training_rounds(dataset, None))
+        if not chosen:
+            raise ValueError(f"{dataset.root.uri} has no labelled rounds of hand {hand!r} "
+                             f"(its rounds hold {sorted({dataset.hand_of_round(k) for k in dataset.rounds()})})")
+        return chosen
+    chosen = training_rounds(dataset, rounds)
+    for k in chosen:
+        if dataset.hand_of_round(k) != hand:
+            raise ValueError(f"--rounds: round {k} holds hand {dataset.hand_of_round(k)!r}, not {hand!r} (--hand)")
     return chosen
 
 

@@ -19,6 +19,7 @@ from pipeline.cli.common import (
     disc_option,
     execution_options,
     generator_option,
+    hand_option,
     keep_option,
     make_runner,
     objects_option,
@@ -55,27 +56,29 @@ trial_options = apply(backend_option(), protocol_option, seed_option())
 @click.option("--verbose", "-v", is_flag=True,
               help="Also the executor line, and the summary table when there was nothing to do.")
 @click.option("--json", "as_json", is_flag=True, help="Print the round's summary as one JSON object on stdout.")
+@hand_option("The registered hand (ugg.hand.registry: shadow, leap, ...) whose grasps the round samples and labels; "
+             "a round holds one hand.")
 @execution_options
 @click.pass_obj
 def label(ctx: CliContext, root: str, objects_spec: str, generator: str, shards: int, round_index: int,
           candidates_per_object: int, scales: str, backend: str, protocol: str | None, seed: int, force: bool,
           disc: str | None, keep: int | None, max_in_flight: int | None, record_mcap: float, verbose: bool,
-          as_json: bool, workers: int | None, address: str | None, executor: str) -> None:
+          as_json: bool, hand: str, workers: int | None, address: str | None, executor: str) -> None:
     """Sample candidates, label them in gravity trials and write Parquet shards.
 
     Safe to kill and rerun: completed shards are verified by sha256 and
     skipped; only missing or damaged shards are redone. A rerun that asks for
     more candidates, objects or scales labels only what is new.
     """
-    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
-    check_disc(disc, keep)
+    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales, hand)
+    check_disc(disc, keep, hand=hand)
     from orchestration.rounds import RoundRequest, round_lease, run_round
 
     check_leases_free(root, lambda where: [round_lease(where, round_index)])
     config = RoundRequest(
         root=root, objects=objects_spec, generator=generator, shards=shards, round=round_index,
         candidates_per_object=candidates_per_object, scales=parsed_scales, backend=backend, protocol=protocol,
-        seed=seed, force=force, record_mcap=record_mcap, disc=disc, keep=keep,
+        seed=seed, force=force, record_mcap=record_mcap, disc=disc, keep=keep, hand=hand,
     )
     with _run(executor, address, workers, ctx, announce=verbose, max_in_flight=max_in_flight) as (runner, progress):
         summary = run_round(config, runner=runner, on_event=progress.event)
@@ -127,11 +130,13 @@ def _print_summary(summary) -> None:
 @shards_option(help="Shards per labelled round.")
 @click.option("--json", "json_file", default=None, type=click.Path(dir_okay=False), metavar="FILE",
               help="Also write eval.json's content to FILE.")
+@hand_option("The registered hand of the generator's grasps; the evaluation's rounds, Q1 and entropy are that hand's.")
 @execution_options
 @click.pass_obj
 def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, disc: str | None, keep: int | None,
                  candidates_per_object: int, scales: str, backend: str, protocol: str | None, seed: int, name: str | None,
-                 shards: int, json_file: str | None, workers: int | None, address: str | None, executor: str) -> None:
+                 shards: int, json_file: str | None, hand: str, workers: int | None, address: str | None,
+                 executor: str) -> None:
     """The paper's Table 1 for GEN on SOURCE: success, success_all6, Q1, max penetration, joint-angle entropy,
     with the breakdown rows raw, + TTA and + discriminator top-n.
 
@@ -140,8 +145,8 @@ def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, 
     """
     from pipeline.inputs import bad
 
-    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
-    check_disc(disc, keep, candidates_per_object)
+    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales, hand)
+    check_disc(disc, keep, candidates_per_object, hand=hand)
     from orchestration.evaluate import (
         EvalRequest,
         check_name,
@@ -160,7 +165,7 @@ def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, 
             raise bad("--name", str(exc)) from None
     request = EvalRequest(root=root, generator=generator, objects=objects_spec, disc=disc, keep=keep,
                           candidates_per_object=candidates_per_object, scales=parsed_scales, backend=backend,
-                          protocol=protocol, seed=seed, name=name, shards=shards)
+                          protocol=protocol, seed=seed, name=name, shards=shards, hand=hand)
     rows = plan_rows(request)
     evaluation = eval_name(request, rows)
 
@@ -204,11 +209,12 @@ def eval_command(ctx: CliContext, root: str, generator: str, objects_spec: str, 
 @keep_option("With --disc: simulate only the top N of each (object, scale)'s new candidates.")
 @click.option("--retrain-disc-after", type=click.IntRange(min=1), default=None, metavar="N",
               help="Retrain the discriminator on every round once N new rows arrived since refresh last trained it.")
+@hand_option("The registered hand whose grasps refresh samples and labels (its rounds hold that hand).")
 @execution_options
 @click.pass_obj
 def refresh(ctx: CliContext, root: str, objects_spec: str, generator: str, candidates_per_object: int, scales: str,
             backend: str, protocol: str | None, seed: int, round_index: int | None, shards: int, relabel: bool,
-            disc: str | None, keep: int | None, retrain_disc_after: int | None, workers: int | None,
+            disc: str | None, keep: int | None, retrain_disc_after: int | None, hand: str, workers: int | None,
             address: str | None, executor: str) -> None:
     """The nightly job: catalogue and label only what SOURCE has that ROOT lacks, then write a dataset version.
 
@@ -216,8 +222,8 @@ def refresh(ctx: CliContext, root: str, objects_spec: str, generator: str, candi
     inputs quarantined, the rest labelled), 75 another refresh holds ROOT,
     2 bad input.
     """
-    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
-    check_disc(disc, keep)
+    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales, hand)
+    check_disc(disc, keep, hand=hand)
     from orchestration.refresh import RefreshRequest
     from orchestration.refresh import refresh as run_refresh
 
@@ -232,7 +238,7 @@ def refresh(ctx: CliContext, root: str, objects_spec: str, generator: str, candi
     request = RefreshRequest(root=root, objects=objects_spec, generator=generator,
                              candidates_per_object=candidates_per_object, scales=parsed_scales,
                              backend=backend, protocol=protocol, seed=seed, round=round_index, shards=shards,
-                             relabel=relabel, disc=disc, keep=keep, retrain_disc_after=retrain_disc_after)
+                             relabel=relabel, disc=disc, keep=keep, retrain_disc_after=retrain_disc_after, hand=hand)
     try:
         with Progress(ctx.quiet) as progress:
             outcome = run_refresh(request, make_runner=runner_when_needed, on_event=progress.event)
@@ -279,13 +285,15 @@ def refresh(ctx: CliContext, root: str, objects_spec: str, generator: str, candi
 @trial_options
 @shards_option()
 @click.option("--force", is_flag=True, help="Start over a loop of this name that was made from other inputs.")
+@hand_option("The registered hand of the loop (it trains the UGG generator, sized for the ShadowHand only so far: "
+             "another hand is refused in one line).")
 @execution_options
 @click.pass_obj
 def loop(ctx: CliContext, root: str, objects_spec: str, rounds: int, name: str, preset: str, generator: str,
          candidates_per_object: int, keep: int | None, held_out: str | None, held_out_fraction: float | None,
          patience: int | None, gen_steps: int | None, gen_batch_size: int, disc_epochs: int, sampling: str,
-         scales: str, backend: str, protocol: str | None, seed: int, shards: int, force: bool, workers: int | None,
-         address: str | None, executor: str) -> None:
+         scales: str, backend: str, protocol: str | None, seed: int, shards: int, force: bool, hand: str,
+         workers: int | None, address: str | None, executor: str) -> None:
     """Generate, label, train the discriminator and the generator, round after round.
 
     Round 0 samples with --generator; round k > 0 with the generator trained
@@ -296,6 +304,9 @@ def loop(ctx: CliContext, root: str, objects_spec: str, rounds: int, name: str, 
     """
     from pipeline.inputs import bad
 
+    if hand != "shadow":
+        raise bad("--hand", f"the loop trains the UGG generator, which learns ShadowHand grasps only so far "
+                            f"(hand 'shadow'), not {hand!r}")
     parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
     if held_out and held_out_fraction is not None:
         raise bad("--held-out", "give --held-out or --held-out-fraction, not both")

@@ -52,10 +52,8 @@ from torch import nn
 
 from ugg.conventions import (
     N_CONTACTS,
-    N_FINGER_JOINTS,
     N_ROT6D,
     N_TRANSLATION,
-    POSE_DIM,
     POSE_JOINTS,
     POSE_ROT6D,
     POSE_TRANSLATION,
@@ -87,7 +85,7 @@ HAND_GEOMETRIES = (HAND_POSE_TOKENS, HAND_KEYPOINTS, HAND_KEYPOINTS_NEAREST, HAN
 
 #: What a stored config that lacks a key meant: the behaviour of the code before the key was
 #: added, so every checkpoint written earlier loads and scores as it did.
-_STORED_CONFIG_DEFAULTS = {"hand_geometry": HAND_POSE_TOKENS}
+_STORED_CONFIG_DEFAULTS = {"hand_geometry": HAND_POSE_TOKENS, "hand": "shadow"}
 
 
 @dataclass(frozen=True)
@@ -113,6 +111,9 @@ class DiscriminatorConfig:
     #: How the hand enters (one of ``HAND_GEOMETRIES``, see the module docstring). A stored
     #: config without this key is ``"pose"`` (:meth:`from_dict`).
     hand_geometry: str = HAND_KEYPOINTS_SIGNED
+    #: The registered hand (``ugg.hand.registry``) whose grasps it scores: it sizes the joint token and
+    #: the keypoints. A stored config without this key is the ShadowHand's.
+    hand: str = "shadow"
 
     def __post_init__(self) -> None:
         if self.hand_geometry not in HAND_GEOMETRIES:
@@ -169,7 +170,10 @@ class PhysicsDiscriminator(nn.Module):
         super().__init__()
         self.config = config or DiscriminatorConfig()
         config = self.config
-        from ugg.hand import JOINT_LOWER, JOINT_UPPER
+        from ugg.hand.registry import get_hand
+
+        hand = get_hand(config.hand)
+        JOINT_LOWER, JOINT_UPPER = hand.joint_lower, hand.joint_upper
 
         # Not persistent: the limits come from the installed MJCF, never from a checkpoint.
         self.register_buffer("joint_lower", torch.tensor(JOINT_LOWER, dtype=torch.float32), persistent=False)
@@ -184,7 +188,7 @@ class PhysicsDiscriminator(nn.Module):
                 position_scale=config.position_scale_m,
                 local_scale=config.local_scale_m,
             )
-            self.joints_embedding = nn.Linear(N_FINGER_JOINTS, width)
+            self.joints_embedding = nn.Linear(hand.n_joints, width)
             self.rotation_embedding = nn.Linear(N_ROT6D, width)
             self.translation_embedding = nn.Linear(N_TRANSLATION, width)
             self.anchor_embedding = nn.Linear(3, width)
@@ -208,7 +212,7 @@ class PhysicsDiscriminator(nn.Module):
                 )
                 self.keypoint_embedding = nn.Linear(features, width)
                 # Which keypoint a token is (the tokens are otherwise alike): also its token type.
-                self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints().link), width) * 0.02)
+                self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints(hand).link), width) * 0.02)
 
     def forward(
         self,
@@ -228,8 +232,9 @@ class PhysicsDiscriminator(nn.Module):
         required where ``config.needs_normals`` and ignored elsewhere.
         """
         batch = points.shape[0]
-        if hand_pose.shape != (batch, POSE_DIM):
-            raise ValueError(f"hand_pose must be ({batch}, {POSE_DIM}), got {tuple(hand_pose.shape)}")
+        pose_dim = N_TRANSLATION + N_ROT6D + self.joint_lower.shape[0]
+        if hand_pose.shape != (batch, pose_dim):
+            raise ValueError(f"hand_pose must be ({batch}, {pose_dim}), got {tuple(hand_pose.shape)}")
         if self.config.needs_normals and (normals is None or normals.shape != points.shape):
             shape = None if normals is None else tuple(normals.shape)
             raise ValueError(f"hand_geometry {self.config.hand_geometry!r} needs normals {tuple(points.shape)}, got {shape}")
@@ -276,9 +281,12 @@ class PhysicsDiscriminator(nn.Module):
     ) -> torch.Tensor:
         """One token per hand keypoint ``(B, K, width)``: its features (:func:`keypoint_features`),
         which keypoint it is, and the shared position encoding of where it is."""
+        from ugg.hand.registry import get_hand
+
         features = keypoint_features(
             points,
             hand_pose,
+            hand=get_hand(self.config.hand),
             nearest=self.config.hand_geometry in (HAND_KEYPOINTS_NEAREST, HAND_KEYPOINTS_SIGNED),
             normals=normals if self.config.needs_normals else None,
             position_scale_m=self.config.position_scale_m,
@@ -313,8 +321,11 @@ def discriminator_checkpoint_files(
     """The checkpoint files of ``model``: its weights and a config.json whose ``config`` is
     ``{"model": DiscriminatorConfig, "train": train_config}``; ``extra`` adds top-level keys
     (a command line, the split, the objects held out)."""
+    from ugg.hand.registry import get_hand
+
     document = {
         "kind": CHECKPOINT_KIND,
+        "hand": get_hand(model.config.hand).identity,
         "config": {"model": model.config.to_dict(), "train": train_config or {}},
         "metrics": metrics or {},
         "data_digests": data_digests or {},

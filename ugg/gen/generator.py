@@ -42,11 +42,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ugg.conventions import N_CONTACTS, POSE_DIM
+from ugg.conventions import N_CONTACTS
 from ugg.gen.denoiser import Modalities
 from ugg.gen.diffusion import SAMPLERS, make_scheduler, sample
 from ugg.gen.model import UGGModel, load_generator
 from ugg.gen.tta import TTAParams, adapt, closest_on_mesh
+from ugg.hand.registry import DEFAULT_HAND, get_hand
 from ugg.seed.anchors import contact_anchors
 from ugg.seed.params import SeedParams
 from ugg.generators.base import Candidates, Generator
@@ -238,7 +239,7 @@ class UGGGenerator(Generator):
             if self.params.tta_contacts == "random":
                 # TTA chose its own contacts, so the anchors recorded are the seed's: the points it touches.
                 stream = np.random.default_rng(int(torch.randint(2**62, (1,), generator=generator)))
-                anchors = torch.as_tensor(contact_anchors(poses, points, SeedParams().anchor_eta_m, stream))
+                anchors = torch.as_tensor(contact_anchors(get_hand(DEFAULT_HAND), poses, points, SeedParams().anchor_eta_m, stream))
         return poses, anchors
 
     def objects(self, poses: torch.Tensor, generator: torch.Generator):
@@ -261,7 +262,7 @@ class UGGGenerator(Generator):
         if n < 0 or seed < 0:
             raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
         size = self.params.batch_size
-        poses, anchors = [np.zeros((0, POSE_DIM), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
+        poses, anchors = [np.zeros((0, 31), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]  # ShadowHand poses
         with torch_threads(self.num_threads):
             points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
             normals = torch.tensor(obj.normals, dtype=torch.float32)

@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ugg.conventions import N_CONTACTS, POSE_DIM
+from ugg.conventions import N_CONTACTS, N_ROT6D, N_TRANSLATION
 from ugg.objects.instance import ObjectInstance
 
 
@@ -26,8 +26,8 @@ from ugg.objects.instance import ObjectInstance
 class Candidates:
     """Grasp candidates for one object at one scale.
 
-    ``hand_poses``: float32 ``(n, POSE_DIM)``, laid out as ``ugg.conventions``
-    says (translation | rot6d | 22 joints). ``contact_anchors``: float32
+    ``hand_poses``: float32 ``(n, hand.pose_dim)``, laid out as ``ugg.conventions``
+    says (translation | rot6d | the hand's joints; the width is checked against the hand by its consumer). ``contact_anchors``: float32
     ``(n, N_CONTACTS, 3)`` object points the hand touches (DESIGN §3), or
     ``None`` when the generator has none (a replayed dataset).
     """
@@ -37,8 +37,8 @@ class Candidates:
 
     def __post_init__(self) -> None:
         poses = self.hand_poses
-        if poses.dtype != np.float32 or poses.ndim != 2 or poses.shape[1] != POSE_DIM:
-            raise ValueError(f"hand_poses must be float32 (n, {POSE_DIM}), got {poses.dtype} {poses.shape}")
+        if poses.dtype != np.float32 or poses.ndim != 2 or poses.shape[1] <= N_TRANSLATION + N_ROT6D:
+            raise ValueError(f"hand_poses must be float32 (n, 9 + joints), got {poses.dtype} {poses.shape}")
         if not np.isfinite(poses).all():
             raise ValueError("hand_poses contain non-finite values")
         anchors = self.contact_anchors
@@ -74,11 +74,17 @@ class GeneratorIdentity:
     gpus: float = 0.0
     #: True for a replay: its records, not the request, fix the scales and counts per object.
     decides_counts: bool = False
+    #: The registry id of the hand whose candidates it gives (``ugg.hand.registry``).
+    hand: str = "shadow"
 
     @property
     def key(self) -> str:
-        """16 hex of sha256 over id, params and checkpoint: equal keys, equal candidates."""
+        """16 hex of sha256 over id, params, checkpoint and (for a hand other than the default one) the
+        hand: equal keys, equal candidates. The ShadowHand's key is what it was before hands were a
+        parameter, so its grasp ids are unchanged."""
         text = f"{self.id}\x1f{self.params_json}\x1f{self.checkpoint_sha256 or ''}"
+        if self.hand != "shadow":
+            text += f"\x1fhand={self.hand}"
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -94,6 +100,8 @@ class Generator(abc.ABC):
     #: CPUs and GPUs one sampling worker holds (GPUs only where the cluster has them).
     cpus: ClassVar[float] = 1.0
     gpus: ClassVar[float] = 0.0
+    #: The registry id of the hand whose candidates it gives; a generator of one hand sets it.
+    hand_id: str = "shadow"
 
     @property
     def block_size(self) -> int:
@@ -106,7 +114,7 @@ class Generator(abc.ABC):
         return GeneratorIdentity(
             spec=spec, id=self.id, params_json=self.params_json(), checkpoint_sha256=self.checkpoint_sha256,
             block_size=self.block_size, cpus=self.cpus, gpus=self.gpus,
-            decides_counts=self.recorded_counts.__func__ is not Generator.recorded_counts,
+            decides_counts=self.recorded_counts.__func__ is not Generator.recorded_counts, hand=self.hand_id,
         )
 
     @abc.abstractmethod
