@@ -67,12 +67,13 @@ def untrained_checkpoint(preset_name: str, directory: Path) -> Path:
     from ugg.gen.denoiser import UViTDenoiser
     from ugg.gen.model import GENERATOR_KIND
     from ugg.gen.training import generator_tensors
+    from ugg.hand.registry import get_hand
     from ugg.models.checkpoint import save_checkpoint
 
     config = preset(preset_name)
     torch.manual_seed(0)
-    codec = LatentCodec(config.hand_vae, config.object_vae).eval()
-    denoiser = UViTDenoiser(config.denoiser).eval()
+    codec = LatentCodec(get_hand(config.hand), config.hand_vae, config.object_vae).eval()
+    denoiser = UViTDenoiser(config.denoiser, get_hand(config.hand)).eval()
     save_checkpoint(directory, generator_tensors(codec, denoiser), {"kind": GENERATOR_KIND, "config": config.to_dict()})
     return directory
 

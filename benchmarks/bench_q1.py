@@ -36,7 +36,7 @@ def main() -> None:
     base = Q1Params()
     started = time.perf_counter()
     contacts = [(c, s.obj.scale) for s in load_dexgraspnet_sample()
-                for c in grasp_contacts(s.poses[:: args.every], s.obj.points, s.obj.normals, base)]
+                for c in grasp_contacts(s.poses[:: args.every], s.obj.points, s.obj.normals, base, hand="shadow")]
     contact_s = time.perf_counter() - started
     distal = [i for i, name in enumerate(SHADOW.link_names) if name.endswith("distal")]
     variants = {

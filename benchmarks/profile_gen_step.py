@@ -33,6 +33,7 @@ def main() -> None:
     from ugg.gen.codec import LatentCodec, LatentStatistics
     from ugg.gen.config import preset
     from ugg.gen.training import TrainConfig, _DiffusionStage
+    from ugg.hand.registry import get_hand
 
     if args.device == "cpu":
         torch.set_num_threads(1)
@@ -42,7 +43,7 @@ def main() -> None:
              "hand_pose": poses, "anchors": anchors}
     for name in args.presets.split(","):
         config = preset(name)
-        codec = LatentCodec(config.hand_vae if config.uses_hand_vae else None, config.object_vae)
+        codec = LatentCodec(get_hand(config.hand), config.hand_vae if config.uses_hand_vae else None, config.object_vae)
         row = {"preset": name, "device": args.device, "batch_size": args.batch_size}
         for label, fraction in (("unified_ms", 0.0), ("grasp_ms", 1.0)):
             stage = _DiffusionStage(config, device, codec, TrainConfig(preset=name, grasp_fraction=fraction), {})

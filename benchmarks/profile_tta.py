@@ -107,9 +107,9 @@ def main() -> None:
             model.denoiser.object_tokens(local)
             report[name] = round((clock() - start) * 1000, 1)
 
-    loss = TTALoss(points)
+    loss = TTALoss(SHADOW, points)
     prims = loss.prims
-    report["tta_exact_cpu_s"] = timed_descent(lambda p: exact_tta_terms(p, points, anchors), poses, args.tta_steps)
+    report["tta_exact_cpu_s"] = timed_descent(lambda p: exact_tta_terms(SHADOW, p, points, anchors), poses, args.tta_steps)
     report["tta_culled_cpu_s"] = timed_descent(lambda p: loss.terms(p, anchors), poses, args.tta_steps)
 
     def placed(term):
@@ -129,7 +129,7 @@ def main() -> None:
         "fk+placed_anchor_distance": placed(lambda h: placed_anchor_distance(h, anchors, prims)),
     }, poses)
     start = clock()
-    TTALoss(points)
+    TTALoss(SHADOW, points)
     report["tta_loss_build_ms"] = round((clock() - start) * 1000, 2)
     print(json.dumps(report, indent=1))
 

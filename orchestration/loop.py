@@ -101,6 +101,8 @@ class LoopRequest:
     #: Ray Train workers of the trainers when ``address`` names a cluster.
     train_workers: int = 1
     address: str | None = None
+    #: The registered hand of every round, discriminator and generator of the loop.
+    hand: str = "shadow"
 
     def inputs(self) -> dict[str, Any]:
         """What fixes the loop's rounds and checkpoints, as JSON-native data."""
@@ -110,6 +112,8 @@ class LoopRequest:
             "held_out": list(self.held_out), "held_out_fraction": self.held_out_fraction, "scales": [float(s) for s in self.scales], "backend": self.backend,
             "protocol": self.protocol, "seed": self.seed, "gen_steps": self.gen_steps,
             "gen_batch_size": self.gen_batch_size, "disc_epochs": self.disc_epochs, "sampling": self.sampling,
+            # Recorded only for another hand than the default, so a ShadowHand loop's inputs stay what they were.
+            **({"hand": self.hand} if self.hand != "shadow" else {}),
         }
 
 
@@ -379,6 +383,7 @@ class _Loop:
             root=self.root.uri, objects=request.objects, generator=generator, shards=request.shards,
             round=loop_round.round, candidates_per_object=request.candidates_per_object, scales=request.scales,
             backend=request.backend, protocol=request.protocol, seed=request.seed, disc=disc, keep=keep,
+            hand=request.hand,
         )
         try:
             summary = run_round(round_request, runner=self.runner, on_event=self.on_event)
@@ -460,7 +465,7 @@ class _Loop:
             root=self.root.uri, rounds=tuple(self._loop_rounds(loop_round)), label="success",
             epochs=request.disc_epochs, out=self._path(out), seed=request.seed,
             held_out=tuple(self.manifest.held_out_objects or ()), init_from=self._previous(loop_round, "disc"),
-            workers=request.train_workers, address=request.address,
+            workers=request.train_workers, address=request.address, hand=request.hand,
         ), log=self._indented)
         document = json.loads(self.root.read_bytes(f"{out}/config.json"))
         return {"dir": out, "weights_sha256": document["weights_sha256"],
@@ -476,7 +481,7 @@ class _Loop:
             root=self.root.uri, rounds=tuple(self._loop_rounds(loop_round)), preset=request.preset,
             steps=request.gen_steps, out=self._path(out), seed=request.seed, batch_size=request.gen_batch_size,
             held_out=tuple(self.manifest.held_out_objects or ()), init_from=self._previous(loop_round, "gen"),
-            workers=request.train_workers, address=request.address,
+            workers=request.train_workers, address=request.address, hand=request.hand,
         ), log=self._indented)
         document = json.loads(self.root.read_bytes(f"{out}/config.json"))
         return {"dir": out, "weights_sha256": document["weights_sha256"]}

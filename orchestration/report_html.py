@@ -650,16 +650,16 @@ def _float64():
     return torch.float64
 
 
-def _hand_meshes(poses: np.ndarray, hand=None) -> tuple[np.ndarray, np.ndarray]:
+def _hand_meshes(poses: np.ndarray, hand) -> tuple[np.ndarray, np.ndarray]:
     """World vertices (B, V, 3) of the hand's collision geometry at poses (B, hand.pose_dim), and the shared
-    faces (F, 3). ``hand``: a registered hand or its id; ``None`` is the ShadowHand (rows that record no hand)."""
+    faces (F, 3). ``hand``: a registered hand or its id."""
     import torch
 
     from ugg.hand.geometry import primitive_frames, primitives
     from ugg.hand.kinematics import forward_kinematics
-    from ugg.hand.registry import DEFAULT_HAND, get_hand
+    from ugg.hand.registry import get_hand
 
-    hand = get_hand(DEFAULT_HAND if hand is None else hand)
+    hand = get_hand(hand)
     template, faces, owner = _hand_template(hand)
     with torch.no_grad():
         frames = primitive_frames(forward_kinematics(hand, torch.as_tensor(poses, dtype=torch.float64)),
@@ -714,6 +714,8 @@ def _grasp_views(dataset: Dataset, rounds: Sequence[int] | None, rows: _Rows, he
         return views
     from markupsafe import Markup
 
+    from ugg.hand.registry import DEFAULT_HAND
+
     wanted = sorted(str(rows.grasp_id[i]) for _, _, indices in picked for i in indices)
     poses_table = dataset.grasps(rounds, ["grasp_id", "hand_pose", "hand"], pc.field("grasp_id").isin(wanted))
     pose_of = {gid: np.asarray(pose, np.float64) for gid, pose in zip(poses_table.column("grasp_id").to_pylist(),
@@ -722,7 +724,7 @@ def _grasp_views(dataset: Dataset, rounds: Sequence[int] | None, rows: _Rows, he
     hand_of = dict(zip(poses_table.column("grasp_id").to_pylist(), poses_table.column("hand").to_pylist()))
     for number, (object_id, scale, indices) in enumerate(picked):
         hands, hand_faces = _hand_meshes(np.stack([pose_of[str(rows.grasp_id[i])] for i in indices]),
-                                         hand=hand_of[str(rows.grasp_id[indices[0]])])
+                                         hand=hand_of[str(rows.grasp_id[indices[0]])] or DEFAULT_HAND)
         figure = _grasp_figure(_object_geometry(dataset, object_id, scale),
                                [(rows, i, hand, hand_faces) for i, hand in zip(indices, hands)])
         div = figure.to_html(full_html=False, include_plotlyjs=False, div_id=f"grasp3d-{number}",

@@ -76,6 +76,9 @@ class GenTrainRequest:
     grasp_fraction: float | None = None
     #: With ``init_from``: train the VAEs again and measure new latent statistics (default: keep the warm start's).
     retrain_vaes: bool = False
+    #: The registered hand whose rounds the generator learns (every round of it, or ``rounds``, all of
+    #: it); the preset is sized for it and the checkpoint records it.
+    hand: str = "shadow"
 
     def diffusion_grasp_fraction(self) -> float:
         value = self.grasp_fraction if self.grasp_fraction is not None else DEFAULT_GRASP_FRACTION.get(self.preset, 0.0)
@@ -87,12 +90,12 @@ class GenTrainRequest:
         """The stages this request trains, in order: no hand VAE where the fingers are the joints."""
         from ugg.gen.config import preset
 
-        return STAGES if preset(self.preset).uses_hand_vae else STAGES[1:]
+        return STAGES if preset(self.preset, self.hand).uses_hand_vae else STAGES[1:]
 
     def stage_steps(self) -> dict[str, int]:
         from ugg.gen.config import preset
 
-        preset(self.preset)  # a clear error for an unknown preset
+        preset(self.preset, self.hand)  # a clear error for an unknown preset or hand
         diffusion = self.steps if self.steps is not None else DEFAULT_STEPS.get(self.preset, 6000)
         return {"hand_vae": max(diffusion // 2, 1), "object_vae": max(diffusion // 4, 1), "diffusion": diffusion}
 
@@ -110,15 +113,9 @@ def _anchor_rng(grasp_id: str) -> np.random.Generator:
     return np.random.default_rng(int.from_bytes(hashlib.sha256(f"anchors|{grasp_id}".encode()).digest()[:8], "big"))
 
 
-def _hand_of(batch: dict):
-    """The hand of a batch's rows: the ShadowHand, the generator's only hand so far (issue 32)."""
-    from ugg.hand.registry import DEFAULT_HAND, get_hand
-
-    return get_hand(DEFAULT_HAND)
-
-
-def _with_anchors(batch: dict) -> dict:
-    """``batch`` with contact anchors for the rows that have none, drawn from the hand surface within η."""
+def _with_anchors(batch: dict, hand) -> dict:
+    """``batch`` of ``hand``'s grasps with contact anchors for the rows that have none, drawn from the
+    hand surface within η."""
     missing = np.flatnonzero(~np.asarray(batch["anchor_mask"], dtype=bool))
     if not len(missing):
         return batch
@@ -128,15 +125,15 @@ def _with_anchors(batch: dict) -> dict:
 
     anchors = batch["anchors"].copy()
     for row in missing:
-        anchors[row] = contact_anchors(_hand_of(batch), torch.as_tensor(batch["hand_pose"][row : row + 1]),
+        anchors[row] = contact_anchors(hand, torch.as_tensor(batch["hand_pose"][row : row + 1]),
                                        torch.as_tensor(batch["points"][row]), ANCHOR_ETA_M,
                                        _anchor_rng(batch["grasp_id"][row]))[0]
     return {**batch, "anchors": anchors}
 
 
-def grasp_batches(source: GraspSource, batch_size: int, seed: int, rank: int = 0, world: int = 1):
-    """A ``BatchSource`` of successful grasps: seeded epochs of full batches (a short tail is left
-    out, so every step sees ``batch_size`` rows); rank r of ``world`` takes every world-th batch."""
+def grasp_batches(source: GraspSource, hand, batch_size: int, seed: int, rank: int = 0, world: int = 1):
+    """A ``BatchSource`` of successful grasps of ``hand`` (a ``ugg.hand.registry.Hand``): seeded epochs
+    of full batches (a short tail is left out, so every step sees ``batch_size`` rows); rank r of ``world`` takes every world-th batch."""
 
     def batches(first_step: int) -> Iterator[dict]:
         step, epoch = 0, 0
@@ -147,7 +144,7 @@ def grasp_batches(source: GraspSource, batch_size: int, seed: int, rank: int = 0
                     continue
                 produced = True
                 if step >= first_step:
-                    yield _with_anchors(batch)
+                    yield _with_anchors(batch, hand)
                 step += 1
             if not produced:
                 raise ValueError(f"fewer than {batch_size * world} successful training rows: nothing to train on")
@@ -234,9 +231,8 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     if request.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {request.threads}")
     dataset = Dataset.open(request.root, version=request.version)
-    # The generator learns ShadowHand grasps (it is not yet sized per hand): a root's rounds of other
-    # hands are not its data, and --rounds naming one is refused.
-    rounds = hand_rounds(dataset, request.rounds, "shadow")
+    # A root's rounds of other hands are not this generator's data; --rounds naming one is refused.
+    rounds = hand_rounds(dataset, request.rounds, request.hand)
     split: Split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects:
         raise ValueError(f"{dataset.root.public_uri}: no training objects left after holding out {len(split.validation_objects)}")
@@ -262,6 +258,8 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     key_parts = [sorted(digests.items()), split.to_dict(), request.preset, steps, request.seed, request.batch_size, init_sha]
     if grasp_fraction or keep_vaes:  # earlier requests keep their default folder names
         key_parts += [grasp_fraction, keep_vaes]
+    if request.hand != "shadow":
+        key_parts += [request.hand]
     data_key = hashlib.sha256(json.dumps(key_parts).encode()).hexdigest()[:12]
     location = request.out or default_out(dataset, f"{request.preset}-{data_key}")
     # On an object store the stages train in a local temporary copy of the folder (resume states
@@ -286,15 +284,18 @@ def _train_into(mirror, location, request, dataset, log, progress, steps, rounds
                     ("split", hashlib.sha256(json.dumps(split.to_dict()).encode()).hexdigest()))
 
     def config(stage: str) -> TrainConfig:
-        return TrainConfig(preset=request.preset, steps=steps[stage], seed=request.seed, data_digests=data_digests,
+        return TrainConfig(preset=request.preset, hand=request.hand, steps=steps[stage], seed=request.seed, data_digests=data_digests,
                            command="ugg-pipeline train-gen", init_from_sha256=init_sha,
                            grasp_fraction=grasp_fraction if stage == "diffusion" else 0.0,
                            checkpoint_every=max(min(200, steps[stage] // 4), 1), log_every=max(min(10, steps[stage] // 10), 1))
 
+    from ugg.hand.registry import get_hand
+
+    hand = get_hand(request.hand)
     sources = {
-        "hand_vae": lambda rank, world: grasp_batches(grasps, request.batch_size, request.seed, rank, world),
+        "hand_vae": lambda rank, world: grasp_batches(grasps, hand, request.batch_size, request.seed, rank, world),
         "object_vae": lambda rank, world: cloud_batches(clouds, OBJECT_BATCH, request.seed, rank, world),
-        "diffusion": lambda rank, world: grasp_batches(grasps, request.batch_size, request.seed + 1, rank, world),
+        "diffusion": lambda rank, world: grasp_batches(grasps, hand, request.batch_size, request.seed + 1, rank, world),
     }
     kinds = {"hand_vae": HAND_VAE_KIND, "object_vae": OBJECT_VAE_KIND, "diffusion": GENERATOR_KIND}
     metrics: dict = {}

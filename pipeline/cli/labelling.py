@@ -285,8 +285,7 @@ def refresh(ctx: CliContext, root: str, objects_spec: str, generator: str, candi
 @trial_options
 @shards_option()
 @click.option("--force", is_flag=True, help="Start over a loop of this name that was made from other inputs.")
-@hand_option("The registered hand of the loop (it trains the UGG generator, sized for the ShadowHand only so far: "
-             "another hand is refused in one line).")
+@hand_option("The registered hand of the loop: every round, discriminator and generator it makes is that hand's.")
 @execution_options
 @click.pass_obj
 def loop(ctx: CliContext, root: str, objects_spec: str, rounds: int, name: str, preset: str, generator: str,
@@ -304,10 +303,7 @@ def loop(ctx: CliContext, root: str, objects_spec: str, rounds: int, name: str, 
     """
     from pipeline.inputs import bad
 
-    if hand != "shadow":
-        raise bad("--hand", f"the loop trains the UGG generator, which learns ShadowHand grasps only so far "
-                            f"(hand 'shadow'), not {hand!r}")
-    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales)
+    parsed_scales = check_labelling_inputs(root, objects_spec, generator, backend, protocol, scales, hand)
     if held_out and held_out_fraction is not None:
         raise bad("--held-out", "give --held-out or --held-out-fraction, not both")
     tokens = split_ids(held_out)
@@ -328,7 +324,7 @@ def loop(ctx: CliContext, root: str, objects_spec: str, rounds: int, name: str, 
         candidates_per_object=candidates_per_object, keep=keep, held_out=tokens, held_out_fraction=held_out_fraction,
         patience=patience, scales=parsed_scales, backend=backend, protocol=protocol, seed=seed, shards=shards,
         gen_steps=gen_steps, gen_batch_size=gen_batch_size, disc_epochs=disc_epochs, sampling=sampling, force=force,
-        address=cluster_address(address),
+        address=cluster_address(address), hand=hand,
     )
     check_leases_free(root, lambda where: [loop_lease(where, name)])
     with _run(executor, address, workers, ctx, announce=False) as (runner, progress):

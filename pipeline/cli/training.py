@@ -65,14 +65,6 @@ trainer_options = apply(
 )
 
 
-def _only_shadowhand_generators(hand: str) -> None:
-    """The UGG generator is sized for the ShadowHand only so far: another hand fails in one line."""
-    if hand != "shadow":
-        from pipeline.inputs import bad
-
-        raise bad("--hand", f"the UGG generator learns ShadowHand grasps only so far (hand 'shadow'), not {hand!r}")
-
-
 def _check_root(root: str) -> None:
     from pipeline.inputs import check_root
 
@@ -135,8 +127,8 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
               help="torch threads of a local run (more help only on an otherwise idle machine).")
 @seed_option("Seeds the split, the batch order and the noise.")
 @click.option("--out", default=None, metavar="DIR", help="Checkpoint folder (default: ROOT/checkpoints/gen/<preset>-<digest>).")
-@hand_option("The registered hand whose rounds the generator learns from. The UGG generator is sized for the "
-             "ShadowHand only so far: another hand is refused in one line.")
+@hand_option("The registered hand whose rounds the generator learns from (every round of it, or --rounds, all of "
+             "it); the preset is sized for it and the checkpoint records it.")
 @click.pass_obj
 def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps: int | None, batch_size: int,
               validation_fraction: float, held_out: str | None, init_from: str | None, retrain_vaes: bool,
@@ -150,7 +142,6 @@ def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps
     Train's TorchTrainer with the same training function.
     """
     _check_root(root)
-    _only_shadowhand_generators(hand)
     from orchestration.runtime import cluster_address
     from orchestration.train_gen import GenTrainRequest
     from orchestration.train_gen import train_gen as run
@@ -159,7 +150,7 @@ def train_gen(ctx: CliContext, root: str, rounds: str | None, preset: str, steps
                               validation_fraction=validation_fraction, held_out=split_ids(held_out),
                               init_from=init_from, batch_size=batch_size, threads=threads, workers=ray_workers,
                               address=cluster_address(address), version=version_number,
-                              grasp_fraction=grasp_fraction, retrain_vaes=retrain_vaes)
+                              grasp_fraction=grasp_fraction, retrain_vaes=retrain_vaes, hand=hand)
     with ray_session(request.address), Progress(ctx.quiet) as progress:
         result = run(request, log=ctx.say, progress=progress.update)
     _print_result(ctx, result)

@@ -173,7 +173,7 @@ def test_keypoint_features_place_the_hand_points_by_forward_kinematics_and_find_
     from scipy.spatial import cKDTree
 
     points, pose, _, _ = _inputs(rows=4, points=256, seed=3)
-    features = keypoint_features(points, pose, nearest=True, position_scale_m=0.3, local_scale_m=0.02)
+    features = keypoint_features(points, pose, hand=SHADOW, nearest=True, position_scale_m=0.3, local_scale_m=0.02)
     assert features.shape == (4, len(keypoints(SHADOW).link), 10)
     frames = forward_kinematics(SHADOW, pose.double())
     local = torch.tensor(keypoints(SHADOW).points)
@@ -187,7 +187,7 @@ def test_keypoint_features_place_the_hand_points_by_forward_kinematics_and_find_
         offsets = points[row].numpy()[index] - expected[row].numpy()
         np.testing.assert_allclose(features[row, :, 6:9].numpy() * 0.02, offsets, atol=1e-6)
         np.testing.assert_allclose(features[row, :, 9].numpy() * 0.02, distance, atol=1e-6)
-    assert keypoint_features(points, pose, nearest=False).shape == (4, len(keypoints(SHADOW).link), 6)
+    assert keypoint_features(points, pose, hand=SHADOW, nearest=False).shape == (4, len(keypoints(SHADOW).link), 6)
 
 
 
@@ -196,8 +196,8 @@ def test_the_signed_distance_is_the_keypoint_height_along_the_nearest_points_nor
 
     points, pose, _, _ = _inputs(rows=4, points=256, seed=3)
     normals = _normals(rows=4, points=256, seed=3)
-    nearest = keypoint_features(points, pose, nearest=True, local_scale_m=0.02)
-    features = keypoint_features(points, pose, nearest=True, normals=normals, local_scale_m=0.02)
+    nearest = keypoint_features(points, pose, hand=SHADOW, nearest=True, local_scale_m=0.02)
+    features = keypoint_features(points, pose, hand=SHADOW, nearest=True, normals=normals, local_scale_m=0.02)
     assert features.shape == (4, len(keypoints(SHADOW).link), 11)
     # The first ten features are the nearest variant's, unchanged.
     assert features[..., :10].numpy().tobytes() == nearest.numpy().tobytes()
@@ -212,10 +212,10 @@ def test_the_signed_distance_is_the_keypoint_height_along_the_nearest_points_nor
     # nearest surface point, along the normal) has a positive height, one inside a negative one.
     heights = np.concatenate(heights)
     assert (heights > 0).any() and (heights < 0).any()
-    flipped = keypoint_features(points, pose, nearest=True, normals=-normals, local_scale_m=0.02)
+    flipped = keypoint_features(points, pose, hand=SHADOW, nearest=True, normals=-normals, local_scale_m=0.02)
     torch.testing.assert_close(flipped[..., 10], -features[..., 10])
     with pytest.raises(ValueError, match="nearest"):
-        keypoint_features(points, pose, nearest=False, normals=normals)
+        keypoint_features(points, pose, hand=SHADOW, nearest=False, normals=normals)
 
 
 def test_the_signed_model_needs_normals_and_the_others_ignore_them():

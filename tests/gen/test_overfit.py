@@ -16,10 +16,13 @@ from tests.gen.fixtures import box_with_grasps, repeating_batches
 from ugg.gen.generator import UGGGenerator
 from ugg.gen.normalization import normalize_pose
 from ugg.gen.training import TrainConfig, train_diffusion, train_hand_vae, train_object_vae
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 
 def _pose_vectors(poses) -> torch.Tensor:
-    joints, rot6d, translation = normalize_pose(torch.as_tensor(poses))
+    joints, rot6d, translation = normalize_pose(SHADOW, torch.as_tensor(poses))
     return torch.cat([joints, rot6d, translation], dim=-1)
 
 

@@ -33,15 +33,15 @@ def test_tta_reduces_penetration_and_anchor_distance_within_joint_limits():
     before_pen = pen_sum(SHADOW, pose, points)
     before_gap = anchor_distance(SHADOW, pose, anchors).sum(-1)
     assert (before_pen > 0).sum() >= 4  # the perturbation really penetrates
-    adapted = adapt(pose, points, anchors, TTAParams())
+    adapted = adapt(SHADOW, pose, points, anchors, TTAParams())
     after_pen = pen_sum(SHADOW, adapted, points)
     after_gap = anchor_distance(SHADOW, adapted, anchors).sum(-1)
     assert after_pen.mean() < 0.5 * before_pen.mean()
     assert after_gap.mean() < 0.8 * before_gap.mean()
     joints = adapted[:, POSE_JOINTS].double().numpy()
     assert (joints >= SHADOW.joint_lower - 1e-6).all() and (joints <= SHADOW.joint_upper + 1e-6).all()
-    total_before = tta_terms(pose, points, anchors).total(TTAParams())
-    total_after = tta_terms(adapted, points, anchors).total(TTAParams())
+    total_before = tta_terms(SHADOW, pose, points, anchors).total(TTAParams())
+    total_after = tta_terms(SHADOW, adapted, points, anchors).total(TTAParams())
     # The summed loss falls; a hand that started clear of the box may end a little worse (one of these 8 does).
     assert total_after.sum() < 0.5 * total_before.sum()
 
@@ -49,8 +49,8 @@ def test_tta_reduces_penetration_and_anchor_distance_within_joint_limits():
 def test_tta_is_deterministic_and_zero_steps_only_projects():
     points, pose, anchors = _perturbed()
     params = TTAParams(steps=5)
-    assert torch.equal(adapt(pose, points, anchors, params), adapt(pose, points, anchors, params))
-    projected = adapt(pose, points, anchors, TTAParams(steps=0))
+    assert torch.equal(adapt(SHADOW, pose, points, anchors, params), adapt(SHADOW, pose, points, anchors, params))
+    projected = adapt(SHADOW, pose, points, anchors, TTAParams(steps=0))
     # only float rounding of the normalisation round trip (/ 0.3 m, * 0.3 m; the limits' affine map)
     assert torch.allclose(projected[:, POSE_TRANSLATION], pose[:, POSE_TRANSLATION], rtol=0, atol=1e-7)
     assert torch.allclose(projected[:, POSE_JOINTS], torch.clamp(pose[:, POSE_JOINTS], torch.tensor(SHADOW.joint_lower, dtype=torch.float32), torch.tensor(SHADOW.joint_upper, dtype=torch.float32)), rtol=0, atol=1e-6)
@@ -88,7 +88,7 @@ def _pose_set(kind: str):
 def test_culled_terms_equal_the_exact_terms_in_value_and_gradient(kind, dtype):
     points, poses, anchors = (value.to(dtype) for value in _pose_set(kind))
     culled, exact = poses.clone().requires_grad_(True), poses.clone().requires_grad_(True)
-    culled_terms, exact_terms = TTALoss(points).terms(culled, anchors), exact_tta_terms(exact, points, anchors)
+    culled_terms, exact_terms = TTALoss(SHADOW, points).terms(culled, anchors), exact_tta_terms(SHADOW, exact, points, anchors)
     # The poses exercise the terms: hands in the object, hands in themselves, anchors off the surface.
     assert (exact_terms.pen > 0).float().mean() > {"random": 0.6, "generated": 0.1, "generated-deep": 0.8}[kind]
     assert (exact_terms.spen > 0).any() and (exact_terms.cont > 0).all()
@@ -103,16 +103,16 @@ def test_culled_terms_equal_the_exact_terms_in_value_and_gradient(kind, dtype):
         assert torch.allclose(gradient, expected_gradient, **tolerance), name
     params = TTAParams()
     assert torch.allclose(culled_terms.total(params), exact_terms.total(params), rtol=1e-5, atol=1e-5)
-    assert torch.allclose(tta_terms(poses, points, anchors).total(params), exact_terms.total(params).detach(), rtol=1e-5, atol=1e-5)
+    assert torch.allclose(tta_terms(SHADOW, poses, points, anchors).total(params), exact_terms.total(params).detach(), rtol=1e-5, atol=1e-5)
 
 
 def test_adapting_generated_grasps_is_deterministic_and_lowers_the_exact_loss():
     points, poses, anchors = _generated()
     params = TTAParams(steps=30)
-    first, second = adapt(poses, points, anchors, params), adapt(poses.clone(), points.clone(), anchors.clone(), params)
+    first, second = adapt(SHADOW, poses, points, anchors, params), adapt(SHADOW, poses.clone(), points.clone(), anchors.clone(), params)
     assert torch.equal(first, second)
-    before = exact_tta_terms(poses, points, anchors).total(params)
-    after = exact_tta_terms(first, points, anchors).total(params)
+    before = exact_tta_terms(SHADOW, poses, points, anchors).total(params)
+    after = exact_tta_terms(SHADOW, first, points, anchors).total(params)
     assert after.sum() < before.sum()
 
 
@@ -138,10 +138,10 @@ def test_a_term_weighted_zero_is_skipped_and_the_adapted_poses_are_the_same_byte
 
     points, pose, anchors = _perturbed()
     params = TTAParams(steps=5, spen=0.0, joint=0.0)
-    loss = TTALoss(points)
+    loss = TTALoss(SHADOW, points)
     # The loss with every term computed, each weighted as params says: what adapt skipping them must equal.
     full, _ = descend(lambda p, a: loss.terms(p, a).total(params), pose, anchors, params.steps, params.learning_rate)
-    assert torch.equal(adapt(pose, points, anchors, params), pose_from_normalized(*normalize_pose(full)))
+    assert torch.equal(adapt(SHADOW, pose, points, anchors, params), pose_from_normalized(SHADOW, *normalize_pose(SHADOW, full)))
     skipped = loss.terms(pose, anchors, frozenset({"spen", "joint"}))
     assert not skipped.spen.any() and not skipped.joint.any() and skipped.pen.any()
 
@@ -149,9 +149,9 @@ def test_a_term_weighted_zero_is_skipped_and_the_adapted_poses_are_the_same_byte
         raise AssertionError("adapt computed a term weighted 0")
 
     monkeypatch.setattr(HandSelfPenetration, "depth_sum", not_skipped)
-    adapt(pose, points, anchors, params)  # computes no self-penetration
+    adapt(SHADOW, pose, points, anchors, params)  # computes no self-penetration
     with pytest.raises(AssertionError, match="weighted 0"):
-        adapt(pose, points, anchors, TTAParams(steps=1))
+        adapt(SHADOW, pose, points, anchors, TTAParams(steps=1))
 
 
 def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones(monkeypatch):
@@ -171,7 +171,7 @@ def test_tta_pulls_to_anchors_moved_onto_the_mesh_or_to_the_generated_ones(monke
 
     seen = []
 
-    def recording_adapt(pose, object_points, anchors, params, normals=None, generator=None):
+    def recording_adapt(hand, pose, object_points, anchors, params, normals=None, generator=None):
         seen.append(anchors.clone())
         return pose
 
@@ -209,9 +209,9 @@ def test_a_joint_step_of_one_is_the_single_step_size_and_a_larger_one_moves_the_
 
     points, pose, anchors = touching_grasps(4)
     base = TTAParams(steps=5)
-    single = adapt(pose, points, anchors, base)
-    assert torch.equal(adapt(pose, points, anchors, dataclasses.replace(base, joint_step=1.0)), single)
-    further = adapt(pose, points, anchors, dataclasses.replace(base, joint_step=4.0))
+    single = adapt(SHADOW, pose, points, anchors, base)
+    assert torch.equal(adapt(SHADOW, pose, points, anchors, dataclasses.replace(base, joint_step=1.0)), single)
+    further = adapt(SHADOW, pose, points, anchors, dataclasses.replace(base, joint_step=4.0))
     moved = lambda adapted: (adapted[:, POSE_JOINTS] - pose[:, POSE_JOINTS]).abs().mean()  # noqa: E731
     assert moved(further) > 2 * moved(single)
 
@@ -233,7 +233,7 @@ def test_dexgraspnet_objective_lowers_the_seed_energy_within_joint_limits():
 
     points, normals, pose, anchors = _box_grasps_with_normals()
     params = TTAParams(objective="dexgraspnet", steps=60)
-    adapted = adapt(pose, points, anchors, params, normals=normals)
+    adapted = adapt(SHADOW, pose, points, anchors, params, normals=normals)
     energy = SeedEnergy(SHADOW, ObjectSurface(points, normals), points, contact_candidates(SHADOW))
     contacts = dexgraspnet_contacts(energy, pose, anchors)
     before = energy.terms(pose, contacts).total(EnergyWeights())
@@ -242,7 +242,7 @@ def test_dexgraspnet_objective_lowers_the_seed_energy_within_joint_limits():
     joints = adapted[:, POSE_JOINTS].double().numpy()
     assert (joints >= SHADOW.joint_lower - 1e-6).all() and (joints <= SHADOW.joint_upper + 1e-6).all()
     # The paper's objective from the same starts descends another loss: the two must differ.
-    assert not torch.allclose(adapted, adapt(pose, points, anchors, TTAParams(steps=60)))
+    assert not torch.allclose(adapted, adapt(SHADOW, pose, points, anchors, TTAParams(steps=60)))
 
 
 def test_dexgraspnet_contacts_are_the_candidates_the_anchors_sit_on():
@@ -261,7 +261,7 @@ def test_dexgraspnet_contacts_are_the_candidates_the_anchors_sit_on():
 def test_dexgraspnet_objective_needs_normals_and_unknown_objectives_are_refused():
     points, _, pose, anchors = _box_grasps_with_normals()
     with pytest.raises(ValueError, match="normals"):
-        adapt(pose, points, anchors, TTAParams(objective="dexgraspnet", steps=2))
+        adapt(SHADOW, pose, points, anchors, TTAParams(objective="dexgraspnet", steps=2))
     with pytest.raises(ValueError, match="objective must be one of anchors, dexgraspnet"):
         TTAParams(objective="closure")
 
@@ -271,13 +271,13 @@ def test_pulled_back_hands_move_along_their_approach_and_open():
     from ugg.seed.initialization import open_hand_joints
 
     points, _, pose, _ = _box_grasps_with_normals()  # palms facing the box from outside
-    moved = pulled_back(pose, 0.03, 1.0)
+    moved = pulled_back(SHADOW, pose, 0.03, 1.0)
     step = (moved - pose)[:, POSE_TRANSLATION]
     assert torch.allclose(step.norm(dim=-1), torch.full((len(pose),), 0.03), atol=1e-6)
     # Backwards: away from the box the palm faces, so every wrist ends farther from its centre.
     assert (moved[:, POSE_TRANSLATION].norm(dim=-1) > pose[:, POSE_TRANSLATION].norm(dim=-1)).all()
     assert torch.allclose(moved[:, POSE_JOINTS], torch.tensor(open_hand_joints(SHADOW), dtype=torch.float32).expand(len(pose), -1))
-    half = pulled_back(pose, 0.0, 0.5)
+    half = pulled_back(SHADOW, pose, 0.0, 0.5)
     assert torch.equal(half[:, POSE_TRANSLATION], pose[:, POSE_TRANSLATION])
     assert torch.allclose(half[:, POSE_JOINTS], 0.5 * (pose[:, POSE_JOINTS] + moved[:, POSE_JOINTS]), atol=1e-6)
 
@@ -291,11 +291,11 @@ def test_random_contacts_follow_the_stream_and_restarts_never_end_higher():
     points, normals, pose, anchors = _box_grasps_with_normals()
     one = TTAParams(objective="dexgraspnet", contacts="random", steps=20, retreat_m=0.02, open_hand=1.0)
     def run(params, seed):
-        return adapt(pose, points, anchors, params, normals=normals, generator=torch.Generator().manual_seed(seed))
+        return adapt(SHADOW, pose, points, anchors, params, normals=normals, generator=torch.Generator().manual_seed(seed))
     assert torch.equal(run(one, 4), run(one, 4))
     assert not torch.equal(run(one, 4), run(one, 5))  # the contacts are the stream's
     with pytest.raises(ValueError, match="pass a generator"):
-        adapt(pose, points, anchors, one, normals=normals)
+        adapt(SHADOW, pose, points, anchors, one, normals=normals)
     # Restarts: run k draws the stream's k-th contacts; the first run is the one-restart run, and the
     # kept result has the lowest final energy of the three, so no more than that run's.
     energy = SeedEnergy(SHADOW, ObjectSurface(points, normals), points, contact_candidates(SHADOW))

@@ -17,6 +17,9 @@ from ugg.gen.diffusion import diffusion_loss, make_scheduler
 from ugg.gen.geometry import EstimateGeometry
 from ugg.gen.training import TrainConfig, train_diffusion, train_object_vae
 from ugg.models.grasp_features import keypoint_features
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 FAST = dict(preset="tiny-v2", learning_rate=1e-3, min_learning_rate=1e-5, log_every=5, checkpoint_every=10)
 
@@ -41,7 +44,7 @@ def trained(data, tmp_path_factory):
 
 def _codec() -> LatentCodec:
     config = preset("tiny-v2")
-    return LatentCodec(None, config.object_vae)
+    return LatentCodec(SHADOW, None, config.object_vae)
 
 
 def test_per_dimension_statistics_give_zero_mean_and_unit_std_on_the_data_they_were_measured_on():
@@ -69,7 +72,7 @@ def test_per_dimension_statistics_give_zero_mean_and_unit_std_on_the_data_they_w
 
 def test_pooled_statistics_are_the_old_divisors_exactly():
     scales = LatentScales(2.0, 3.0, 0.5, 0.25, 0.125, 4.0)
-    codec = LatentCodec(preset("tiny").hand_vae, preset("tiny").object_vae)
+    codec = LatentCodec(SHADOW, preset("tiny").hand_vae, preset("tiny").object_vae)
     statistics = LatentStatistics.from_scales(scales, codec.dims(), codec.hand_code)
     value = torch.randn(3, codec.dims()["hand"])
     expected = value / torch.tensor([0.5] * 64 + [0.25] * 6 + [0.125] * 3)
@@ -89,7 +92,7 @@ def test_the_denoisers_geometry_is_the_discriminators_keypoint_features_of_the_c
     x = codec.standardize(raw)
     geometry = EstimateGeometry(codec, make_scheduler(preset("tiny-v2").schedule))(x, torch.zeros(len(poses), 3, dtype=torch.long))
     # At t = 0 the estimate is the grasp itself: the same features as the discriminator computes for it.
-    expected = keypoint_features(codec.object_points_of(x.object_local), codec.decode_hand(x.hand), nearest=True,
+    expected = keypoint_features(codec.object_points_of(x.object_local), codec.decode_hand(x.hand), hand=SHADOW, nearest=True,
                                  position_scale_m=0.3, local_scale_m=0.02)
     torch.testing.assert_close(geometry.keypoints, expected, atol=1e-5, rtol=0)
     torch.testing.assert_close(codec.decode_hand(x.hand), torch.as_tensor(poses), atol=1e-5, rtol=0)
@@ -104,7 +107,7 @@ def test_a_grasp_step_keeps_the_object_clean_and_a_zero_fraction_draws_nothing_m
     config = preset("tiny-v2")
     points = torch.as_tensor(obj.points)[None].expand(len(poses), -1, -1)
     x0 = codec.encode(points, torch.as_tensor(poses), torch.as_tensor(anchors))
-    model = UViTDenoiser(config.denoiser)
+    model = UViTDenoiser(config.denoiser, SHADOW)
     scheduler = make_scheduler(config.schedule)
     geometry = EstimateGeometry(codec, scheduler)
     seen = []

@@ -11,7 +11,7 @@ SHADOW = get_hand("shadow")
 
 def test_one_pose_repeated_has_zero_entropy():
     joints = np.tile((np.asarray(SHADOW.joint_lower) + np.asarray(SHADOW.joint_upper)) / 2, (50, 1))
-    entropy = joint_angle_entropy(joints)
+    entropy = joint_angle_entropy(joints, SHADOW.joint_lower, SHADOW.joint_upper)
     assert entropy.mean_nats == 0.0 and entropy.std_nats == 0.0
 
 
@@ -19,7 +19,7 @@ def test_grasps_spread_over_every_bin_reach_ln_100():
     lower, upper = np.asarray(SHADOW.joint_lower), np.asarray(SHADOW.joint_upper)
     centres = (np.arange(100) + 0.5) / 100
     joints = lower + centres[:, None] * (upper - lower)
-    entropy = joint_angle_entropy(joints)
+    entropy = joint_angle_entropy(joints, SHADOW.joint_lower, SHADOW.joint_upper)
     assert entropy.mean_nats == pytest.approx(np.log(100))
     assert entropy.mean_bits == pytest.approx(np.log2(100))
     assert entropy.std_nats == pytest.approx(0.0, abs=1e-12)
@@ -45,4 +45,4 @@ def test_angles_beyond_the_limits_count_in_the_end_bins():
 
 def test_no_grasps_is_refused():
     with pytest.raises(ValueError, match="at least one grasp"):
-        joint_angle_entropy(np.zeros((0, 22)))
+        joint_angle_entropy(np.zeros((0, 22)), SHADOW.joint_lower, SHADOW.joint_upper)

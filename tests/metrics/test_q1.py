@@ -84,8 +84,8 @@ def test_a_hand_far_from_the_object_has_no_contacts_and_zero_q1():
     pose = np.zeros(31)
     pose[:3] = [0.5, 0.0, 0.0]
     pose[3:9] = [1, 0, 0, 0, 1, 0]
-    assert len(grasp_contacts(pose[None], points, normals)[0].points) == 0
-    assert q1(pose[None], points, normals)[0] == 0.0
+    assert len(grasp_contacts(pose[None], points, normals, hand=SHADOW)[0].points) == 0
+    assert q1(pose[None], points, normals, hand=SHADOW)[0] == 0.0
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +102,7 @@ def sample_q1(sample_sets):
     distal = [i for i, name in enumerate(SHADOW.link_names) if name.endswith("distal")]
     everywhere, fingertips = [], []
     for s, poses in sample_sets:
-        for contacts in grasp_contacts(poses, s.obj.points, s.obj.normals):
+        for contacts in grasp_contacts(poses, s.obj.points, s.obj.normals, hand=SHADOW):
             everywhere.append(epsilon_quality(contacts.points, contacts.normals))
             tips = np.isin(contacts.link, distal)
             fingertips.append(epsilon_quality(contacts.points[tips], contacts.normals[tips]))
@@ -124,4 +124,4 @@ def test_dexgraspnet_grasps_moved_10_cm_back_have_zero_q1(sample_sets):
     from workers.trials.calibration import moved_back
 
     for s, poses in sample_sets[:3]:
-        assert (q1(moved_back(poses, 0.10), s.obj.points, s.obj.normals) == 0).all()
+        assert (q1(moved_back(poses, 0.10), s.obj.points, s.obj.normals, hand=SHADOW) == 0).all()

@@ -91,7 +91,10 @@ def test_rows_without_anchors_get_them_from_the_hand_surface_seeded_by_grasp_id(
 
     batch = next(GraspSource(Dataset.open(gen_labelled_root), None).batches(2))
     stripped = {**batch, "anchors": np.zeros_like(batch["anchors"]), "anchor_mask": np.zeros(2, bool)}
-    first, second = _with_anchors(stripped), _with_anchors(stripped)
+    from ugg.hand.registry import get_hand
+
+    shadow = get_hand("shadow")
+    first, second = _with_anchors(stripped, shadow), _with_anchors(stripped, shadow)
     assert np.array_equal(first["anchors"], second["anchors"]) and np.abs(first["anchors"]).sum() > 0
     # each anchor is one of the object's own points
     for row in range(2):

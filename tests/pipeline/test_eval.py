@@ -11,6 +11,9 @@ import numpy as np
 import pytest
 
 from tests.conftest import run_cli
+from ugg.hand.registry import get_hand
+
+SHADOW = get_hand("shadow")
 
 GENERATOR = "seed:iterations=30,batch_size=4"
 CANDIDATES, KEEP = 4, 2
@@ -85,9 +88,9 @@ def test_the_numbers_are_those_of_the_evaluations_shards(evaluated):
     assert raw["success_all6"] == pytest.approx(np.mean([r["success_all6"] for r in table]))
     assert raw["pen_mm"] == pytest.approx(1000 * np.mean([r["max_penetration_m"] for r in table]), rel=1e-6)
     poses = np.array([r["hand_pose"] for r in table], np.float64)
-    entropy = joint_angle_entropy(poses[:, 9:])
+    entropy = joint_angle_entropy(poses[:, 9:], SHADOW.joint_lower, SHADOW.joint_upper)
     assert raw["h_mean"] == pytest.approx(entropy.mean_nats) and raw["h_std_bits"] == pytest.approx(entropy.std_bits)
-    values = {r["grasp_id"]: q1(np.array([r["hand_pose"]]), np.array(r["points"]), np.array(r["normals"]))[0] for r in table}
+    values = {r["grasp_id"]: q1(np.array([r["hand_pose"]]), np.array(r["points"]), np.array(r["normals"]), hand=SHADOW)[0] for r in table}
     assert raw["q1"] == pytest.approx(np.mean(list(values.values())))
     # The disc row: the KEEP best-scored candidates of each object, by the disc_score column.
     kept = []

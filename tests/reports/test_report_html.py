@@ -107,7 +107,7 @@ def test_hand_geometry_lies_on_the_hand_models_surface(small_labelled_root):
 
     poses = Dataset.open(str(small_labelled_root)).grasps([0], ["hand_pose"]).column("hand_pose").to_pylist()[:3]
     poses = np.asarray(poses, np.float64)
-    vertices, faces = _hand_meshes(poses)
+    vertices, faces = _hand_meshes(poses, SHADOW)
     _, _, owner = _hand_template(SHADOW)
     assert vertices.shape == (3, len(owner), 3) and faces.max() < len(owner)
     assert len(set(owner.tolist())) == 18  # every collision primitive is drawn

@@ -124,16 +124,18 @@ class LatentStatistics:
 
 
 class LatentCodec(nn.Module):
-    """The object VAE and the hand representation, used in eval mode (BatchNorm running statistics),
+    """The object VAE and the hand representation of one hand, used in eval mode (BatchNorm running statistics),
     and the latent statistics.
 
     ``hand_vae`` None means the fingers are the normalised joints themselves (``hand_representation
     "joints"``): x_h = joints ‖ rot6d ‖ t.
     """
 
-    def __init__(self, hand_vae: HandVAEConfig | None, object_vae: ObjectVAEConfig,
+    def __init__(self, hand, hand_vae: HandVAEConfig | None, object_vae: ObjectVAEConfig,
                  statistics: LatentStatistics | None = None):
         super().__init__()
+        #: The ``ugg.hand.registry.Hand`` whose grasps this codec encodes (its joint limits, its width).
+        self.hand = hand
         self.hand_vae = HandVAE(hand_vae) if hand_vae is not None else None
         self.object_vae = ObjectVAE(object_vae)
         self.statistics = statistics or LatentStatistics.identity(self.dims())
@@ -144,7 +146,7 @@ class LatentCodec(nn.Module):
     @property
     def hand_code(self) -> int:
         """Width of the finger part of x_h."""
-        return self.hand_vae.config.latent if self.hand_vae is not None else _shadow_joints()
+        return self.hand_vae.config.latent if self.hand_vae is not None else self.hand.n_joints
 
     def dims(self) -> dict[str, int]:
         c = self.object_vae.config
@@ -159,9 +161,9 @@ class LatentCodec(nn.Module):
             return self.object_vae.latent(normalize_points(points))
 
     def raw_hand(self, pose: torch.Tensor) -> torch.Tensor:
-        """Unnormalised x_h (B, d_h + 9) of poses (B, 31): the finger code (the hand VAE's posterior mean, or
+        """Unnormalised x_h (B, d_h + 9) of poses (B, pose_dim): the finger code (the hand VAE's posterior mean, or
         the normalised joints) ‖ rot6d ‖ normalised translation."""
-        joints, rot6d, translation = normalize_pose(pose)
+        joints, rot6d, translation = normalize_pose(self.hand, pose)
         if self.hand_vae is not None:
             with torch.no_grad():
                 joints, _ = self.hand_vae.encode(joints)
@@ -183,7 +185,7 @@ class LatentCodec(nn.Module):
                 self.statistics["object_local"].standardize(object_local))
 
     def encode_hand(self, pose: torch.Tensor) -> torch.Tensor:
-        """Normalised x_h of poses (B, 31)."""
+        """Normalised x_h of poses (B, pose_dim)."""
         return self.statistics["hand"].standardize(self.raw_hand(pose))
 
     def encode(self, points: torch.Tensor, pose: torch.Tensor, anchors: torch.Tensor) -> Modalities:
@@ -197,12 +199,12 @@ class LatentCodec(nn.Module):
     # ---------------------------------------------------------------- decode (differentiable where it can be)
 
     def decode_hand(self, hand: torch.Tensor) -> torch.Tensor:
-        """Poses (B, 31) from x_h: joints (through the decoder, or directly) clamped, rot6d orthonormalised.
+        """Poses (B, pose_dim) from x_h: joints (through the decoder, or directly) clamped, rot6d orthonormalised.
         Differentiable in ``hand`` (guided sampling follows gradients through it)."""
         hand = self.statistics["hand"].restore(hand)
         code = self.hand_code
         joints = self.hand_vae.decode(hand[:, :code]) if self.hand_vae is not None else hand[:, :code]
-        return pose_from_normalized(joints, hand[:, code : code + N_ROT6D], hand[:, code + N_ROT6D :])
+        return pose_from_normalized(self.hand, joints, hand[:, code : code + N_ROT6D], hand[:, code + N_ROT6D :])
 
     def object_points_of(self, object_local: torch.Tensor) -> torch.Tensor:
         """The latent points (B, N, 3) in metres of normalised local latents: the first three entries of each
@@ -218,9 +220,3 @@ class LatentCodec(nn.Module):
     def decode_anchors(self, anchors: torch.Tensor) -> torch.Tensor:
         return denormalize_points(self.statistics["anchors"].restore(anchors))
 
-
-def _shadow_joints() -> int:
-    """The ShadowHand's joint count: the generator is not yet sized per hand (issue 32)."""
-    from ugg.hand.registry import DEFAULT_HAND, get_hand
-
-    return get_hand(DEFAULT_HAND).n_joints

@@ -9,14 +9,20 @@ quadratically" (diffusers' ``scaled_linear``: β_t = (√β_1 + (√β_T − √
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from ugg.gen.denoiser import DenoiserConfig
 from ugg.gen.hand_vae import HandVAEConfig
 from ugg.gen.object_vae import ObjectVAEConfig
 
-#: The ShadowHand's joints: the generator is not yet sized per hand (issue 32).
-_SHADOW_JOINTS = 22
+#: The hand of a stored config without one: every checkpoint before hands were recorded was the ShadowHand's.
+_HAND_BEFORE_RECORDING = "shadow"
+
+
+def _registered_hand(hand_id: str):
+    from ugg.hand.registry import get_hand
+
+    return get_hand(hand_id)
 
 
 @dataclass(frozen=True)
@@ -49,7 +55,7 @@ class ScheduleConfig:
 
 
 #: How the fingers enter the diffusion model: through the hand VAE's 64-d code (the paper, §3.1) or
-#: as the 22 joint angles themselves, normalised by their limits (the paper's Table 2 shows the encoder
+#: as the hand's joint angles themselves, normalised by their limits (the paper's Table 2 shows the encoder
 #: does not raise success; the shipped VAE's round trip loses 0.09-0.11 rad a joint on average).
 HAND_REPRESENTATIONS = ("vae", "joints")
 #: How each latent part is brought to unit scale before diffusion (``ugg.gen.codec.LatentStatistics``):
@@ -69,6 +75,8 @@ class GeneratorConfig:
     """
 
     preset: str
+    #: The registered hand (``ugg.hand.registry``) whose grasps the networks are sized for and learn.
+    hand: str = _HAND_BEFORE_RECORDING
     hand_representation: str = "vae"
     latent_normalization: str = "pooled"
     hand_vae: HandVAEConfig = field(default_factory=HandVAEConfig)
@@ -84,7 +92,10 @@ class GeneratorConfig:
             raise ValueError(f"latent_normalization must be one of {', '.join(LATENT_NORMALIZATIONS)}, "
                              f"got {self.latent_normalization!r}")
         joints = self.hand_representation == "joints"
-        expected = _SHADOW_JOINTS if joints else self.hand_vae.latent
+        n_joints = _registered_hand(self.hand).n_joints
+        if self.hand_vae.joints != n_joints:
+            raise ValueError(f"the hand VAE takes {self.hand_vae.joints} joints, hand {self.hand!r} has {n_joints}")
+        expected = n_joints if joints else self.hand_vae.latent
         if self.denoiser.hand_latent != expected:
             raise ValueError(f"the denoiser's hand code is {self.denoiser.hand_latent} wide, "
                              f"hand_representation {self.hand_representation!r} gives {expected}")
@@ -98,6 +109,7 @@ class GeneratorConfig:
     def to_dict(self) -> dict:
         return {
             "preset": self.preset,
+            "hand": _registered_hand(self.hand).identity,
             "hand_representation": self.hand_representation,
             "latent_normalization": self.latent_normalization,
             "hand_vae": self.hand_vae.to_dict(),
@@ -108,9 +120,18 @@ class GeneratorConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> GeneratorConfig:
-        """The config ``to_dict`` wrote; unknown or missing keys raise ``TypeError``/``KeyError``."""
+        """The config ``to_dict`` wrote; unknown or missing keys raise ``TypeError``/``KeyError``, a hand
+        whose MJCF digest is not the registered one's ``ValueError`` naming both."""
+        from ugg.hand.registry import describe_mismatch
+
+        recorded = data.get("hand")
+        hand_id = str((recorded or {}).get("id", _HAND_BEFORE_RECORDING))
+        mismatch = describe_mismatch("the generator", recorded, _registered_hand(hand_id))
+        if mismatch:
+            raise ValueError(mismatch)
         return cls(
             preset=str(data["preset"]),
+            hand=hand_id,
             hand_representation=str(data.get("hand_representation", "vae")),
             latent_normalization=str(data.get("latent_normalization", "pooled")),
             hand_vae=HandVAEConfig(**data["hand_vae"]),
@@ -131,7 +152,7 @@ def _grasp_first(name: str, *, object_hidden: int, width: int, depth: int, group
         latent_normalization="per-dimension",
         object_vae=ObjectVAEConfig(hidden=object_hidden),
         denoiser=DenoiserConfig(width=width, depth=depth, heads=4, local_tokens=16, group_size=group_size,
-                                hand_latent=_SHADOW_JOINTS, hand_geometry=True),
+                                hand_latent=HandVAEConfig().joints, hand_geometry=True),
         schedule=ScheduleConfig(rescale_betas_zero_snr=True, timestep_spacing="trailing"),
     )
 
@@ -157,8 +178,16 @@ PRESETS: dict[str, GeneratorConfig] = {
 }
 
 
-def preset(name: str) -> GeneratorConfig:
-    """The named preset; ``ValueError`` naming the known ones otherwise."""
+def preset(name: str, hand: str = _HAND_BEFORE_RECORDING) -> GeneratorConfig:
+    """The named preset sized for the registered hand ``hand`` (the presets above are the ShadowHand's:
+    the hand VAE's input and, with the joints as the hand code, the denoiser's hand width follow the
+    hand's joints; nothing else changes); ``ValueError`` naming the known presets otherwise."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
-    return PRESETS[name]
+    config = PRESETS[name]
+    if hand == config.hand:
+        return config
+    n_joints = _registered_hand(hand).n_joints
+    hand_latent = n_joints if config.hand_representation == "joints" else config.denoiser.hand_latent
+    return replace(config, hand=hand, hand_vae=replace(config.hand_vae, joints=n_joints),
+                   denoiser=replace(config.denoiser, hand_latent=hand_latent))

@@ -119,11 +119,15 @@ class GeometryInputs(NamedTuple):
 class UViTDenoiser(nn.Module):
     """ξ(o_{t_o}, h_{t_h}, c_{t_c}, (t_o, t_h, t_c)) -> the prediction (x_0 or ε) of every modality (``Modalities``)."""
 
-    def __init__(self, config: DenoiserConfig | None = None):
+    def __init__(self, config: DenoiserConfig | None = None, hand=None):
+        """``hand`` (a ``ugg.hand.registry.Hand``) is needed with ``config.hand_geometry``: one token
+        identity per keypoint of that hand."""
         from ugg.models.pointcloud import PointTokenizer, PointUpsampler
 
         super().__init__()
         self.config = c = config or DenoiserConfig()
+        if c.hand_geometry and hand is None:
+            raise ValueError("a denoiser with hand_geometry places that hand's keypoints: pass the hand")
         d = c.width
         self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
         self.time_type = nn.Parameter(torch.zeros(3, d))
@@ -164,9 +168,7 @@ class UViTDenoiser(nn.Module):
             from ugg.models.grasp_features import FourierPositionEncoding, keypoint_feature_count
 
             self.keypoint_in = nn.Linear(keypoint_feature_count(nearest=True, signed=False), d)
-            from ugg.hand.registry import DEFAULT_HAND, get_hand
-
-            self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints(get_hand(DEFAULT_HAND)).link), d) * 0.02)
+            self.keypoint_identity = nn.Parameter(torch.randn(len(keypoints(hand).link), d) * 0.02)
             self.position_encoding = FourierPositionEncoding(d, c.position_frequencies)
             self.keypoint_queries = nn.Parameter(torch.randn(c.keypoint_tokens, d) * 0.02)
             self.keypoint_pool = nn.MultiheadAttention(d, c.heads, batch_first=True)

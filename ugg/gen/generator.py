@@ -47,7 +47,6 @@ from ugg.gen.denoiser import Modalities
 from ugg.gen.diffusion import SAMPLERS, make_scheduler, sample
 from ugg.gen.model import UGGModel, load_generator
 from ugg.gen.tta import TTAParams, adapt, closest_on_mesh
-from ugg.hand.registry import DEFAULT_HAND, get_hand
 from ugg.seed.anchors import contact_anchors
 from ugg.seed.params import SeedParams
 from ugg.generators.base import Candidates, Generator
@@ -167,12 +166,19 @@ class UGGGenerator(Generator):
             overrides["steps"] = DEFAULT_STEPS.get(overrides["sampler"], 1)
         self.model: UGGModel = load_generator(directory)
         self.directory = str(directory)
+        #: The checkpoint's hand: every grasp drawn here is that hand's.
+        self.hand = self.model.codec.hand
+        self.hand_id = self.hand.id
         self.discriminator = None
         if overrides.get("guide") in ("disc", "both"):
             from ugg.disc.model import load_discriminator
             from ugg.disc.shipped import SHIPPED_DISCRIMINATOR
+            from ugg.hand.registry import describe_mismatch
 
             self.discriminator, disc_document = load_discriminator(SHIPPED_DISCRIMINATOR)
+            mismatch = describe_mismatch("the shipped discriminator", disc_document["config"].get("hand"), self.hand)
+            if mismatch:
+                raise ValueError(f"guide={overrides['guide']} scores with the shipped discriminator, but {mismatch}")
             overrides["guide_disc"] = disc_document["weights_sha256"]
         self.params = UGGParams(checkpoint=self.model.weights_sha256, **overrides)
         # The manifest's and grasp id's record of which weights drew the candidates.
@@ -221,7 +227,7 @@ class UGGGenerator(Generator):
 
     def grasps(self, points: torch.Tensor, generator: torch.Generator, batch: int, tta: bool = True,
                mesh: tuple[np.ndarray, np.ndarray] | None = None, normals: torch.Tensor | None = None):
-        """Grasp mode for one object's points (N, 3): (poses (batch, 31), anchors (batch, N_c, 3)), metres,
+        """Grasp mode for one object's points (N, 3): (poses (batch, pose_dim), anchors (batch, N_c, 3)), metres,
         adapted by TTA when ``tta`` and ``tta_steps`` > 0. ``mesh`` (vertices, faces) in the same
         frame is the surface ``tta_anchors="mesh"`` moves the anchors to; TTA refuses to run without it.
         ``normals`` (N, 3), the outward normals at ``points``, are needed where the discriminator guides."""
@@ -235,21 +241,21 @@ class UGGGenerator(Generator):
                 if mesh is None:
                     raise ValueError("tta_anchors=mesh moves the anchors onto the object's mesh: pass mesh=(vertices, faces)")
                 anchors = closest_on_mesh(anchors, *mesh)
-            poses = adapt(poses, points, anchors, self.params.tta(), normals=normals, generator=generator)
+            poses = adapt(self.hand, poses, points, anchors, self.params.tta(), normals=normals, generator=generator)
             if self.params.tta_contacts == "random":
                 # TTA chose its own contacts, so the anchors recorded are the seed's: the points it touches.
                 stream = np.random.default_rng(int(torch.randint(2**62, (1,), generator=generator)))
-                anchors = torch.as_tensor(contact_anchors(get_hand(DEFAULT_HAND), poses, points, SeedParams().anchor_eta_m, stream))
+                anchors = torch.as_tensor(contact_anchors(self.hand, poses, points, SeedParams().anchor_eta_m, stream))
         return poses, anchors
 
     def objects(self, poses: torch.Tensor, generator: torch.Generator):
-        """Object mode for hands (B, 31): (object points (B, N, 3), anchors (B, N_c, 3)), metres."""
+        """Object mode for hands (B, pose_dim): (object points (B, N, 3), anchors (B, N_c, 3)), metres."""
         codec = self.model.codec
         x = self._sample("object", self._condition(poses.shape[0], hand=codec.encode_hand(poses)), generator)
         return codec.decode_object(x.object_global, x.object_local), codec.decode_anchors(x.anchors)
 
     def joint(self, batch: int, generator: torch.Generator):
-        """Joint mode: (object points (B, N, 3), poses (B, 31), anchors (B, N_c, 3)), metres, no TTA."""
+        """Joint mode: (object points (B, N, 3), poses (B, pose_dim), anchors (B, N_c, 3)), metres, no TTA."""
         codec = self.model.codec
         x = self._sample("joint", self._condition(batch), generator)
         points = codec.decode_object(x.object_global, x.object_local)
@@ -262,7 +268,7 @@ class UGGGenerator(Generator):
         if n < 0 or seed < 0:
             raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
         size = self.params.batch_size
-        poses, anchors = [np.zeros((0, 31), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]  # ShadowHand poses
+        poses, anchors = [np.zeros((0, self.hand.pose_dim), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
         with torch_threads(self.num_threads):
             points = torch.tensor(obj.points, dtype=torch.float32)  # a copy: catalogue arrays are read-only
             normals = torch.tensor(obj.normals, dtype=torch.float32)

@@ -44,7 +44,7 @@ class EstimateGeometry:
         object_signal = signal[timesteps[:, OBJECT]].to(x.hand.dtype)[:, None, None]
         pose = self.codec.decode_hand(hand_signal * x.hand)
         points = self.codec.object_points_of(object_signal * x.object_local)
-        features = keypoint_features(points, pose, nearest=True, position_scale_m=TRANSLATION_RANGE_M,
+        features = keypoint_features(points, pose, hand=self.codec.hand, nearest=True, position_scale_m=TRANSLATION_RANGE_M,
                                      local_scale_m=LOCAL_SCALE_M)
         radius = points.square().sum(dim=-1).mean(dim=-1).sqrt()
         size = (radius / SIZE_SCALE_M).clamp(min=MIN_SIZE)

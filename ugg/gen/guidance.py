@@ -35,14 +35,14 @@ class EnergyGuidance:
                  first_index: int | None = None):
         self.codec = codec
         self.points = object_points
-        self.loss = TTALoss(object_points)
+        self.loss = TTALoss(codec.hand, object_points)
         self.weights = weights
         self.scale = scale
         #: Guide only at scheduler indices at or below this one (None: every step).
         self.first_index = first_index
 
     def grasp_energy(self, pose: torch.Tensor, placed: torch.Tensor) -> torch.Tensor:
-        """E (B,) of poses (B, 31) and anchors (B, N_c, 3) in metres."""
+        """E (B,) of poses (B, pose_dim) and anchors (B, N_c, 3) in metres."""
         terms = self.loss.terms(pose, placed, skip=frozenset({"spen"}))
         on_surface = torch.cdist(placed, self.points[None].expand(placed.shape[0], -1, -1)).amin(dim=-1).sum(dim=-1)
         w = self.weights

@@ -21,7 +21,9 @@ from torch import nn
 class HandVAEConfig:
     """Sizes and loss weight of the hand VAE (the paper's; no preset changes them)."""
 
-    joints: int = 22  # the ShadowHand's joints (the generator is not yet sized per hand)
+    #: The hand's joints (``GeneratorConfig`` checks them against its hand); 22, the ShadowHand's, in
+    #: every config written before hands were recorded.
+    joints: int = 22
     hidden: int = 32
     latent: int = 64
     kl_weight: float = 1e-3

@@ -9,6 +9,7 @@ from typing import Any
 from ugg.gen.codec import LatentCodec, LatentScales, LatentStatistics
 from ugg.gen.config import GeneratorConfig
 from ugg.gen.denoiser import UViTDenoiser
+from ugg.hand.registry import get_hand
 from ugg.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 GENERATOR_KIND = "ugg-generator"
@@ -42,7 +43,7 @@ def load_generator(directory: str | os.PathLike) -> UGGModel:
     data = {key: value for key, value in stored.items() if key not in NOT_NETWORK_CONFIG}
     try:
         config = GeneratorConfig.from_dict(data)
-        codec = LatentCodec(config.hand_vae if config.uses_hand_vae else None, config.object_vae)
+        codec = LatentCodec(get_hand(config.hand), config.hand_vae if config.uses_hand_vae else None, config.object_vae)
         if "latent_statistics" in stored:
             codec.statistics = LatentStatistics.from_dict(stored["latent_statistics"])
         else:
@@ -50,7 +51,7 @@ def load_generator(directory: str | os.PathLike) -> UGGModel:
                                                             codec.hand_code)
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(str(directory), f"config does not describe a UGG generator ({error})") from None
-    denoiser = UViTDenoiser(config.denoiser)
+    denoiser = UViTDenoiser(config.denoiser, codec.hand)
     float32 = {name: value.float() if value.is_floating_point() else value for name, value in tensors.items()}
     modules = [("object_vae.", codec.object_vae), ("denoiser.", denoiser)]
     if codec.hand_vae is not None:

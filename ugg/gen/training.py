@@ -10,8 +10,8 @@ folder, independent of where the data come from:
 ``batches(first_step)`` returns an iterable of batches starting at global step
 ``first_step`` (a resumed run asks for the step it resumes from). A batch is a
 mapping of numpy arrays, all in the scaled object frame, metres:
-``points`` (B, 2048, 3) float32, ``hand_pose`` (B, 31) float32 (translation |
-rot6d | 22 joints, ``ugg.conventions``) and ``anchors`` (B, 5, 3) float32; a
+``points`` (B, 2048, 3) float32, ``hand_pose`` (B, pose_dim) float32 (translation |
+rot6d | the hand's joints, ``ugg.conventions``) and ``anchors`` (B, 5, 3) float32; a
 stage reads only the keys it needs (hand VAE: ``hand_pose``; object VAE:
 ``points``).
 
@@ -91,6 +91,8 @@ class TrainConfig:
     """
 
     preset: str = "cpu"
+    #: The registered hand the preset is sized for (``ugg.gen.config.preset``) and whose grasps it learns.
+    hand: str = "shadow"
     steps: int = 1000
     learning_rate: float = 2e-4
     min_learning_rate: float = 2e-6
@@ -108,7 +110,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.steps < 1 or self.checkpoint_every < 1 or self.log_every < 1 or not 0 <= self.grasp_fraction <= 1:
             raise ValueError(f"invalid training config: {self}")
-        preset(self.preset)
+        preset(self.preset, self.hand)
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -168,7 +170,10 @@ class _HandVAEStage(_Stage):
     def loss(self, model, batch, generator):
         from ugg.conventions import POSE_JOINTS
 
-        return model.loss(normalize_joints(self.tensor(batch, "hand_pose")[:, POSE_JOINTS]), generator)
+        from ugg.hand.registry import get_hand
+
+        joints = self.tensor(batch, "hand_pose")[:, POSE_JOINTS]
+        return model.loss(normalize_joints(get_hand(self.generator_config.hand), joints), generator)
 
     def model_config(self) -> dict:
         return self.generator_config.hand_vae.to_dict()
@@ -203,7 +208,7 @@ class _DiffusionStage(_Stage):
         self._latents: dict[bytes, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def build(self) -> nn.Module:
-        return UViTDenoiser(self.generator_config.denoiser)
+        return UViTDenoiser(self.generator_config.denoiser, self.codec.hand)
 
     def object_latents(self, points: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Normalised (g_o, l_o) of each point cloud of a batch.
@@ -289,6 +294,9 @@ def warm_start_tensors(init_from: str | os.PathLike | None, prefix: str, config:
     if document["config"].get("preset") != config.preset:
         raise CheckpointError(str(init_from), f"warm start is preset {document['config'].get('preset')!r}, "
                                               f"this run trains {config.preset!r}")
+    recorded_hand = (document["config"].get("hand") or {"id": "shadow"})["id"]
+    if recorded_hand != config.hand:
+        raise CheckpointError(str(init_from), f"warm start is for hand {recorded_hand!r}, this run trains hand {config.hand!r}")
     return {name[len(prefix):]: value.float() if value.is_floating_point() else value
             for name, value in tensors.items() if name.startswith(prefix)}
 
@@ -297,14 +305,14 @@ def train_hand_vae(config: TrainConfig, batches: BatchSource, out_dir: str | os.
                    init_from: str | os.PathLike | None = None) -> dict:
     """Train the hand VAE (from ``init_from``'s hand VAE when given); returns the final metrics
     (also in ``out_dir/config.json``)."""
-    stage = _HandVAEStage(preset(config.preset), torch.device(config.device))
+    stage = _HandVAEStage(preset(config.preset, config.hand), torch.device(config.device))
     return _train(stage, config, batches, Path(out_dir), report, warm_start_tensors(init_from, "hand_vae.", config))
 
 
 def train_object_vae(config: TrainConfig, batches: BatchSource, out_dir: str | os.PathLike, *, report: Reporter | None = None,
                      init_from: str | os.PathLike | None = None) -> dict:
     """Train the object VAE on object point clouds (from ``init_from``'s when given); returns the final metrics."""
-    stage = _ObjectVAEStage(preset(config.preset), torch.device(config.device))
+    stage = _ObjectVAEStage(preset(config.preset, config.hand), torch.device(config.device))
     return _train(stage, config, batches, Path(out_dir), report, warm_start_tensors(init_from, "object_vae.", config))
 
 
@@ -325,8 +333,11 @@ def train_diffusion(
 
     The latent statistics are measured on the first batches of the source, or taken as given
     (``statistics``: a warm start keeps its model's, so the denoiser sees the latent it learned)."""
-    generator_config = preset(config.preset)
-    codec = LatentCodec(generator_config.hand_vae if generator_config.uses_hand_vae else None, generator_config.object_vae)
+    from ugg.hand.registry import get_hand
+
+    generator_config = preset(config.preset, config.hand)
+    codec = LatentCodec(get_hand(config.hand), generator_config.hand_vae if generator_config.uses_hand_vae else None,
+                        generator_config.object_vae)
     vaes = [("object_vae", codec.object_vae, object_vae_dir, OBJECT_VAE_KIND, generator_config.object_vae)]
     if codec.hand_vae is not None:
         if hand_vae_dir is None:

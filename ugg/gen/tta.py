@@ -120,61 +120,55 @@ class TTATerms(NamedTuple):
         return params.pen * self.pen + params.spen * self.spen + params.joint * self.joint + params.cont * self.cont
 
 
-@functools.lru_cache(maxsize=1)
-def _hand():
-    """The hand TTA adapts: the ShadowHand, the generator's only hand so far (issue 32)."""
-    from ugg.hand.registry import DEFAULT_HAND, get_hand
-
-    return get_hand(DEFAULT_HAND)
-
-
-@functools.lru_cache(maxsize=4)
-def _hand_self_penetration(device: torch.device, dtype: torch.dtype) -> HandSelfPenetration:
-    """The culled ``self_penetration`` on its default 512 surface points (read-only, cached)."""
-    return HandSelfPenetration(_hand(), surface_points(_hand(), 512), primitives(_hand(), device, dtype))
+@functools.lru_cache(maxsize=8)
+def _hand_self_penetration(hand, device: torch.device, dtype: torch.dtype) -> HandSelfPenetration:
+    """The culled ``self_penetration`` of ``hand`` on its default 512 surface points (read-only, cached)."""
+    return HandSelfPenetration(hand, surface_points(hand, 512), primitives(hand, device, dtype))
 
 
 class TTALoss:
-    """The adaptation terms of hands on one object's points (N, 3), metres.
+    """The adaptation terms of ``hand``'s grasps (a ``ugg.hand.registry.Hand``) on one object's points
+    (N, 3), metres.
 
     Building it groups the object points into the seed's culling clusters
     (``ObjectPenetration``), once per object; each ``terms`` call then runs the
     forward kinematics once and evaluates every term on that placement.
     """
 
-    def __init__(self, object_points: torch.Tensor):
-        self.prims = primitives(_hand(), object_points.device, object_points.dtype)
+    def __init__(self, hand, object_points: torch.Tensor):
+        self.hand = hand
+        self.prims = primitives(hand, object_points.device, object_points.dtype)
         self.object_penetration = ObjectPenetration(object_points)
-        self.hand_self_penetration = _hand_self_penetration(object_points.device, object_points.dtype)
+        self.hand_self_penetration = _hand_self_penetration(hand, object_points.device, object_points.dtype)
 
     def terms(self, pose: torch.Tensor, anchors: torch.Tensor, skip: frozenset[str] = frozenset()) -> TTATerms:
-        """The terms for hands (B, 31) and their anchors (B, N_c, 3): those of ``exact_tta_terms``;
+        """The terms for hands (B, pose_dim) and their anchors (B, N_c, 3): those of ``exact_tta_terms``;
         the terms named in ``skip`` are zeros, not computed (for a loss that weights them 0)."""
-        placement = hand_placement(_hand(), pose, self.prims)
+        placement = hand_placement(self.hand, pose, self.prims)
         zeros = pose.new_zeros(pose.shape[0])
         return TTATerms(
             pen=zeros if "pen" in skip else self.object_penetration.depth_sum(
                 placement.translation, placement.rotation, placement.frames, self.prims),
             spen=zeros if "spen" in skip else self.hand_self_penetration.depth_sum(placement.links, placement.frames, self.prims),
-            joint=zeros if "joint" in skip else joint_limit_violation(_hand(), placement.joints),
+            joint=zeros if "joint" in skip else joint_limit_violation(self.hand, placement.joints),
             cont=zeros if "cont" in skip else placed_anchor_distance(placement, anchors, self.prims).sum(dim=-1),
         )
 
 
-def tta_terms(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor) -> TTATerms:
-    """The terms for hands (B, 31), object points (N, 3) and their anchors (B, N_c, 3), metres
-    (one-off: ``adapt`` builds its ``TTALoss`` once for all its steps)."""
-    return TTALoss(object_points).terms(pose, anchors)
+def tta_terms(hand, pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor) -> TTATerms:
+    """The terms for hands (B, pose_dim) of ``hand``, object points (N, 3) and their anchors (B, N_c, 3),
+    metres (one-off: ``adapt`` builds its ``TTALoss`` once for all its steps)."""
+    return TTALoss(hand, object_points).terms(pose, anchors)
 
 
-def exact_tta_terms(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor) -> TTATerms:
+def exact_tta_terms(hand, pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor) -> TTATerms:
     """``tta_terms`` from the uncut functions of ``ugg.hand.distance``: every object and hand
     point against every primitive, the forward kinematics once per term (the reference)."""
     return TTATerms(
-        pen=pen_sum(_hand(), pose, object_points),
-        spen=self_penetration(_hand(), pose),
-        joint=joint_limit_violation(_hand(), pose[:, POSE_JOINTS]),
-        cont=anchor_distance(_hand(), pose, anchors).sum(dim=-1),
+        pen=pen_sum(hand, pose, object_points),
+        spen=self_penetration(hand, pose),
+        joint=joint_limit_violation(hand, pose[:, POSE_JOINTS]),
+        cont=anchor_distance(hand, pose, anchors).sum(dim=-1),
     )
 
 
@@ -189,7 +183,7 @@ def closest_on_mesh(anchors: torch.Tensor, vertices: np.ndarray, faces: np.ndarr
 
 
 def dexgraspnet_contacts(energy, pose: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
-    """For each hand (B, 31) and each of its anchors (B, N_c, 3): the index (B, N_c) of the hand's
+    """For each hand (B, pose_dim) and each of its anchors (B, N_c, 3): the index (B, N_c) of the hand's
     contact candidate (``energy.candidates``, placed by the pose) nearest that anchor."""
     with torch.no_grad():
         every = torch.arange(energy.n_candidates).expand(pose.shape[0], -1)
@@ -197,40 +191,40 @@ def dexgraspnet_contacts(energy, pose: torch.Tensor, anchors: torch.Tensor) -> t
         return torch.cdist(anchors.to(placed.dtype), placed).argmin(dim=-1)
 
 
-def pulled_back(pose: torch.Tensor, retreat_m: float, open_hand: float) -> torch.Tensor:
-    """Hands (B, 31) moved ``retreat_m`` back along their approach direction, joints ``open_hand`` of
+def pulled_back(hand, pose: torch.Tensor, retreat_m: float, open_hand: float) -> torch.Tensor:
+    """Hands (B, pose_dim) of ``hand`` moved ``retreat_m`` back along their approach direction, joints ``open_hand`` of
     the way to the seed's open hand (see ``TTAParams``)."""
     from ugg.hand.rotations import rot6d_to_matrix
     from ugg.seed.initialization import open_hand_joints
 
     pose = pose.detach().clone()
     palm = rot6d_to_matrix(pose[:, POSE_ROT6D])
-    approach = (palm @ torch.tensor(_hand().spec.palm_in_approach_frame().T, dtype=pose.dtype))[:, :, 2]
+    approach = (palm @ torch.tensor(hand.spec.palm_in_approach_frame().T, dtype=pose.dtype))[:, :, 2]
     pose[:, POSE_TRANSLATION] -= retreat_m * approach
-    open_joints = torch.tensor(open_hand_joints(_hand()), dtype=pose.dtype)
+    open_joints = torch.tensor(open_hand_joints(hand), dtype=pose.dtype)
     pose[:, POSE_JOINTS] = (1 - open_hand) * pose[:, POSE_JOINTS] + open_hand * open_joints
     return pose
 
 
-def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor, params: TTAParams,
+def adapt(hand, pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor, params: TTAParams,
           normals: torch.Tensor | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
-    """Adapted poses (B, 31): ``params.steps`` Adam steps on the loss, then rot6d orthonormalised
+    """Adapted poses (B, pose_dim) of ``hand``: ``params.steps`` Adam steps on the loss, then rot6d orthonormalised
     and joints clamped. CPU ops only; deterministic given ``generator``, the seeded stream that the
     ``random`` contacts are drawn from (no other randomness). ``normals`` (N, 3), the outward
     normals at ``object_points``, are needed by the ``dexgraspnet`` objective."""
     if params.steps == 0:
         adapted = pose.detach()
     elif params.objective == "dexgraspnet":
-        adapted = _seed_descent(pose, object_points, anchors, params, normals, generator)
+        adapted = _seed_descent(hand, pose, object_points, anchors, params, normals, generator)
     else:
-        loss = TTALoss(object_points)
+        loss = TTALoss(hand, object_points)
         # A term weighted 0 adds exactly nothing (0 · x = 0, and 0 to its gradient), so it is not computed.
         unweighted = frozenset(name for name in TTATerms._fields if getattr(params, name) == 0)
 
         def energy(p, a):
             return loss.terms(p, a, unweighted).total(params)
 
-        start = pulled_back(pose, params.retreat_m, params.open_hand) if params.retreat_m or params.open_hand else pose
+        start = pulled_back(hand, pose, params.retreat_m, params.open_hand) if params.retreat_m or params.open_hand else pose
         if params.joint_step == 1:
             adapted, _ = descend(energy, start, anchors, params.steps, params.learning_rate)
         else:
@@ -241,11 +235,11 @@ def adapt(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor
             adapted, _ = descend(lambda u, a: energy(u * scale, a), start / scale, anchors, params.steps,
                                  params.learning_rate)
             adapted = adapted * scale
-    joints, rot6d, translation = normalize_pose(adapted)
-    return pose_from_normalized(joints, rot6d, translation)
+    joints, rot6d, translation = normalize_pose(hand, adapted)
+    return pose_from_normalized(hand, joints, rot6d, translation)
 
 
-def _seed_descent(pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor, params: TTAParams,
+def _seed_descent(hand, pose: torch.Tensor, object_points: torch.Tensor, anchors: torch.Tensor, params: TTAParams,
                   normals: torch.Tensor | None, generator: torch.Generator | None) -> torch.Tensor:
     """The seed's optimiser (``adam_with_restarts`` on ``SeedEnergy`` with the seed's weights) started
     from the generated hands, pulled back and opened as ``params`` says."""
@@ -257,8 +251,8 @@ def _seed_descent(pose: torch.Tensor, object_points: torch.Tensor, anchors: torc
 
     if normals is None:
         raise ValueError("the dexgraspnet TTA objective needs the object's normals")
-    seed_energy = SeedEnergy(_hand(), ObjectSurface(object_points, normals), object_points, contact_candidates(_hand()))
-    start = pulled_back(pose, params.retreat_m, params.open_hand) if params.retreat_m or params.open_hand else pose
+    seed_energy = SeedEnergy(hand, ObjectSurface(object_points, normals), object_points, contact_candidates(hand))
+    start = pulled_back(hand, pose, params.retreat_m, params.open_hand) if params.retreat_m or params.open_hand else pose
     if params.contacts == "anchors":
         # Chosen where the generator put the hand, before any pull-back.
         chosen = dexgraspnet_contacts(seed_energy, pose, anchors)

@@ -42,18 +42,9 @@ class JointEntropy:
         return self.std_nats / float(np.log(2.0))
 
 
-def joint_angle_entropy(
-    joints: np.ndarray, lower: np.ndarray | None = None, upper: np.ndarray | None = None, bins: int = ENTROPY_BINS
-) -> JointEntropy:
-    """The entropy of joint angles (n, J) over the joint ranges ``lower``/``upper`` (J,) (default:
-    the ShadowHand's 22 finger joint limits). Raises ``ValueError`` for no grasps or mismatched shapes."""
-    if lower is None or upper is None:
-        from ugg.hand.registry import DEFAULT_HAND, get_hand
-
-        JOINT_LOWER, JOINT_UPPER = get_hand(DEFAULT_HAND).joint_lower, get_hand(DEFAULT_HAND).joint_upper
-
-        lower = JOINT_LOWER if lower is None else lower
-        upper = JOINT_UPPER if upper is None else upper
+def joint_angle_entropy(joints: np.ndarray, lower: np.ndarray, upper: np.ndarray, bins: int = ENTROPY_BINS) -> JointEntropy:
+    """The entropy of joint angles (n, J) over the joint ranges ``lower``/``upper`` (J,) (a hand's MJCF
+    limits, ``Hand.joint_lower`` / ``joint_upper``). Raises ``ValueError`` for no grasps or mismatched shapes."""
     joints = np.asarray(joints, dtype=np.float64)
     lower, upper = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
     if joints.ndim != 2 or joints.shape[1] != len(lower) or len(lower) != len(upper):

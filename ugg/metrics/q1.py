@@ -104,18 +104,18 @@ class GraspContacts:
 
 def grasp_contacts(
     poses: np.ndarray, object_points: np.ndarray, object_normals: np.ndarray, params: Q1Params = Q1Params(),
-    hand=None,
+    *, hand,
 ) -> list[GraspContacts]:
-    """The contacts (see the module docstring) of hands ``poses`` (B, 31) on one object given as
+    """The contacts (see the module docstring) of ``hand``'s poses (B, hand.pose_dim) on one object given as
     surface samples (N, 3) with outward normals (N, 3), scaled object frame, metres."""
     import torch
 
     from ugg.hand.geometry import points_in_world, surface_points
     from ugg.hand.kinematics import forward_kinematics
-    from ugg.hand.registry import DEFAULT_HAND, get_hand
+    from ugg.hand.registry import get_hand
     from ugg.seed.object_surface import ObjectSurface
 
-    hand = get_hand(DEFAULT_HAND if hand is None else hand)
+    hand = get_hand(hand)
     poses = torch.as_tensor(np.asarray(poses, np.float64).reshape(-1, np.shape(poses)[-1]))
     samples = surface_points(hand, params.hand_points)
     with torch.no_grad():
@@ -139,10 +139,10 @@ def grasp_contacts(
 
 def q1(
     poses: np.ndarray, object_points: np.ndarray, object_normals: np.ndarray, params: Q1Params = Q1Params(),
-    hand=None,
+    *, hand,
 ) -> np.ndarray:
     """Q1 (B,) of hands ``poses`` (B, hand.pose_dim) on one object (surface samples (N, 3) and outward
-    normals (N, 3)). ``hand``: a registered hand or its id; ``None`` is the ShadowHand."""
+    normals (N, 3)). ``hand``: a registered hand or its id."""
     return np.array([
         epsilon_quality(c.points, c.normals, params)
         for c in grasp_contacts(poses, object_points, object_normals, params, hand=hand)

@@ -47,14 +47,14 @@ def keypoint_features(
     points: torch.Tensor,
     hand_pose: torch.Tensor,
     *,
-    hand=None,
+    hand,
     nearest: bool,
     normals: torch.Tensor | None = None,
     position_scale_m: float = TRANSLATION_RANGE_M,
     local_scale_m: float = 0.02,
 ) -> torch.Tensor:
     """Features ``(B, K, F)`` (F = 6, 10 with ``nearest``, 11 with ``normals``) of the
-    :func:`ugg.hand.geometry.keypoints` of hand poses ``(B, 31)``.
+    :func:`ugg.hand.geometry.keypoints` of ``hand``'s poses ``(B, hand.pose_dim)`` (a ``ugg.hand.registry.Hand``).
 
     Per keypoint: its position placed by forward kinematics, divided by
     ``position_scale_m`` (3); its part's palmar direction (3); with ``nearest``,
@@ -69,10 +69,6 @@ def keypoint_features(
         raise ValueError("the signed distance (normals) is measured to the nearest point: pass nearest=True")
     from ugg.hand.geometry import keypoints, points_in_world
     from ugg.hand.kinematics import forward_kinematics
-    from ugg.hand.registry import DEFAULT_HAND, get_hand
-
-    hand = get_hand(DEFAULT_HAND) if hand is None else hand
-
     positions, facing = points_in_world(forward_kinematics(hand, hand_pose), keypoints(hand))
     features = [positions / position_scale_m, facing]
     if nearest:
