@@ -57,6 +57,10 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+#: What an unreadable lease file stands for: a holder that cannot be alive, expired long ago.
+_CORRUPT = {"owner": "unknown:0:corrupt", "expires_at": "1970-01-01T00:00:00+00:00"}
+
+
 @dataclass
 class Lease:
     """``with Lease(root, path, what="round 3"):`` holds ``path`` for the duration of the block."""
@@ -78,11 +82,11 @@ class Lease:
 
     def _current(self) -> dict | None:
         try:
-            return json.loads(self.root.read_bytes(self.path))
+            return self._parse(self.root.read_bytes(self.path))
         except FileNotFoundError:
             return None
-        except (OSError, ValueError):
-            return {"owner": "unknown:0:corrupt", "expires_at": "1970-01-01T00:00:00+00:00"}
+        except OSError:
+            return dict(_CORRUPT)
 
     def _stale(self, record: dict) -> bool:
         host, _, rest = str(record.get("owner", "")).partition(":")
@@ -136,10 +140,13 @@ class Lease:
 
     @staticmethod
     def _parse(data: bytes) -> dict:
+        """A lease record; anything that is not one (a torn write, other bytes) reads as ``_CORRUPT``, a
+        stale record, so every reader of the file treats it alike and none fails on it."""
         try:
-            return json.loads(data)
+            record = json.loads(data)
         except ValueError:
-            return {"owner": "unknown:0:corrupt", "expires_at": "1970-01-01T00:00:00+00:00"}
+            return dict(_CORRUPT)
+        return record if isinstance(record, dict) else dict(_CORRUPT)
 
     def _take_over(self, stale: dict) -> None:
         """Move a stale lease aside, unless it changed meanwhile (then put it back)."""
@@ -148,7 +155,7 @@ class Lease:
             self.root.fs.move(self.root.path(self.path), self.root.path(tomb))
         except OSError:
             return
-        moved = json.loads(self.root.read_bytes(tomb) or b"{}")
+        moved = self._parse(self.root.read_bytes(tomb))
         if moved.get("owner") != stale.get("owner"):
             self.root.create_exclusive(self.path, self.root.read_bytes(tomb))
         self.root.delete(tomb)

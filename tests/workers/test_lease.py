@@ -46,3 +46,14 @@ def test_an_expired_lease_of_another_host_is_taken_over_and_a_live_one_is_not(tm
     ).encode())
     with pytest.raises(LeaseHeld, match="elsewhere:1:abc"):
         Lease(root, "y/_lease.json", what="y").acquire()
+
+
+@pytest.mark.parametrize("content", [b"{\"owner\": \"torn", b"", b"[1, 2]", b"\x00\xff"])
+def test_a_corrupt_lease_file_is_taken_over_as_stale_without_failing(tmp_path, content):
+    root = Root.open(tmp_path)
+    root.write_bytes_atomic("z/_lease.json", content)
+    Lease(root, "z/_lease.json", what="z").check_free()
+    with Lease(root, "z/_lease.json", what="z") as lease:
+        assert json.loads(root.read_bytes("z/_lease.json"))["owner"] == lease.owner
+    # Released, and the corrupt file moved aside during the take-over is gone too.
+    assert sorted(path.name for path in (tmp_path / "z").iterdir()) == []
