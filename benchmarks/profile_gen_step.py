@@ -32,7 +32,7 @@ def main() -> None:
     from tests.gen.fixtures import box_with_grasps
     from ugg.gen.codec import LatentCodec, LatentStatistics
     from ugg.gen.config import preset
-    from ugg.gen.training import TrainConfig, _DiffusionStage
+    from ugg.gen.training import TrainConfig, _DiffusionTraining
     from ugg.hand.registry import get_hand
 
     if args.device == "cpu":
@@ -46,7 +46,7 @@ def main() -> None:
         codec = LatentCodec(get_hand(config.hand), config.hand_vae if config.uses_hand_vae else None, config.object_vae)
         row = {"preset": name, "device": args.device, "batch_size": args.batch_size}
         for label, fraction in (("unified_ms", 0.0), ("grasp_ms", 1.0)):
-            stage = _DiffusionStage(config, device, codec, TrainConfig(preset=name, grasp_fraction=fraction), {})
+            stage = _DiffusionTraining(config, device, codec, TrainConfig(preset=name, grasp_fraction=fraction), {})
             codec.statistics = LatentStatistics.identity(codec.dims())
             model = stage.build().to(device)
             optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)

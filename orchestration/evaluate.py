@@ -47,6 +47,7 @@ import numpy as np
 
 from schemas.layout import EVAL_REPORT, EVAL_ROOT, Q1_CACHE
 from ugg.conventions import scale_key
+from ugg.errors import BadInput
 from ugg.metrics.q1 import Q1Params
 from workers.storage import Root, public_uri
 
@@ -119,7 +120,7 @@ def plan_rows(request: EvalRequest) -> list[BreakdownRow]:
 def check_name(name: str) -> str:
     """``name`` if it can name a folder (``ValueError`` otherwise)."""
     if not _NAME.match(name):
-        raise ValueError(f"{name!r}: use letters, digits, '.', '_' and '-' (up to 100, not first '.', '_' or '-')")
+        raise BadInput(f"{name!r}: use letters, digits, '.', '_' and '-' (up to 100, not first '.', '_' or '-')")
     return name
 
 
@@ -174,9 +175,9 @@ def run_eval(
     from ugg.objects.sources import resolve_objects
 
     if request.keep is not None and request.disc is None:
-        raise ValueError("--keep needs --disc: candidates are ranked by a discriminator")
+        raise BadInput("--keep needs --disc: candidates are ranked by a discriminator")
     if request.candidates_per_object < 1:
-        raise ValueError("--candidates-per-object must be at least 1")
+        raise BadInput("--candidates-per-object must be at least 1")
     keep = request.keep if request.keep is not None else default_keep(request.candidates_per_object)
     rows = plan_rows(request)
     name = eval_name(request, rows)
@@ -339,7 +340,7 @@ def compute_tables(eval_root: Root, request: EvalRequest, rows: list[BreakdownRo
         selected, q1_values = last
         scores = selected.column("disc_score").to_numpy(zero_copy_only=False).astype(np.float64)
         if np.isnan(scores).any():
-            raise ValueError("the scored round has rows without a disc_score")
+            raise BadInput("the scored round has rows without a disc_score")
         keys = list(zip(selected.column("object_id").to_pylist(), selected.column("scale_key").to_pylist()))
         kept = top_n_per_group(scores, keys, keep)
         chosen = selected.take(pa.array(kept))

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ugg.errors import BadInput
+
 MODES = ("grasp", "object", "joint")
 
 
@@ -82,10 +84,10 @@ def _object_clouds(root: str | None, objects: str | None, scales: Sequence[float
                 clouds.append((ref.object_id, float(ref.scale), np.asarray(ref.points), load_surface(dataset.root.uri, ref),
                                np.asarray(ref.normals)))
         if not clouds:
-            raise ValueError(f"{root}: the catalogue has no objects{' of ' + objects if objects else ''} at these scales")
+            raise BadInput(f"{root}: the catalogue has no objects{' of ' + objects if objects else ''} at these scales")
         return sorted(clouds, key=lambda item: (item[0], item[1]))
     if not prepared:
-        raise ValueError("grasp mode needs objects: give --objects SOURCE or --root ROOT")
+        raise BadInput("grasp mode needs objects: give --objects SOURCE or --root ROOT")
     clouds = []
     for mesh in prepared:
         for scale in scales:
@@ -102,7 +104,7 @@ def _successful_hands(root: str, count: int, seed: int) -> np.ndarray:
 
     table = Dataset.open(root).grasps(None, ["grasp_id", "hand_pose"], (pc.field("status") == "ok") & pc.field("success"))
     if table.num_rows == 0:
-        raise ValueError(f"{root} has no successful rows to take hands from")
+        raise BadInput(f"{root} has no successful rows to take hands from")
     table = table.sort_by("grasp_id")
     chosen = np.random.default_rng(seed).choice(table.num_rows, size=min(count, table.num_rows), replace=False)
     poses = table.column("hand_pose").combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, table.schema.field("hand_pose").type.list_size)
@@ -120,12 +122,12 @@ def generate(mode: str, spec: str, out: str | Path, *, root: str | None = None, 
     from ugg.generators import make_generator
 
     if mode not in MODES:
-        raise ValueError(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
+        raise BadInput(f"--mode must be one of {', '.join(MODES)}, got {mode!r}")
     if count < 1:
-        raise ValueError(f"--count must be at least 1, got {count}")
+        raise BadInput(f"--count must be at least 1, got {count}")
     generator = make_generator(spec, hand)
     if not isinstance(generator, UGGGenerator):
-        raise ValueError(f"generate needs a UGG generator (ugg[:DIR]), not {spec!r}")
+        raise BadInput(f"generate needs a UGG generator (ugg[:DIR]), not {spec!r}")
     out = Path(out)
     rows: list[dict] = []
     torch_generator = torch.Generator().manual_seed(seed)

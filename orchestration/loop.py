@@ -58,13 +58,14 @@ from schemas.layout import (
     LOOP_ROUND_SUMMARY,
 )
 from schemas.loop_manifest import LOOP_STEPS, LoopManifest, LoopRound, StepRecord, digest_of
+from ugg.errors import BadInput
 from workers.storage import Root, public_uri
 
 #: Discriminator metrics copied into the loop manifest (the rest stay in the checkpoint's config.json).
 _DISC_METRICS = ("rows", "positive_rate", "roc_auc", "accuracy", "expected_calibration_error")
 
 
-class LoopConflict(ValueError):
+class LoopConflict(BadInput):
     """The loop exists with other inputs."""
 
 
@@ -153,7 +154,7 @@ def check_loop_name(name: str) -> None:
     import re
 
     if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", name):
-        raise ValueError(f"loop name {name!r}: use letters, digits, '-', '_' and '.' (one folder name)")
+        raise BadInput(f"loop name {name!r}: use letters, digits, '-', '_' and '.' (one folder name)")
 
 
 def check_held_out(objects: str, held_out: tuple[str, ...]) -> None:
@@ -167,7 +168,7 @@ def check_held_out(objects: str, held_out: tuple[str, ...]) -> None:
     names = {source.name for source in resolve_objects(objects)}
     for token in held_out:
         if token not in names and not re.fullmatch(f"[0-9a-f]{{{OBJECT_ID_HEX}}}", token):
-            raise ValueError(f"{token!r} is neither an object id nor the name of one of the loop's objects "
+            raise BadInput(f"{token!r} is neither an object id nor the name of one of the loop's objects "
                              f"({', '.join(sorted(names)[:8])}{', ...' if len(names) > 8 else ''})")
 
 
@@ -192,7 +193,7 @@ def check_sampling(sampling: str) -> None:
     try:
         UGGParams(checkpoint="-", **values)
     except ValueError as exc:
-        raise ValueError(f"{sampling!r}: {exc}") from None
+        raise BadInput(f"{sampling!r}: {exc}") from None
 
 
 def loop_lease(root: Root, name: str):
@@ -215,7 +216,7 @@ def run_loop(
     check_loop_name(request.name)
     check_sampling(request.sampling)
     if request.keep is not None and request.keep > request.candidates_per_object:
-        raise ValueError(f"--keep {request.keep} is more than --candidates-per-object {request.candidates_per_object}")
+        raise BadInput(f"--keep {request.keep} is more than --candidates-per-object {request.candidates_per_object}")
     root = Root.open(request.root)
     with loop_lease(root, request.name):
         return _Loop(request, root, runner, log, on_event).run()
@@ -423,7 +424,7 @@ class _Loop:
             for token in request.held_out:
                 matches = [oid for oid, name in names.items() if token in (oid, name)]
                 if not matches:
-                    raise ValueError(f"--held-out: {token!r} is none of the loop's objects "
+                    raise BadInput(f"--held-out: {token!r} is none of the loop's objects "
                                      f"(names: {', '.join(sorted(set(names.values())))})")
                 held.update(matches)
         elif request.held_out_fraction:
@@ -431,7 +432,7 @@ class _Loop:
         else:
             return ()
         if held >= set(names):
-            raise ValueError("--held-out: every object of the loop would be held out; none would train")
+            raise BadInput("--held-out: every object of the loop would be held out; none would train")
         return tuple(sorted(held))
 
     def _success(self, round_index: int) -> dict[str, Any]:

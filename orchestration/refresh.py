@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from schemas.dataset_version import SourceRecord
 from schemas.layout import REFRESH_DISC_MARKER, REFRESH_LEASE
 from ugg.conventions import scale_key
+from ugg.errors import BadInput
 from ugg.files import file_sha256
 from workers.storage import Root, public_uri
 
@@ -161,7 +162,7 @@ def refresh(
     inputs, identity, backend, _, _ = round_inputs(request.generator, request.backend, request.protocol, request.seed,
                                                    request.disc, request.keep, hand=request.hand)
     if identity.decides_counts:
-        raise ValueError(f"--generator {request.generator}: refresh labels sampled candidates; replay with 'label'")
+        raise BadInput(f"--generator {request.generator}: refresh labels sampled candidates; replay with 'label'")
     root = Root.open(request.root)
     outcome = RefreshOutcome(sources=len(sources))
 

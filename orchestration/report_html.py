@@ -33,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ugg.errors import BadInput, UnknownName
+
 if TYPE_CHECKING:
     import numpy as np
 
@@ -106,7 +108,7 @@ def render_report(
     from workers.dataset import Dataset
 
     if page not in PAGES:
-        raise ValueError(f"unknown report page {page!r}; known: {', '.join(PAGES)}")
+        raise BadInput(f"unknown report page {page!r}; known: {', '.join(PAGES)}")
     dataset = None if dataset_root is None else Dataset.open(str(dataset_root))
     chosen_rounds = None if rounds is None else [int(k) for k in rounds]
     names = {} if dataset is None else _object_names(dataset)
@@ -117,8 +119,8 @@ def render_report(
         "title": title,
         "colours": {"success": SUCCESS_COLOUR, "failure": FAILURE_COLOUR, "held_out": HELD_OUT_COLOUR},
         "facts": _facts(dataset, chosen_rounds, facts),
-        "held_out": [{"name": names.get(i, "(not catalogued)"), "id": i}
-                     for i in sorted(held_out, key=lambda i: (names.get(i, "~"), i))],
+        "held_out": [{"name": known_names.get(i, "(not catalogued)"), "id": i}
+                     for i in sorted(held_out, key=lambda i: (known_names.get(i, "~"), i))],
         "numbers": _numbers(tables, numbers_heading),
         "per_round": _per_round(per_round) if per_round else None,
         "per_scale": None, "per_object": None, "views": None, "plotly_js": None,
@@ -684,7 +686,7 @@ def _object_geometry(dataset: Dataset, object_id: str, scale: float):
     keys = scale_key_array(table.column("scale")).to_numpy()
     matches = np.flatnonzero(keys == round(scale, SCALE_KEY_DECIMALS))
     if not len(matches):
-        raise KeyError(f"object {object_id} at scale {scale:g} has no catalogue row in {dataset.root.public_uri}")
+        raise UnknownName(f"object {object_id} at scale {scale:g} has no catalogue row in {dataset.root.public_uri}")
     row = int(matches[0])
     try:
         vertices, faces = load_mesh_npz(dataset.root, table.column("mesh_ref")[row].as_py())

@@ -27,12 +27,13 @@ import numpy as np
 from schemas.layout import MANIFEST, REPORT, ROUND_DIR, ROUND_LEASE, SHARD, round_scope
 from schemas.manifest import DrawRecord, RoundInputs, RoundManifest, RoundPart, ShardRecord
 from ugg.conventions import SCALES, scale_key
+from ugg.errors import BadInput
 from workers.plan import ObjectScale, WorkItem, assign_shards, new_draws
 from workers.stages import StageFailure
 from workers.storage import Root
 
 
-class RoundConflict(ValueError):
+class RoundConflict(BadInput):
     """The round exists with other inputs."""
 
 
@@ -207,7 +208,7 @@ def run_round(
                 seen.add(key)
                 requested.append(ObjectScale(row["object_id"], row["name"], key[1], count))
         if not requested and not manifest.parts:
-            raise ValueError(f"no candidates to label: '{request.objects}' gave no usable object at the requested scales")
+            raise BadInput(f"no candidates to label: '{request.objects}' gave no usable object at the requested scales")
 
         draws = new_draws(requested, manifest.drawn(), identity.block_size, request.seed)
         if draws:
@@ -261,7 +262,7 @@ def round_inputs(generator: str, backend: str, protocol: str | None, seed: int, 
     backend_id = resolve_backend(backend, protocol)
     identity = describe_generator(generator, hand)
     if keep is not None and disc is None:
-        raise ValueError("--keep needs --disc: candidates are ranked by a discriminator")
+        raise BadInput("--keep needs --disc: candidates are ranked by a discriminator")
     scorer = None
     if disc is not None:
         from workers.scorers import describe_scorer
@@ -301,7 +302,7 @@ def _object_refs(dataset, keys: set[tuple[str, float]], catalogue_params: dict):
     refs = {ref.key: ref for ref in object_refs(dataset.catalogue(None, wanted)) if ref.key in keys}
     missing = keys - set(refs)
     if missing:
-        raise ValueError(f"the catalogue has no row for {sorted(missing)[:3]} under the round's catalogue parameters")
+        raise BadInput(f"the catalogue has no row for {sorted(missing)[:3]} under the round's catalogue parameters")
     return refs
 
 

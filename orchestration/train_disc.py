@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from schemas.layout import CHECKPOINTS
+from ugg.errors import BadInput
 from workers.dataset import Dataset
 from workers.storage import LocalMirror, public_uri, split_location
 from workers.training_data import GraspSource, hand_rounds, split_objects
@@ -66,10 +67,10 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
     dataset = Dataset.open(request.root, version=request.version)
     rounds = hand_rounds(dataset, request.rounds, request.hand)
     if request.model.get("hand", request.hand) != request.hand:
-        raise ValueError(f"--model names hand {request.model['hand']!r}, --hand is {request.hand!r}")
+        raise BadInput(f"--model names hand {request.model['hand']!r}, --hand is {request.hand!r}")
     split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects or not split.validation_objects:
-        raise ValueError(f"need objects on both sides of the split, got {len(split.train_objects)} train and "
+        raise BadInput(f"need objects on both sides of the split, got {len(split.train_objects)} train and "
                          f"{len(split.validation_objects)} validation objects")
     train = GraspSource(dataset, rounds, request.label, objects=frozenset(split.train_objects))
     validation = GraspSource(dataset, rounds, request.label, objects=frozenset(split.validation_objects))
@@ -88,7 +89,7 @@ def train_disc(request: DiscTrainRequest, log: Callable[[str], None] = print) ->
         # Checked as any checkpoint is (kind, schema, weights hash) before its config is trusted.
         warm_start, warm_document = load_discriminator(request.init_from)
         if warm_start.config.hand != request.hand:
-            raise ValueError(f"--init-from {request.init_from}: a discriminator of hand {warm_start.config.hand!r}, "
+            raise BadInput(f"--init-from {request.init_from}: a discriminator of hand {warm_start.config.hand!r}, "
                              f"not {request.hand!r}")
         keyed.append(warm_document["weights_sha256"])  # a warm start is other training: its own default folder
     if request.model:  # so is another model

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from schemas.layout import CHECKPOINTS
+from ugg.errors import BadInput
 from workers.storage import LocalMirror, public_uri
 from workers.dataset import Dataset, batch_points
 from workers.training_data import GraspSource, Split, hand_rounds, split_objects
@@ -83,7 +84,7 @@ class GenTrainRequest:
     def diffusion_grasp_fraction(self) -> float:
         value = self.grasp_fraction if self.grasp_fraction is not None else DEFAULT_GRASP_FRACTION.get(self.preset, 0.0)
         if not 0 <= value <= 1:
-            raise ValueError(f"--grasp-fraction must be in 0..1, got {value}")
+            raise BadInput(f"--grasp-fraction must be in 0..1, got {value}")
         return value
 
     def stages(self) -> tuple[str, ...]:
@@ -147,7 +148,7 @@ def grasp_batches(source: GraspSource, hand, batch_size: int, seed: int, rank: i
                     yield _with_anchors(batch, hand)
                 step += 1
             if not produced:
-                raise ValueError(f"fewer than {batch_size * world} successful training rows: nothing to train on")
+                raise BadInput(f"fewer than {batch_size * world} successful training rows: nothing to train on")
             epoch += 1
 
     return batches
@@ -164,7 +165,7 @@ def cloud_batches(clouds: np.ndarray, batch_size: int, seed: int, rank: int = 0,
     if len(clouds) < batch_size:
         batch_size = max(len(clouds), 1)
     if not len(clouds):
-        raise ValueError("the catalogue has no point clouds to train the object VAE on")
+        raise BadInput("the catalogue has no point clouds to train the object VAE on")
 
     def batches(first_step: int) -> Iterator[dict]:
         step, epoch = 0, 0
@@ -229,17 +230,17 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
 
     steps = request.stage_steps()
     if request.threads < 1:
-        raise ValueError(f"--threads must be at least 1, got {request.threads}")
+        raise BadInput(f"--threads must be at least 1, got {request.threads}")
     dataset = Dataset.open(request.root, version=request.version)
     # A root's rounds of other hands are not this generator's data; --rounds naming one is refused.
     rounds = hand_rounds(dataset, request.rounds, request.hand)
     split: Split = split_objects(dataset, rounds, request.seed, request.validation_fraction, held_out=request.held_out)
     if not split.train_objects:
-        raise ValueError(f"{dataset.root.public_uri}: no training objects left after holding out {len(split.validation_objects)}")
+        raise BadInput(f"{dataset.root.public_uri}: no training objects left after holding out {len(split.validation_objects)}")
     grasps = GraspSource(dataset, rounds, "success", only_successful=True, objects=frozenset(split.train_objects))
     counts = grasps.counts()
     if counts["positives"] < request.batch_size:
-        raise ValueError(f"{dataset.root.public_uri}: {counts['positives']} successful rows on the training objects of rounds "
+        raise BadInput(f"{dataset.root.public_uri}: {counts['positives']} successful rows on the training objects of rounds "
                          f"{rounds}; train-gen needs at least a batch ({request.batch_size})")
     cloud_ids, all_clouds = object_clouds(dataset)
     is_held_out = np.isin(cloud_ids, list(split.validation_objects))

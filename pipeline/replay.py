@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ugg.errors import UnknownName
 from workers.storage import Root
 
 
@@ -60,7 +61,7 @@ def object_ref(root: Root, object_id: str, scale: float):
     for ref in object_refs(Dataset(root).catalogue(None, pc.field("object_id") == object_id)):
         if ref.key == (object_id, scale_key(scale)):
             return ref
-    raise KeyError(f"object {object_id} at scale {scale:g} is not in the catalogue of {root.public_uri}")
+    raise UnknownName(f"object {object_id} at scale {scale:g} is not in the catalogue of {root.public_uri}")
 
 
 def replay_grasp(root_uri: str, grasp_id: str, out: str | Path, backend: str | None = None, direction: str | None = None):

@@ -41,6 +41,7 @@ from schemas.dataset_version import DatasetVersion, VersionError
 from schemas.layout import CATALOGUE_ERROR_SCOPE, MANIFEST, OBJECTS_DIR, ROUNDS_DIR, VERSION, VERSIONS_DIR, round_scope
 from schemas.manifest import RoundManifest
 from ugg.conventions import N_POINTS, SCALE_KEY_DECIMALS
+from ugg.errors import BadInput, UnknownName
 from workers.storage import Root
 
 if TYPE_CHECKING:
@@ -186,7 +187,7 @@ class Dataset:
             with self.root.fs.open_input_file(path) as handle:
                 widths.add(grasps_width(pq.read_schema(handle)))
         if len(widths) > 1:
-            raise ValueError(f"the shards hold rows of hands with {sorted(widths)} joints: read one hand's rounds at a time")
+            raise BadInput(f"the shards hold rows of hands with {sorted(widths)} joints: read one hand's rounds at a time")
         width = widths.pop() if widths else None
         schema = grasps_schema(width) if width else GRASPS
         return pads.dataset(paths, schema=schema, format="parquet", filesystem=self.root.fs)
@@ -234,7 +235,7 @@ class Dataset:
                     wanted = [c for c in columns if c in present] if columns else None
                     row = pq.read_table(handle, columns=wanted).slice(hits, 1).to_pylist()[0]
                     return {c: None for c in (columns or ())} | row | {"shard_path": path}
-        raise KeyError(f"no grasp '{grasp_id}' in the shards under {self.root.public_uri}")
+        raise UnknownName(f"no grasp '{grasp_id}' in the shards under {self.root.public_uri}")
 
     # --- catalogue ----------------------------------------------------------------
     def catalogue(self, columns: Sequence[str] | None = None, filter: pc.Expression | None = None) -> pa.Table:
@@ -340,7 +341,7 @@ def join_on_scale_key(grasps: pa.Table, objects: pa.Table, object_columns: Seque
     object_rows = joined.column("_object_row")
     if object_rows.null_count:
         missing = grasps.column("object_id").take(pc.indices_nonzero(pc.is_null(object_rows))).to_pylist()[:3]
-        raise KeyError(f"{object_rows.null_count} grasp row(s) have no catalogue row, e.g. objects {missing}")
+        raise UnknownName(f"{object_rows.null_count} grasp row(s) have no catalogue row, e.g. objects {missing}")
     result = grasps
     for name in object_columns:
         result = result.append_column(name, objects.column(name).take(object_rows))

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ugg.errors import BadInput
 from ugg.objects.mesh import MeshError, PreparedMesh
 
 if TYPE_CHECKING:
@@ -155,11 +156,11 @@ def load_parts(root: Root, parts_ref: str) -> tuple[tuple[np.ndarray, np.ndarray
     missing, unreadable or does not match its name."""
     object_id, _, digest = parts_ref.rsplit("/", 1)[-1].removesuffix(".npz").rpartition("-")
     if not root.exists(parts_ref):
-        raise ValueError(f"convex parts {parts_ref!r} not found in {root.public_uri}")
+        raise BadInput(f"convex parts {parts_ref!r} not found in {root.public_uri}")
     try:
         return _parts_from_npz(root.read_bytes(parts_ref), object_id, digest).parts
     except Exception as error:  # as in ConvexPartsCache.get, bad bytes raise many types
-        raise ValueError(f"convex parts {parts_ref!r} unreadable: {type(error).__name__}: {error}") from error
+        raise BadInput(f"convex parts {parts_ref!r} unreadable: {type(error).__name__}: {error}") from error
 
 
 def decompose(prepared: PreparedMesh, params: CoacdParams, cache: ConvexPartsCache) -> tuple[ConvexParts, bool]:
@@ -346,9 +347,9 @@ def _parts_from_npz(data: bytes, object_id: str, params_digest: str) -> ConvexPa
     expected = {"format": _CACHE_FORMAT, "object_id": object_id, "params_digest": params_digest}
     for name, value in expected.items():
         if meta.get(name) != value:
-            raise ValueError(f"{name} is {meta.get(name)!r}, expected {value!r}")
+            raise BadInput(f"{name} is {meta.get(name)!r}, expected {value!r}")
     if meta.get("method") not in METHODS:
-        raise ValueError(f"unknown method {meta.get('method')!r}")
+        raise BadInput(f"unknown method {meta.get('method')!r}")
     if (
         vertices.ndim != 2
         or vertices.shape[1:] != (3,)
@@ -364,13 +365,13 @@ def _parts_from_npz(data: bytes, object_id: str, params_digest: str) -> ConvexPa
         or np.any(np.diff(face_offsets) < 1)
         or not np.isfinite(vertices).all()
     ):
-        raise ValueError("inconsistent part arrays")
+        raise BadInput("inconsistent part arrays")
     parts = []
     for index in range(len(vertex_offsets) - 1):
         part_vertices = vertices[vertex_offsets[index] : vertex_offsets[index + 1]]
         part_faces = faces[face_offsets[index] : face_offsets[index + 1]]
         if part_faces.min() < 0 or part_faces.max() >= len(part_vertices):
-            raise ValueError(f"part {index} has face indices out of range")
+            raise BadInput(f"part {index} has face indices out of range")
         parts.append((part_vertices, part_faces))
     return ConvexParts(
         parts=tuple(parts),

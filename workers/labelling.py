@@ -15,6 +15,8 @@ beside it, whatever was killed when.
 
 from __future__ import annotations
 
+from ugg.errors import BadInput
+
 import hashlib
 from dataclasses import dataclass, field, replace
 
@@ -132,14 +134,14 @@ class SampleStage:
         self.setup()
         job = work.job
         if job.generator != self.generator:
-            raise ValueError(f"shard {job.shard} wants generator {job.generator.key}, this worker holds {self.generator.key}")
+            raise BadInput(f"shard {job.shard} wants generator {job.generator.key}, this worker holds {self.generator.key}")
         out = []
         for item in job.items:
             try:
                 obj = self._objects.get(job.root_uri, job.object_for(item))
                 candidates = self._built.sample_range(obj, item.first, item.count, item.seed)
                 if len(candidates) != item.count:
-                    raise ValueError(f"{item.count} candidates asked, {len(candidates)} drawn")
+                    raise BadInput(f"{item.count} candidates asked, {len(candidates)} drawn")
                 out.append(ItemCandidates(item, candidates.hand_poses, candidates.contact_anchors))
             except Exception as exc:  # one bad object must not sink the shard
                 out.append(ItemCandidates(item, None, None, error=f"{type(exc).__name__}: {exc}"))
@@ -220,7 +222,7 @@ class SimulateStage:
         self.setup()
         job = work.job
         if job.generator.hand != self.hand:
-            raise ValueError(f"shard {job.shard} is for hand {job.generator.hand!r}, this worker simulates {self.hand!r}")
+            raise BadInput(f"shard {job.shard} is for hand {job.generator.hand!r}, this worker simulates {self.hand!r}")
         tables, errors, trials = list(work.tables), list(work.errors), work.trials
         for entry in work.sampled:
             item = entry.item
@@ -317,7 +319,7 @@ def shard_rows(job: ShardJob, item: WorkItem, entry: ItemCandidates, labels) -> 
     n = len(index)
     poses = np.asarray(entry.hand_poses, np.float32)
     if len(poses) != n or len(labels) != n:
-        raise ValueError(f"{n} candidates expected, got {len(poses)} poses and {len(labels)} labels")
+        raise BadInput(f"{n} candidates expected, got {len(poses)} poses and {len(labels)} labels")
     if entry.contact_anchors is None:
         anchors = pa.nulls(n, GRASPS.field("contact_anchors").type)
     else:

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ugg.conventions import DIRECTION_NAMES
+from ugg.errors import BadInput
 from ugg.objects.instance import ObjectInstance
 
 SCENE_TOPIC = "/scene"
@@ -85,7 +86,7 @@ def record_trial(
     pose = np.asarray(pose, np.float64).reshape(-1)
     prepared = prepare_candidates(backend.hand, obj, pose[None], protocol)
     if prepared.error[0] is not None:
-        raise ValueError(f"cannot record this pose: {prepared.error[0]}")
+        raise BadInput(f"cannot record this pose: {prepared.error[0]}")
     engine = backend.engine_for(obj)
     engine.start(0, SlotStart(prepared.palm_position[0], prepared.palm_quaternion[0], prepared.squeezed_joints[0], index))
     out_path = Path(out_path)

@@ -26,6 +26,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 from ugg.conventions import scale_key
+from ugg.errors import BadInput
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ def new_draws(
     shrinks. Sorted by (object_id, scale, first).
     """
     if block_size < 1:
-        raise ValueError(f"block size must be at least 1, got {block_size}")
+        raise BadInput(f"block size must be at least 1, got {block_size}")
     items = []
     for pair in requested:
         start = drawn.get((pair.object_id, scale_key(pair.scale)), 0)
@@ -102,7 +103,7 @@ def assign_shards(items: list[WorkItem], shards: int, *, keep_pairs_together: bo
     to the shard its middle candidate falls in, so the cut depends only on the items.
     """
     if shards < 1:
-        raise ValueError(f"--shards must be at least 1, got {shards}")
+        raise BadInput(f"--shards must be at least 1, got {shards}")
     units: list[list[WorkItem]] = []
     for item in items:
         if keep_pairs_together and units and units[-1][-1].key == item.key:

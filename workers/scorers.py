@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ugg.disc.shipped import SHIPPED_DISCRIMINATOR as DEFAULT_DISC
+from ugg.errors import BadInput
 
 
 @dataclass(frozen=True)
@@ -34,7 +35,7 @@ def disc_location(spec: str) -> str:
     """The checkpoint folder a ``--disc`` spec names (``default``: the shipped one)."""
     if spec == "default":
         if not (DEFAULT_DISC / "config.json").is_file():
-            raise ValueError("--disc default: no discriminator is shipped with this version; pass a checkpoint folder")
+            raise BadInput("--disc default: no discriminator is shipped with this version; pass a checkpoint folder")
         return str(DEFAULT_DISC)
     return spec
 
@@ -51,7 +52,7 @@ def _read(location: str, name: str) -> bytes:
         with fs.open_input_stream(path) as stream:
             return stream.read()
     except FileNotFoundError:
-        raise ValueError(f"--disc {location}: no {name} there (a checkpoint folder holds model.safetensors and config.json)") from None
+        raise BadInput(f"--disc {location}: no {name} there (a checkpoint folder holds model.safetensors and config.json)") from None
 
 
 def describe_scorer(spec: str, keep: int | None, *, hand: str = "shadow") -> ScorerIdentity:
@@ -63,16 +64,16 @@ def describe_scorer(spec: str, keep: int | None, *, hand: str = "shadow") -> Sco
     try:
         document = json.loads(_read(location, "config.json"))
     except json.JSONDecodeError as exc:
-        raise ValueError(f"--disc {location}/config.json: not JSON ({exc})") from None
+        raise BadInput(f"--disc {location}/config.json: not JSON ({exc})") from None
     if not isinstance(document, dict) or document.get("kind") != CHECKPOINT_KIND or "weights_sha256" not in document:
-        raise ValueError(f"--disc {location}/config.json: not a {CHECKPOINT_KIND} checkpoint")
+        raise BadInput(f"--disc {location}/config.json: not a {CHECKPOINT_KIND} checkpoint")
     if keep is not None and keep < 1:
-        raise ValueError(f"--keep must be at least 1, got {keep}")
+        raise BadInput(f"--keep must be at least 1, got {keep}")
     from ugg.hand.registry import describe_mismatch, get_hand
 
     mismatch = describe_mismatch(f"--disc {location}", checkpoint_hand_identity(document), get_hand(hand))
     if mismatch:
-        raise ValueError(mismatch)
+        raise BadInput(mismatch)
     return ScorerIdentity(spec=spec, weights_sha256=str(document["weights_sha256"]), keep=keep)
 
 
@@ -95,5 +96,5 @@ def load_scorer(identity: ScorerIdentity):
         _read(location, "model.safetensors"), _read(location, "config.json"), location
     )
     if document["weights_sha256"] != identity.weights_sha256:
-        raise ValueError(f"--disc {location}: weights changed since the round was planned")
+        raise BadInput(f"--disc {location}: weights changed since the round was planned")
     return model

@@ -21,6 +21,8 @@ import traceback
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
+from ugg.errors import BadInput
+
 
 @dataclass(frozen=True)
 class Resources:
@@ -31,7 +33,7 @@ class Resources:
 
     def __post_init__(self) -> None:
         if self.cpus < 0 or self.gpus < 0:
-            raise ValueError(f"resources must be non-negative, got {self}")
+            raise BadInput(f"resources must be non-negative, got {self}")
 
 
 @runtime_checkable
@@ -57,7 +59,7 @@ class Chain:
 
     def __post_init__(self) -> None:
         if not self.stages:
-            raise ValueError("a chain needs at least one stage")
+            raise BadInput("a chain needs at least one stage")
 
     @property
     def name(self) -> str:

@@ -23,6 +23,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from ugg.conventions import N_CONTACTS, scale_key
+from ugg.errors import BadInput
 from workers.dataset import Dataset, batch_points, scale_key_array
 
 #: Columns a training batch reads from the shards.
@@ -65,7 +66,7 @@ class GraspSource:
 
     def __post_init__(self) -> None:
         if self.label not in ("success", "success_all6"):
-            raise ValueError(f"--label must be success or success_all6, got {self.label!r}")
+            raise BadInput(f"--label must be success or success_all6, got {self.label!r}")
 
     def _filter(self) -> pc.Expression:
         condition = pc.field("status") == "ok"
@@ -163,10 +164,10 @@ def training_rounds(dataset: Dataset, rounds: Sequence[int] | None) -> list[int]
     """The rounds a trainer reads: ``rounds`` as asked (every round when ``None``), each of which must exist."""
     chosen = list(rounds) if rounds is not None else dataset.rounds()
     if not chosen:
-        raise ValueError(f"{dataset.root.public_uri} has no labelled rounds to train from")
+        raise BadInput(f"{dataset.root.public_uri} has no labelled rounds to train from")
     missing = sorted(set(chosen) - set(dataset.rounds()))
     if missing:
-        raise ValueError(f"--rounds: {dataset.root.public_uri} has no round {missing[0]} (it has {dataset.rounds()})")
+        raise BadInput(f"--rounds: {dataset.root.public_uri} has no round {missing[0]} (it has {dataset.rounds()})")
     return chosen
 
 
@@ -176,13 +177,13 @@ def hand_rounds(dataset: Dataset, rounds: Sequence[int] | None, hand: str) -> li
     if rounds is None:
         chosen = dataset.rounds_of_hand(hand, training_rounds(dataset, None))
         if not chosen:
-            raise ValueError(f"{dataset.root.uri} has no labelled rounds of hand {hand!r} "
+            raise BadInput(f"{dataset.root.uri} has no labelled rounds of hand {hand!r} "
                              f"(its rounds hold {sorted({dataset.hand_of_round(k) for k in dataset.rounds()})})")
         return chosen
     chosen = training_rounds(dataset, rounds)
     for k in chosen:
         if dataset.hand_of_round(k) != hand:
-            raise ValueError(f"--rounds: round {k} holds hand {dataset.hand_of_round(k)!r}, not {hand!r} (--hand)")
+            raise BadInput(f"--rounds: round {k} holds hand {dataset.hand_of_round(k)!r}, not {hand!r} (--hand)")
     return chosen
 
 

@@ -61,8 +61,10 @@ def main(argv: list[str] | None = None) -> None:
             raise
         code = _exit_code(exc)
         text = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        suffix = "" if code != 1 else " (run with --debug for the traceback)"
-        click.echo(f"error: {type(exc).__name__ + ': ' if code == 1 else ''}{text}{suffix}", err=True)
+        if code == 1:
+            click.echo(f"error: internal error: {type(exc).__name__}: {text} (run with --debug for the traceback)", err=True)
+        else:
+            click.echo(f"error: {text}", err=True)
         raise SystemExit(code) from None
 
 
@@ -80,11 +82,15 @@ def _quiet_third_party_warnings() -> None:
 
 
 def _exit_code(exc: Exception) -> int:
-    """2 for bad input, 75 when another process holds the lease, 1 for anything unexpected."""
+    """2 for bad input (``ugg.errors.BadInput``, a path that is not there or not readable), 75 when
+    another process holds the lease, 1 for anything else: an internal error, a dependency's
+    ``ValueError`` or ``KeyError`` and a damaged file under ROOT (``SchemaError``, ``ManifestError``)
+    included."""
+    from ugg.errors import BadInput
     from workers.lease import LeaseHeld
 
     if isinstance(exc, LeaseHeld):
         return EXIT_LOCKED
-    if isinstance(exc, (ValueError, KeyError, FileNotFoundError, NotADirectoryError, PermissionError)):
+    if isinstance(exc, (BadInput, FileNotFoundError, NotADirectoryError, PermissionError)):
         return EXIT_BAD_INPUT
     return 1

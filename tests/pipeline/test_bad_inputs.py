@@ -136,3 +136,24 @@ def test_the_positional_source_is_named_as_such_and_the_option_as_such(places, t
     assert "'SOURCE'" in added.stderr and "--objects" not in added.stderr
     assert "'--objects'" in labelled.stderr
     assert added.stderr.split(": ", 2)[2] == labelled.stderr.split(": ", 2)[2]
+
+
+def test_a_damaged_file_under_root_is_an_internal_error_not_bad_input(small_labelled_root, tmp_path):
+    """Exit 2 promises bad input; a manifest that fails its schema is ROOT's damage: exit 1, one line, --debug hint."""
+    import shutil
+
+    from tests.conftest import run_cli
+
+    root = tmp_path / "root"
+    shutil.copytree(small_labelled_root, root)
+    manifest = root / "rounds" / "round-0000" / "_manifest.json"
+    document = json.loads(manifest.read_text())
+    document["status"] = 17  # not a status
+    manifest.write_text(json.dumps(document))
+    damaged = run_cli("dataset", "info", "--root", str(root), check=False)
+    lines = damaged.stderr.strip().splitlines()
+    assert damaged.returncode == 1, damaged.stderr
+    assert len(lines) == 1 and lines[0].startswith("error: internal error: ") and "--debug" in lines[0]
+    # The same root with a bad argument is bad input: exit 2, no "internal" in the line.
+    bad = run_cli("train-disc", "--root", str(small_labelled_root), "--rounds", "7", "--out", str(tmp_path / "x"), check=False)
+    assert bad.returncode == 2 and "internal" not in bad.stderr and "no round 7" in bad.stderr

@@ -18,6 +18,7 @@ import numpy as np
 from sklearn.metrics import log_loss, roc_auc_score
 
 from ugg.disc.scoring import top_n_per_group
+from ugg.errors import BadInput
 from ugg.files import atomic_write_bytes
 from ugg.models.checkpoint import canonical_json
 
@@ -32,11 +33,11 @@ def _checked(labels: Sequence[int] | np.ndarray, probabilities: Sequence[float] 
     labels = np.asarray(labels)
     probabilities = np.asarray(probabilities, dtype=np.float64)
     if labels.shape != probabilities.shape or labels.ndim != 1:
-        raise ValueError(f"labels {labels.shape} and probabilities {probabilities.shape} must be the same 1-D shape")
+        raise BadInput(f"labels {labels.shape} and probabilities {probabilities.shape} must be the same 1-D shape")
     if not np.isin(labels, (0, 1)).all():
-        raise ValueError("labels must be 0 or 1")
+        raise BadInput("labels must be 0 or 1")
     if np.isnan(probabilities).any() or (probabilities < 0).any() or (probabilities > 1).any():
-        raise ValueError("probabilities must lie in [0, 1]")
+        raise BadInput("probabilities must lie in [0, 1]")
     return labels.astype(np.int64), probabilities
 
 
@@ -94,7 +95,7 @@ def top_n_curve(labels, probabilities, group_keys: Sequence[Hashable], n_values:
     """
     labels, probabilities = _checked(labels, probabilities)
     if len(group_keys) != len(labels):
-        raise ValueError(f"{len(group_keys)} group keys for {len(labels)} rows")
+        raise BadInput(f"{len(group_keys)} group keys for {len(labels)} rows")
     sizes: dict[Hashable, int] = {}
     for key in group_keys:
         sizes[key] = sizes.get(key, 0) + 1

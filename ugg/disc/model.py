@@ -59,6 +59,7 @@ from ugg.conventions import (
     POSE_TRANSLATION,
     TRANSLATION_RANGE_M,
 )
+from ugg.errors import BadInput
 from ugg.models.checkpoint import (
     CONFIG_FILE,
     WEIGHTS_FILE,
@@ -117,7 +118,7 @@ class DiscriminatorConfig:
 
     def __post_init__(self) -> None:
         if self.hand_geometry not in HAND_GEOMETRIES:
-            raise ValueError(f"hand_geometry must be one of {', '.join(HAND_GEOMETRIES)}, got {self.hand_geometry!r}")
+            raise BadInput(f"hand_geometry must be one of {', '.join(HAND_GEOMETRIES)}, got {self.hand_geometry!r}")
 
     @property
     def needs_normals(self) -> bool:
@@ -141,7 +142,7 @@ class DiscriminatorConfig:
         known = {field.name for field in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ValueError(f"unknown discriminator config key(s): {', '.join(unknown)}")
+            raise BadInput(f"unknown discriminator config key(s): {', '.join(unknown)}")
         return cls(**values)
 
 
@@ -234,10 +235,10 @@ class PhysicsDiscriminator(nn.Module):
         batch = points.shape[0]
         pose_dim = N_TRANSLATION + N_ROT6D + self.joint_lower.shape[0]
         if hand_pose.shape != (batch, pose_dim):
-            raise ValueError(f"hand_pose must be ({batch}, {pose_dim}), got {tuple(hand_pose.shape)}")
+            raise BadInput(f"hand_pose must be ({batch}, {pose_dim}), got {tuple(hand_pose.shape)}")
         if self.config.needs_normals and (normals is None or normals.shape != points.shape):
             shape = None if normals is None else tuple(normals.shape)
-            raise ValueError(f"hand_geometry {self.config.hand_geometry!r} needs normals {tuple(points.shape)}, got {shape}")
+            raise BadInput(f"hand_geometry {self.config.hand_geometry!r} needs normals {tuple(points.shape)}, got {shape}")
         if anchors is None:
             anchors = points.new_zeros(batch, N_CONTACTS, 3)
             anchor_mask = torch.zeros(batch, dtype=torch.bool, device=points.device)

@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from ugg.disc.model import PhysicsDiscriminator
+from ugg.errors import BadInput
 
 
 def score(
@@ -38,15 +39,15 @@ def score(
     count = hand_poses.shape[0]
     shared_cloud = points.ndim == 2
     if not shared_cloud and points.shape[0] != count:
-        raise ValueError(f"{points.shape[0]} point clouds for {count} hand poses")
+        raise BadInput(f"{points.shape[0]} point clouds for {count} hand poses")
     if not model.config.needs_normals:
         normals = None
     elif normals is None:
-        raise ValueError(f"hand_geometry {model.config.hand_geometry!r} needs the object's normals")
+        raise BadInput(f"hand_geometry {model.config.hand_geometry!r} needs the object's normals")
     else:
         normals = torch.as_tensor(np.array(normals, dtype=np.float32))
         if normals.shape != points.shape:
-            raise ValueError(f"normals {tuple(normals.shape)} for points {tuple(points.shape)}")
+            raise BadInput(f"normals {tuple(normals.shape)} for points {tuple(points.shape)}")
     if anchors is not None:
         anchors = torch.as_tensor(np.array(anchors, dtype=np.float32))
         anchor_mask = (
@@ -94,11 +95,11 @@ def top_n_per_group(scores: Sequence[float] | np.ndarray, group_keys: Sequence[H
     """
     scores = np.asarray(scores, dtype=np.float64)
     if scores.ndim != 1 or len(group_keys) != len(scores):
-        raise ValueError(f"{len(group_keys)} group keys for {scores.shape} scores")
+        raise BadInput(f"{len(group_keys)} group keys for {scores.shape} scores")
     if np.isnan(scores).any():
-        raise ValueError("scores contain NaN")
+        raise BadInput("scores contain NaN")
     if n < 0:
-        raise ValueError(f"n must be >= 0, got {n}")
+        raise BadInput(f"n must be >= 0, got {n}")
     codes: dict[Hashable, int] = {}
     group = np.array([codes.setdefault(key, len(codes)) for key in group_keys], dtype=np.int64)
     index = np.arange(len(scores))

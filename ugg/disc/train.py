@@ -61,6 +61,7 @@ from ugg.disc.model import (
     load_discriminator,
     save_discriminator,
 )
+from ugg.errors import BadInput
 from ugg.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ugg.models.pointcloud import GroupingCache
 from ugg.torch_threads import torch_threads
@@ -104,7 +105,7 @@ class TrainConfig:
         known = {item.name for item in dataclasses.fields(cls)}
         unknown = sorted(set(value) - known)
         if unknown:
-            raise ValueError(f"unknown train config key(s): {', '.join(unknown)}")
+            raise BadInput(f"unknown train config key(s): {', '.join(unknown)}")
         return cls(**value)
 
     def to_dict(self) -> dict[str, Any]:

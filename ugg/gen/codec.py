@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from ugg.conventions import N_ROT6D
+from ugg.errors import BadInput
 from ugg.gen.denoiser import Modalities
 from ugg.gen.hand_vae import HandVAE, HandVAEConfig
 from ugg.gen.normalization import (
@@ -76,7 +77,7 @@ class LatentStatistics:
     def __init__(self, parts: dict[str, PartStatistics]):
         missing = set(PARTS) - set(parts)
         if missing:
-            raise ValueError(f"latent statistics lack {', '.join(sorted(missing))}")
+            raise BadInput(f"latent statistics lack {', '.join(sorted(missing))}")
         self.parts = parts
 
     def __getitem__(self, part: str) -> PartStatistics:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
 
+from ugg.errors import BadInput
 from ugg.gen.denoiser import DenoiserConfig
 from ugg.gen.hand_vae import HandVAEConfig
 from ugg.gen.object_vae import ObjectVAEConfig
@@ -86,21 +87,21 @@ class GeneratorConfig:
 
     def __post_init__(self) -> None:
         if self.hand_representation not in HAND_REPRESENTATIONS:
-            raise ValueError(f"hand_representation must be one of {', '.join(HAND_REPRESENTATIONS)}, "
+            raise BadInput(f"hand_representation must be one of {', '.join(HAND_REPRESENTATIONS)}, "
                              f"got {self.hand_representation!r}")
         if self.latent_normalization not in LATENT_NORMALIZATIONS:
-            raise ValueError(f"latent_normalization must be one of {', '.join(LATENT_NORMALIZATIONS)}, "
+            raise BadInput(f"latent_normalization must be one of {', '.join(LATENT_NORMALIZATIONS)}, "
                              f"got {self.latent_normalization!r}")
         joints = self.hand_representation == "joints"
         n_joints = _registered_hand(self.hand).n_joints
         if self.hand_vae.joints != n_joints:
-            raise ValueError(f"the hand VAE takes {self.hand_vae.joints} joints, hand {self.hand!r} has {n_joints}")
+            raise BadInput(f"the hand VAE takes {self.hand_vae.joints} joints, hand {self.hand!r} has {n_joints}")
         expected = n_joints if joints else self.hand_vae.latent
         if self.denoiser.hand_latent != expected:
-            raise ValueError(f"the denoiser's hand code is {self.denoiser.hand_latent} wide, "
+            raise BadInput(f"the denoiser's hand code is {self.denoiser.hand_latent} wide, "
                              f"hand_representation {self.hand_representation!r} gives {expected}")
         if self.denoiser.hand_geometry and not joints:
-            raise ValueError("hand_geometry places the hand's keypoints from its joints: it needs hand_representation 'joints'")
+            raise BadInput("hand_geometry places the hand's keypoints from its joints: it needs hand_representation 'joints'")
 
     @property
     def uses_hand_vae(self) -> bool:
@@ -128,7 +129,7 @@ class GeneratorConfig:
         hand_id = str((recorded or {}).get("id", _HAND_BEFORE_RECORDING))
         mismatch = describe_mismatch("the generator", recorded, _registered_hand(hand_id))
         if mismatch:
-            raise ValueError(mismatch)
+            raise BadInput(mismatch)
         return cls(
             preset=str(data["preset"]),
             hand=hand_id,
@@ -183,7 +184,7 @@ def preset(name: str, hand: str = _HAND_BEFORE_RECORDING) -> GeneratorConfig:
     the hand VAE's input and, with the joints as the hand code, the denoiser's hand width follow the
     hand's joints; nothing else changes); ``ValueError`` naming the known presets otherwise."""
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+        raise BadInput(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
     config = PRESETS[name]
     if hand == config.hand:
         return config

@@ -37,6 +37,7 @@ import torch
 from torch import nn
 
 from ugg.conventions import N_CONTACTS, N_ROT6D, N_TRANSLATION
+from ugg.errors import BadInput
 from ugg.gen.hand_vae import HandVAEConfig
 from ugg.gen.object_vae import ObjectVAEConfig
 
@@ -127,7 +128,7 @@ class UViTDenoiser(nn.Module):
         super().__init__()
         self.config = c = config or DenoiserConfig()
         if c.hand_geometry and hand is None:
-            raise ValueError("a denoiser with hand_geometry places that hand's keypoints: pass the hand")
+            raise BadInput("a denoiser with hand_geometry places that hand's keypoints: pass the hand")
         d = c.width
         self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
         self.time_type = nn.Parameter(torch.zeros(3, d))
@@ -197,7 +198,7 @@ class UViTDenoiser(nn.Module):
         """
         c = self.config
         if c.hand_geometry and geometry is None:
-            raise ValueError("this denoiser has hand_geometry tokens: pass geometry= (ugg.gen.geometry.EstimateGeometry)")
+            raise BadInput("this denoiser has hand_geometry tokens: pass geometry= (ugg.gen.geometry.EstimateGeometry)")
         batch = timesteps.shape[0]
         from diffusers.models.embeddings import get_timestep_embedding
 

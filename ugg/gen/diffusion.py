@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ugg.errors import BadInput
 from ugg.gen.config import ScheduleConfig
 from ugg.gen.denoiser import ANCHORS, HAND, OBJECT, GeometryInputs, Modalities, ObjectTokens, UViTDenoiser
 
@@ -62,7 +63,7 @@ def make_scheduler(schedule: ScheduleConfig, sampler: str = "ddpm"):
         return DDPMScheduler(**schedule.to_dict(), clip_sample=False, variance_type="fixed_small")
     if sampler == "ddim":
         return DDIMScheduler(**schedule.to_dict(), clip_sample=False, set_alpha_to_one=True)
-    raise ValueError(f"unknown sampler {sampler!r}; known: {', '.join(SAMPLERS)}")
+    raise BadInput(f"unknown sampler {sampler!r}; known: {', '.join(SAMPLERS)}")
 
 
 def _modality_tensors(x: Modalities, modality: int) -> tuple[torch.Tensor, ...]:
@@ -113,7 +114,7 @@ def prediction_target(scheduler, x0: Modalities, noise: Modalities, timesteps: t
     if kind == "sample":
         return x0
     if kind != "v_prediction":
-        raise ValueError(f"unknown prediction_type {kind!r}")
+        raise BadInput(f"unknown prediction_type {kind!r}")
     target = x0
     for modality in (OBJECT, HAND, ANCHORS):
         index = (timesteps[:, modality] - 1).clamp(min=0)
@@ -231,9 +232,9 @@ def sample(
     step's predicted x_0 by a guided one before the scheduler steps towards it.
     """
     if guidance is not None and scheduler.config.prediction_type != "sample":
-        raise ValueError("guidance edits the predicted x_0: it needs a model with prediction_type 'sample'")
+        raise BadInput("guidance edits the predicted x_0: it needs a model with prediction_type 'sample'")
     if mode not in MODES:
-        raise ValueError(f"unknown mode {mode!r}; known: {', '.join(MODES)}")
+        raise BadInput(f"unknown mode {mode!r}; known: {', '.join(MODES)}")
     generated = GENERATED[mode]
     total_steps = model.config.timesteps
     scheduler.set_timesteps(steps or total_steps)

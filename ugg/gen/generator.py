@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from ugg.conventions import N_CONTACTS
+from ugg.errors import BadInput
 from ugg.gen.denoiser import Modalities
 from ugg.gen.diffusion import SAMPLERS, make_scheduler, sample
 from ugg.gen.model import UGGModel, load_generator
@@ -124,18 +125,18 @@ class UGGParams:
     def __post_init__(self) -> None:
         self.tta()  # TTAParams checks its own fields (objective, contacts, restarts, pull-back)
         if self.tta_anchors not in TTA_ANCHORS:
-            raise ValueError(f"tta_anchors must be one of {', '.join(TTA_ANCHORS)}, got {self.tta_anchors!r}")
+            raise BadInput(f"tta_anchors must be one of {', '.join(TTA_ANCHORS)}, got {self.tta_anchors!r}")
         if self.guide not in GUIDES:
-            raise ValueError(f"guide must be one of {', '.join(GUIDES)}, got {self.guide!r}")
+            raise BadInput(f"guide must be one of {', '.join(GUIDES)}, got {self.guide!r}")
         if self.guide_scale < 0 or self.guide_disc_weight < 0 or not 0 <= self.guide_from < self.steps:
-            raise ValueError(f"guide_scale must be >= 0 and guide_from in 0..steps-1, got {self.guide_scale}, {self.guide_from}")
+            raise BadInput(f"guide_scale must be >= 0 and guide_from in 0..steps-1, got {self.guide_scale}, {self.guide_from}")
         if self.sampler not in SAMPLERS:
-            raise ValueError(f"sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
+            raise BadInput(f"sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
         weights = (self.tta_pen, self.tta_spen, self.tta_joint, self.tta_cont)
         if self.tta_joint_step <= 0:
-            raise ValueError(f"tta_joint_step must be positive, got {self.tta_joint_step}")
+            raise BadInput(f"tta_joint_step must be positive, got {self.tta_joint_step}")
         if self.steps < 1 or self.tta_steps < 0 or self.batch_size < 1 or not 0 <= self.eta <= 1 or min(weights) < 0:
-            raise ValueError(f"invalid ugg params: {self}")
+            raise BadInput(f"invalid ugg params: {self}")
 
     def tta(self) -> TTAParams:
         """The adaptation's settings: each ``TTAParams`` field is the ``tta_``-prefixed one here."""
@@ -159,9 +160,9 @@ class UGGGenerator(Generator):
         (``DEFAULT_STEPS``).
         """
         if num_threads < 1:
-            raise ValueError(f"num_threads must be at least 1, got {num_threads}")
+            raise BadInput(f"num_threads must be at least 1, got {num_threads}")
         if "checkpoint" in overrides or "guide_disc" in overrides:
-            raise ValueError("the checkpoint and guide_disc hashes come from their folders, they cannot be overridden")
+            raise BadInput("the checkpoint and guide_disc hashes come from their folders, they cannot be overridden")
         if "sampler" in overrides and "steps" not in overrides:
             overrides["steps"] = DEFAULT_STEPS.get(overrides["sampler"], 1)
         self.model: UGGModel = load_generator(directory)
@@ -178,7 +179,7 @@ class UGGGenerator(Generator):
             self.discriminator, disc_document = load_discriminator(SHIPPED_DISCRIMINATOR)
             mismatch = describe_mismatch("the shipped discriminator", disc_document["config"].get("hand"), self.hand)
             if mismatch:
-                raise ValueError(f"guide={overrides['guide']} scores with the shipped discriminator, but {mismatch}")
+                raise BadInput(f"guide={overrides['guide']} scores with the shipped discriminator, but {mismatch}")
             overrides["guide_disc"] = disc_document["weights_sha256"]
         self.params = UGGParams(checkpoint=self.model.weights_sha256, **overrides)
         # The manifest's and grasp id's record of which weights drew the candidates.
@@ -216,7 +217,7 @@ class UGGGenerator(Generator):
                 guidance = EnergyGuidance(self.model.codec, guide_points, params.tta(), params.guide_scale, first_index)
             else:
                 if guide_normals is None:
-                    raise ValueError(f"guide={params.guide} scores grasps with the discriminator: pass the object's normals")
+                    raise BadInput(f"guide={params.guide} scores grasps with the discriminator: pass the object's normals")
                 guidance = DiscriminatorGuidance(self.model.codec, guide_points, guide_normals, params.tta(),
                                                  params.guide_scale, self.discriminator, params.guide_disc_weight,
                                                  with_energy=params.guide == "both", first_index=first_index)
@@ -239,7 +240,7 @@ class UGGGenerator(Generator):
         if tta and self.params.tta_steps > 0:
             if self.params.tta_anchors == "mesh":
                 if mesh is None:
-                    raise ValueError("tta_anchors=mesh moves the anchors onto the object's mesh: pass mesh=(vertices, faces)")
+                    raise BadInput("tta_anchors=mesh moves the anchors onto the object's mesh: pass mesh=(vertices, faces)")
                 anchors = closest_on_mesh(anchors, *mesh)
             poses = adapt(self.hand, poses, points, anchors, self.params.tta(), normals=normals, generator=generator)
             if self.params.tta_contacts == "random":
@@ -266,7 +267,7 @@ class UGGGenerator(Generator):
     def sample(self, obj: ObjectInstance, n: int, seed: int) -> Candidates:
         """``n`` grasps of ``obj`` with their generated contact anchors (see the module docstring)."""
         if n < 0 or seed < 0:
-            raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
+            raise BadInput(f"n and seed must be non-negative, got n={n}, seed={seed}")
         size = self.params.batch_size
         poses, anchors = [np.zeros((0, self.hand.pose_dim), np.float32)], [np.zeros((0, N_CONTACTS, 3), np.float32)]
         with torch_threads(self.num_threads):

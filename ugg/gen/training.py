@@ -50,6 +50,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ugg.errors import BadInput, UnknownName
 from ugg.gen.codec import LatentCodec, LatentStatistics
 from ugg.gen.config import GeneratorConfig, preset
 from ugg.gen.denoiser import Modalities, UViTDenoiser
@@ -109,7 +110,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.checkpoint_every < 1 or self.log_every < 1 or not 0 <= self.grasp_fraction <= 1:
-            raise ValueError(f"invalid training config: {self}")
+            raise BadInput(f"invalid training config: {self}")
         preset(self.preset, self.hand)
 
     def to_dict(self) -> dict:
@@ -134,8 +135,9 @@ def cosine_learning_rate(config: TrainConfig, step: int) -> float:
 # ---------------------------------------------------------------------------- stages
 
 
-class _Stage:
-    """What differs between the three stages: the model, its loss and its final checkpoint."""
+class _NetworkTraining:
+    """What differs between the generator's three trainings (hand VAE, object VAE, diffusion; train-gen's
+    "stages", not the pipeline's ``workers.stages.Stage``): the model, its loss and its final checkpoint."""
 
     kind: str
 
@@ -157,11 +159,11 @@ class _Stage:
 
     def tensor(self, batch: Batch, key: str) -> torch.Tensor:
         if key not in batch:
-            raise KeyError(f"the {self.kind} stage needs batches with {key!r}, got {sorted(batch)}")
+            raise UnknownName(f"the {self.kind} stage needs batches with {key!r}, got {sorted(batch)}")
         return torch.as_tensor(np.asarray(batch[key], dtype=np.float32), device=self.device)
 
 
-class _HandVAEStage(_Stage):
+class _HandVAETraining(_NetworkTraining):
     kind = HAND_VAE_KIND
 
     def build(self) -> nn.Module:
@@ -179,7 +181,7 @@ class _HandVAEStage(_Stage):
         return self.generator_config.hand_vae.to_dict()
 
 
-class _ObjectVAEStage(_Stage):
+class _ObjectVAETraining(_NetworkTraining):
     kind = OBJECT_VAE_KIND
 
     def build(self) -> nn.Module:
@@ -192,7 +194,7 @@ class _ObjectVAEStage(_Stage):
         return self.generator_config.object_vae.to_dict()
 
 
-class _DiffusionStage(_Stage):
+class _DiffusionTraining(_NetworkTraining):
     kind = GENERATOR_KIND
 
     def __init__(self, generator_config, device, codec: LatentCodec, train: TrainConfig, vae_sources: dict):
@@ -234,7 +236,7 @@ class _DiffusionStage(_Stage):
         """Clean modalities of a batch."""
         points = np.ascontiguousarray(batch["points"], dtype=np.float32) if "points" in batch else None
         if points is None:
-            raise KeyError(f"the {self.kind} stage needs batches with 'points', got {sorted(batch)}")
+            raise UnknownName(f"the {self.kind} stage needs batches with 'points', got {sorted(batch)}")
         object_global, object_local = self.object_latents(points)
         hand = self.codec.encode_hand(self.tensor(batch, "hand_pose"))
         anchors = self.codec.encode_anchors(self.tensor(batch, "anchors"))
@@ -305,14 +307,14 @@ def train_hand_vae(config: TrainConfig, batches: BatchSource, out_dir: str | os.
                    init_from: str | os.PathLike | None = None) -> dict:
     """Train the hand VAE (from ``init_from``'s hand VAE when given); returns the final metrics
     (also in ``out_dir/config.json``)."""
-    stage = _HandVAEStage(preset(config.preset, config.hand), torch.device(config.device))
+    stage = _HandVAETraining(preset(config.preset, config.hand), torch.device(config.device))
     return _train(stage, config, batches, Path(out_dir), report, warm_start_tensors(init_from, "hand_vae.", config))
 
 
 def train_object_vae(config: TrainConfig, batches: BatchSource, out_dir: str | os.PathLike, *, report: Reporter | None = None,
                      init_from: str | os.PathLike | None = None) -> dict:
     """Train the object VAE on object point clouds (from ``init_from``'s when given); returns the final metrics."""
-    stage = _ObjectVAEStage(preset(config.preset, config.hand), torch.device(config.device))
+    stage = _ObjectVAETraining(preset(config.preset, config.hand), torch.device(config.device))
     return _train(stage, config, batches, Path(out_dir), report, warm_start_tensors(init_from, "object_vae.", config))
 
 
@@ -341,7 +343,7 @@ def train_diffusion(
     vaes = [("object_vae", codec.object_vae, object_vae_dir, OBJECT_VAE_KIND, generator_config.object_vae)]
     if codec.hand_vae is not None:
         if hand_vae_dir is None:
-            raise ValueError(f"preset {config.preset!r} encodes the fingers with the hand VAE: pass hand_vae_dir")
+            raise BadInput(f"preset {config.preset!r} encodes the fingers with the hand VAE: pass hand_vae_dir")
         vaes.insert(0, ("hand_vae", codec.hand_vae, hand_vae_dir, HAND_VAE_KIND, generator_config.hand_vae))
     sources = {}
     for name, module, directory, kind, vae_config in vaes:
@@ -350,7 +352,7 @@ def train_diffusion(
             raise CheckpointError(str(directory), f"{name} config {document['config']} is not preset {config.preset!r}'s")
         module.load_state_dict({key: value.float() if value.is_floating_point() else value for key, value in tensors.items()})
         sources[name] = document["weights_sha256"]
-    stage = _DiffusionStage(generator_config, torch.device(config.device), codec, config, sources)
+    stage = _DiffusionTraining(generator_config, torch.device(config.device), codec, config, sources)
     if statistics is None:
         # Measured on the first batches of the source, so a resumed run measures the same ones.
         calibration = [batch for _, batch in zip(range(CALIBRATION_BATCHES), batches(0))]
@@ -370,7 +372,7 @@ def _world() -> tuple[int, int]:
     return 0, 1
 
 
-def _train(stage: _Stage, config: TrainConfig, batches: BatchSource, out_dir: Path, report: Reporter | None,
+def _train(stage: _NetworkTraining, config: TrainConfig, batches: BatchSource, out_dir: Path, report: Reporter | None,
            initial: dict[str, torch.Tensor] | None = None) -> dict:
     rank, world = _world()
     chief = rank == 0
@@ -394,7 +396,7 @@ def _train(stage: _Stage, config: TrainConfig, batches: BatchSource, out_dir: Pa
         try:
             batch = next(iterator)
         except StopIteration:
-            raise ValueError(f"the batch source ended at step {step} of {config.steps}") from None
+            raise BadInput(f"the batch source ended at step {step} of {config.steps}") from None
         learning_rate = cosine_learning_rate(config, step)
         for group in optimizer.param_groups:
             group["lr"] = learning_rate
@@ -590,7 +592,7 @@ warm-start from). Metrics go to ``ray.train.report`` after each logged
             init_from=init_from,
         )
     else:
-        raise ValueError(f"unknown stage {stage!r}; known: hand_vae, object_vae, diffusion")
+        raise BadInput(f"unknown stage {stage!r}; known: hand_vae, object_vae, diffusion")
 
 
 __all__ = [

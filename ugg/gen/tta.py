@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
+from ugg.errors import BadInput
 from ugg.gen.normalization import normalize_pose, pose_from_normalized
 from ugg.hand.distance import (
     anchor_distance,
@@ -92,17 +93,17 @@ class TTAParams:
 
     def __post_init__(self) -> None:
         if self.objective not in TTA_OBJECTIVES:
-            raise ValueError(f"the TTA objective must be one of {', '.join(TTA_OBJECTIVES)}, got {self.objective!r}")
+            raise BadInput(f"the TTA objective must be one of {', '.join(TTA_OBJECTIVES)}, got {self.objective!r}")
         if self.contacts not in TTA_CONTACTS or self.restarts < 1:
-            raise ValueError(f"TTA contacts must be one of {', '.join(TTA_CONTACTS)} and restarts >= 1, "
+            raise BadInput(f"TTA contacts must be one of {', '.join(TTA_CONTACTS)} and restarts >= 1, "
                              f"got {self.contacts!r}, {self.restarts}")
         if self.objective == "anchors" and (self.contacts != "anchors" or self.restarts != 1):
-            raise ValueError("TTA contacts and restarts choose the dexgraspnet objective's contacts: "
+            raise BadInput("TTA contacts and restarts choose the dexgraspnet objective's contacts: "
                              "the anchors objective pulls to every anchor once")
         if self.objective == "dexgraspnet" and self.joint_step != 1:
-            raise ValueError("the dexgraspnet objective descends as the seed does, with one step size (joint_step 1)")
+            raise BadInput("the dexgraspnet objective descends as the seed does, with one step size (joint_step 1)")
         if self.retreat_m < 0 or not 0 <= self.open_hand <= 1:
-            raise ValueError(f"retreat_m must be >= 0 and open_hand in [0, 1], got {self.retreat_m}, {self.open_hand}")
+            raise BadInput(f"retreat_m must be >= 0 and open_hand in [0, 1], got {self.retreat_m}, {self.open_hand}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -250,7 +251,7 @@ def _seed_descent(hand, pose: torch.Tensor, object_points: torch.Tensor, anchors
     from ugg.seed.params import AdamRestarts, EnergyWeights, SeedParams
 
     if normals is None:
-        raise ValueError("the dexgraspnet TTA objective needs the object's normals")
+        raise BadInput("the dexgraspnet TTA objective needs the object's normals")
     seed_energy = SeedEnergy(hand, ObjectSurface(object_points, normals), object_points, contact_candidates(hand))
     start = pulled_back(hand, pose, params.retreat_m, params.open_hand) if params.retreat_m or params.open_hand else pose
     if params.contacts == "anchors":
@@ -261,7 +262,7 @@ def _seed_descent(hand, pose: torch.Tensor, object_points: torch.Tensor, anchors
             return start, chosen
     else:
         if generator is None:
-            raise ValueError("random TTA contacts are drawn from the sampling's seeded stream: pass a generator")
+            raise BadInput("random TTA contacts are drawn from the sampling's seeded stream: pass a generator")
         shape = (pose.shape[0], SeedParams().n_contacts)
 
         def starts():

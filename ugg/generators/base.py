@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ugg.conventions import N_CONTACTS, N_ROT6D, N_TRANSLATION
+from ugg.errors import BadInput
 from ugg.objects.instance import ObjectInstance
 
 
@@ -38,16 +39,16 @@ class Candidates:
     def __post_init__(self) -> None:
         poses = self.hand_poses
         if poses.dtype != np.float32 or poses.ndim != 2 or poses.shape[1] <= N_TRANSLATION + N_ROT6D:
-            raise ValueError(f"hand_poses must be float32 (n, 9 + joints), got {poses.dtype} {poses.shape}")
+            raise BadInput(f"hand_poses must be float32 (n, 9 + joints), got {poses.dtype} {poses.shape}")
         if not np.isfinite(poses).all():
-            raise ValueError("hand_poses contain non-finite values")
+            raise BadInput("hand_poses contain non-finite values")
         anchors = self.contact_anchors
         if anchors is not None:
             expected = (poses.shape[0], N_CONTACTS, 3)
             if anchors.dtype != np.float32 or anchors.shape != expected:
-                raise ValueError(f"contact_anchors must be float32 {expected}, got {anchors.dtype} {anchors.shape}")
+                raise BadInput(f"contact_anchors must be float32 {expected}, got {anchors.dtype} {anchors.shape}")
             if not np.isfinite(anchors).all():
-                raise ValueError("contact_anchors contain non-finite values")
+                raise BadInput("contact_anchors contain non-finite values")
 
     def __len__(self) -> int:
         return int(self.hand_poses.shape[0])

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ugg.errors import BadInput, UnknownName
 from ugg.generators.base import Candidates, Generator
 from ugg.objects.instance import ObjectInstance
 
@@ -66,7 +67,7 @@ class DexGraspNetReplay(Generator):
             return obj_name
         contained = [code for code in self._files if code in obj_name]
         if len(contained) > 1:
-            raise ValueError(f"object name {obj_name!r} matches several records: {contained}")
+            raise BadInput(f"object name {obj_name!r} matches several records: {contained}")
         return contained[0] if contained else None
 
     def scales_for(self, obj_name: str) -> tuple[float, ...]:
@@ -79,7 +80,7 @@ class DexGraspNetReplay(Generator):
         poses, scales = self._records(obj_name)
         chosen = np.isclose(scales, scale, rtol=_SCALE_RTOL, atol=0.0)
         if not chosen.any():
-            raise KeyError(f"{obj_name!r} has no grasps at scale {scale}; recorded: {self.scales_for(obj_name)}")
+            raise UnknownName(f"{obj_name!r} has no grasps at scale {scale}; recorded: {self.scales_for(obj_name)}")
         return Candidates(hand_poses=poses[chosen], contact_anchors=None)
 
     def sample(self, obj: ObjectInstance, n: int, seed: int) -> Candidates:
@@ -104,7 +105,7 @@ class DexGraspNetReplay(Generator):
     def _records(self, obj_name: str) -> tuple[np.ndarray, np.ndarray]:
         code = self.code_for(obj_name)
         if code is None:
-            raise KeyError(f"no DexGraspNet record for {obj_name!r} in {self.params.directory}")
+            raise UnknownName(f"no DexGraspNet record for {obj_name!r} in {self.params.directory}")
         if code not in self._loaded:
             from ugg.hand.dexgraspnet import read_dexgraspnet_grasps
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ugg.errors import BadInput
 from ugg.generators.base import Generator, GeneratorIdentity
 from ugg.generators.spec import GeneratorSpec, parse_overrides, with_values
 
@@ -23,7 +24,7 @@ def seed_params(spec: GeneratorSpec):
     try:
         return with_values(SeedParams(), values)
     except ValueError as exc:
-        raise ValueError(f"'{spec.format()}': {exc}") from None
+        raise BadInput(f"'{spec.format()}': {exc}") from None
 
 
 def _seed(spec: GeneratorSpec, hand: str) -> Generator:
@@ -34,12 +35,12 @@ def _seed(spec: GeneratorSpec, hand: str) -> Generator:
 
 def _only_shadow(name: str, hand: str) -> None:
     if hand != "shadow":
-        raise ValueError(f"the '{name}' generator gives ShadowHand grasps (hand 'shadow'), not hand {hand!r}")
+        raise BadInput(f"the '{name}' generator gives ShadowHand grasps (hand 'shadow'), not hand {hand!r}")
 
 
 def _dexgraspnet(spec: GeneratorSpec, hand: str) -> Generator:
     if not spec.directory or spec.overrides:
-        raise ValueError("the 'dexgraspnet' generator needs a folder and takes no KEY=VALUE: 'dexgraspnet:DIR'")
+        raise BadInput("the 'dexgraspnet' generator needs a folder and takes no KEY=VALUE: 'dexgraspnet:DIR'")
     _only_shadow("dexgraspnet", hand)
     from ugg.generators.dexgraspnet import DexGraspNetReplay
 
@@ -64,7 +65,7 @@ def _ugg(spec: GeneratorSpec, hand: str) -> Generator:
 
     generator = UGGGenerator(spec.directory or SHIPPED_CHECKPOINT, **ugg_overrides(spec))
     if generator.hand_id != hand:
-        raise ValueError(f"generator checkpoint {spec.directory or 'ugg (shipped)'} is for hand "
+        raise BadInput(f"generator checkpoint {spec.directory or 'ugg (shipped)'} is for hand "
                          f"{generator.hand_id!r}, not {hand!r}")
     return generator
 
@@ -95,7 +96,7 @@ def parse_spec(text: str) -> tuple[GeneratorKind, GeneratorSpec]:
     """The registered kind and the parsed spec of ``text``; ``ValueError`` naming the known forms."""
     name = text.split(":", 1)[0].split(",", 1)[0]
     if name not in GENERATORS:
-        raise ValueError(f"unknown generator spec {text!r}; known: {', '.join(KNOWN_SPECS)}")
+        raise BadInput(f"unknown generator spec {text!r}; known: {', '.join(KNOWN_SPECS)}")
     kind = GENERATORS[name]
     return kind, GeneratorSpec.parse(text, takes_directory=kind.takes_directory)
 
@@ -140,5 +141,5 @@ def build_generator(identity: GeneratorIdentity) -> Generator:
     generator = make_generator(identity.spec, identity.hand)
     built = generator.identity(identity.spec)
     if built != identity:
-        raise ValueError(f"generator {identity.spec!r} changed since the round was planned: {identity} != {built}")
+        raise BadInput(f"generator {identity.spec!r} changed since the round was planned: {identity} != {built}")
     return generator

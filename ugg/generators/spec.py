@@ -16,6 +16,8 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
+from ugg.errors import BadInput
+
 _TRUE = ("true", "yes", "on", "1")
 _FALSE = ("false", "no", "off", "0")
 
@@ -51,7 +53,7 @@ class GeneratorSpec:
             key, sep, value = item.partition("=")
             if not sep or not key.strip():
                 form = f"{name}[:DIR][,KEY=VALUE...]" if takes_directory else f"{name}[:KEY=VALUE,...]"
-                raise ValueError(f"{text!r}: expected {form}, got {item!r}")
+                raise BadInput(f"{text!r}: expected {form}, got {item!r}")
             overrides.append((key.strip(), value.strip()))
         return cls(name, directory, tuple(overrides), takes_directory)
 
@@ -116,7 +118,7 @@ def parse_overrides(spec: GeneratorSpec, params: type, *, exclude: tuple[str, ..
     values: dict[str, Any] = {}
     for key, text in spec.overrides:
         if key not in known:
-            raise ValueError(f"'{where}': unknown key {key!r}; KEY=VALUE with KEY one of "
+            raise BadInput(f"'{where}': unknown key {key!r}; KEY=VALUE with KEY one of "
                              f"{', '.join(sorted(known))}")
         kind = known[key]
         if key in hints and text.lower() == "none":
@@ -125,7 +127,7 @@ def parse_overrides(spec: GeneratorSpec, params: type, *, exclude: tuple[str, ..
         try:
             values[key] = _convert(kind, text)
         except ValueError:
-            raise ValueError(f"'{where}': {key} needs {_DESCRIBED[kind]}, got {text!r}") from None
+            raise BadInput(f"'{where}': {key} needs {_DESCRIBED[kind]}, got {text!r}") from None
     return values
 
 
@@ -140,10 +142,10 @@ def _convert(kind: type, text: str) -> Any:
             return True
         if text.lower() in _FALSE:
             return False
-        raise ValueError(text)
+        raise BadInput(text)
     if kind is str:
         if not text:
-            raise ValueError(text)
+            raise BadInput(text)
         return text
     return kind(text)
 

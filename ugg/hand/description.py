@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ugg.errors import BadInput
+
 
 @dataclass(frozen=True)
 class ParseSpec:
@@ -152,7 +154,7 @@ class HandDescription:
 def _floats(text: str, count: int) -> np.ndarray:
     values = np.array([float(v) for v in text.split()], dtype=np.float64)
     if values.size != count:
-        raise ValueError(f"expected {count} numbers, got {text!r}")
+        raise BadInput(f"expected {count} numbers, got {text!r}")
     return values
 
 
@@ -198,7 +200,7 @@ class _Defaults:
         """The element's effective attributes: its class's defaults overridden by its own."""
         name = element.attrib.get("class", inherited_class)
         if name not in self._classes:
-            raise ValueError(f"unknown default class {name!r}")
+            raise BadInput(f"unknown default class {name!r}")
         merged = dict(self._classes[name].get(element.tag, {}))
         merged.update(element.attrib)
         merged["class"] = name
@@ -217,7 +219,7 @@ class _Compiler:
         compiler = root.find("compiler")
         attrib = compiler.attrib if compiler is not None else {}
         if attrib.get("coordinate", "local") != "local":
-            raise ValueError("only local MJCF coordinates are supported")
+            raise BadInput("only local MJCF coordinates are supported")
         self.angle_scale = 1.0 if attrib.get("angle", "degree") == "radian" else math.pi / 180.0
         self.meshdir = scene_folder / attrib.get("meshdir", "")
 
@@ -225,7 +227,7 @@ class _Compiler:
         """The unit quaternion (w, x, y, z) of an element's frame, from whichever attribute sets it."""
         given = [key for key in ("quat", "axisangle", "euler", "xyaxes", "zaxis") if key in attrs]
         if len(given) > 1:
-            raise ValueError(f"{what}: more than one orientation attribute {given}")
+            raise BadInput(f"{what}: more than one orientation attribute {given}")
         if not given:
             return np.array([1.0, 0.0, 0.0, 0.0])
         key = given[0]
@@ -235,21 +237,21 @@ class _Compiler:
         if key == "axisangle":
             values = _floats(attrs["axisangle"], 4)
             return _quat_from_axis_angle(values[:3], values[3] * self.angle_scale)
-        raise ValueError(f"{what}: orientation attribute {key!r} is not supported by this parser")
+        raise BadInput(f"{what}: orientation attribute {key!r} is not supported by this parser")
 
 
 def _non_negative(attrs: dict[str, str], key: str, what: str) -> float:
     """A scalar joint attribute (MuJoCo's default 0 when unset), refused when negative."""
     value = float(_floats(attrs.get(key, "0"), 1)[0])
     if not value >= 0:
-        raise ValueError(f"joint {what}: {key} must be non-negative, got {value}")
+        raise BadInput(f"joint {what}: {key} must be non-negative, got {value}")
     return value
 
 
 def _inertial(body: ET.Element, compiler: _Compiler, name: str) -> Inertial:
     element = body.find("inertial")
     if element is None or "diaginertia" not in element.attrib:
-        raise ValueError(f"body {name}: expected an <inertial> with diaginertia")
+        raise BadInput(f"body {name}: expected an <inertial> with diaginertia")
     return Inertial(
         mass=float(element.attrib["mass"]),
         pos=_floats(element.attrib.get("pos", "0 0 0"), 3),
@@ -272,7 +274,7 @@ def _convex_hull(vertices: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarra
         if not any(np.allclose(plane, other, atol=1e-9) for other in planes):
             planes.append(plane)
     if len(used) < 4:
-        raise ValueError(f"mesh {what}: a convex hull needs at least 4 vertices")
+        raise BadInput(f"mesh {what}: a convex hull needs at least 4 vertices")
     return vertices[used].copy(), remap[hull.simplices], np.array(planes)
 
 
@@ -280,7 +282,7 @@ def _read_obj_vertices(path: Path) -> np.ndarray:
     """The vertex positions of a Wavefront OBJ file (extra per-vertex numbers, such as colours, ignored)."""
     rows = [line.split()[1:4] for line in path.read_text().splitlines() if line.startswith("v ")]
     if not rows:
-        raise ValueError(f"{path}: no vertices")
+        raise BadInput(f"{path}: no vertices")
     return np.array(rows, dtype=np.float64)
 
 
@@ -317,7 +319,7 @@ def parse_hand(scene: Path, spec: ParseSpec) -> HandDescription:
             break
         stack.extend((child, inherited) for child in body.findall("body"))
     if palm is None:
-        raise ValueError(f"no body named {spec.root_body} in {scene}")
+        raise BadInput(f"no body named {spec.root_body} in {scene}")
 
     links: list[Link] = []
     primitives: list[Primitive] = []
@@ -333,14 +335,14 @@ def parse_hand(scene: Path, spec: ParseSpec) -> HandDescription:
         # The root's own joint (the ShadowHand's wrist joint WRJ0) is held at 0 by rooting the hand there.
         if parent >= 0:
             if len(joints) != 1:
-                raise ValueError(f"body {name}: expected exactly one joint, found {len(joints)}")
+                raise BadInput(f"body {name}: expected exactly one joint, found {len(joints)}")
             attrs = defaults.attributes(joints[0], inherited)
             if attrs.get("type", "hinge") != "hinge":
-                raise ValueError(f"joint {attrs['name']}: only hinge joints are supported")
+                raise BadInput(f"joint {attrs['name']}: only hinge joints are supported")
             if np.any(_floats(attrs.get("pos", "0 0 0"), 3) != 0):
-                raise ValueError(f"joint {attrs['name']}: joints off the body origin are not supported")
+                raise BadInput(f"joint {attrs['name']}: joints off the body origin are not supported")
             if attrs.get("limited", "false") != "true":
-                raise ValueError(f"joint {attrs['name']}: expected a limited joint")
+                raise BadInput(f"joint {attrs['name']}: expected a limited joint")
             axis = _floats(attrs.get("axis", "0 0 1"), 3)
             lower, upper = _floats(attrs["range"], 2) * compiler.angle_scale
             joint = Joint(
@@ -365,11 +367,11 @@ def parse_hand(scene: Path, spec: ParseSpec) -> HandDescription:
             if attrs["class"] in spec.collision_classes:
                 kind = attrs.get("type", "sphere")
                 if "fromto" in attrs or kind not in ("capsule", "box", "mesh"):
-                    raise ValueError(f"geom {geom_name}: expected a capsule, box or mesh given by pos/size")
+                    raise BadInput(f"geom {geom_name}: expected a capsule, box or mesh given by pos/size")
                 pos, quat = _floats(attrs.get("pos", "0 0 0"), 3), compiler.orientation(attrs, geom_name)
                 if kind == "mesh":
                     if attrs.get("mesh") not in meshes:
-                        raise ValueError(f"geom {geom_name}: unknown mesh {attrs.get('mesh')!r}")
+                        raise BadInput(f"geom {geom_name}: unknown mesh {attrs.get('mesh')!r}")
                     file, scale = meshes[attrs["mesh"]]
                     vertices, faces, planes = _convex_hull(_mesh_vertices(file, scale), geom_name)
                     collision_meshes.append(file)
@@ -409,7 +411,7 @@ def parse_hand(scene: Path, spec: ParseSpec) -> HandDescription:
         frozenset(excluded),
     )
     if spec.joint_names is not None and description.joint_names != spec.joint_names:
-        raise ValueError(f"the MJCF's joints {description.joint_names} differ from the expected {spec.joint_names}")
+        raise BadInput(f"the MJCF's joints {description.joint_names} differ from the expected {spec.joint_names}")
     if not description.joint_names:
-        raise ValueError(f"{scene}: the body {spec.root_body} has no jointed bodies below it")
+        raise BadInput(f"{scene}: the body {spec.root_body} has no jointed bodies below it")
     return description

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
+from ugg.errors import BadInput
 from ugg.hand.rotations import euler_sxyz_to_matrix, matrix_to_rot6d
 
 TRANSLATION_KEYS = ("WRJTx", "WRJTy", "WRJTz")
@@ -59,15 +60,15 @@ def load_dexgraspnet_records(path: str | Path) -> np.ndarray:
             version = npy.read_magic(handle)
             _shape, _fortran, dtype = (npy.read_array_header_1_0 if version == (1, 0) else npy.read_array_header_2_0)(handle)
         except ValueError as exc:
-            raise ValueError(f"{path}: not a .npy file ({exc})") from None
+            raise BadInput(f"{path}: not a .npy file ({exc})") from None
         if dtype != np.dtype(object):
-            raise ValueError(f"{path}: expected DexGraspNet records (an object array), got dtype {dtype}")
+            raise BadInput(f"{path}: expected DexGraspNet records (an object array), got dtype {dtype}")
         try:
             records = _RecordUnpickler(handle, str(path)).load()
         except (pickle.UnpicklingError, EOFError, AttributeError, TypeError) as exc:
-            raise ValueError(f"{path}: unreadable records ({exc})") from None
+            raise BadInput(f"{path}: unreadable records ({exc})") from None
     if not isinstance(records, np.ndarray) or not all(isinstance(r, dict) and "qpos" in r and "scale" in r for r in records):
-        raise ValueError(f"{path}: expected an array of dicts with 'qpos' and 'scale'")
+        raise BadInput(f"{path}: expected an array of dicts with 'qpos' and 'scale'")
     return records
 
 

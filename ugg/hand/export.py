@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ugg.errors import BadInput
 from ugg.files import atomic_write_bytes
 from ugg.hand.registry import Hand
 from ugg.hand.rotations import matrix_to_euler_sxyz, quaternion_to_matrix
@@ -140,7 +141,7 @@ def joint_permutation(hand: Hand, simulator_joint_names) -> np.ndarray:
     which come in build order). Back: ``joints[..., order] = simulator_qpos``."""
     names = list(simulator_joint_names)
     if sorted(names) != sorted(hand.joint_names):
-        raise ValueError(f"simulator joints {names} are not the {hand.id} hand's joints {hand.joint_names}")
+        raise BadInput(f"simulator joints {names} are not the {hand.id} hand's joints {hand.joint_names}")
     return np.array([hand.joint_names.index(name) for name in names])
 
 
@@ -155,7 +156,7 @@ def set_sapien_joint_dynamics(hand: Hand, articulation, *, armature: bool = True
     """
     for joint in articulation.get_active_joints():
         if joint.name not in hand.joint_names:
-            raise ValueError(f"joint {joint.name!r} is not one of the {hand.id} hand's joints")
+            raise BadInput(f"joint {joint.name!r} is not one of the {hand.id} hand's joints")
         k = hand.joint_names.index(joint.name)
         if armature:
             joint.set_armature(np.array([hand.joint_armature[k]], np.float32))

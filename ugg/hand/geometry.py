@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 import torch
 
+from ugg.errors import BadInput
 from ugg.hand.kinematics import LinkFrames
 from ugg.hand.registry import Hand
 from ugg.hand.rotations import quaternion_to_matrix
@@ -317,7 +318,7 @@ def _flat_candidates(rng, per_link: int, link: int, prims, palmar_link: np.ndarr
             normals.append(normal[on_surface])
             kept += int(on_surface.sum())
     if kept < per_link:
-        raise ValueError(f"link {link}: could not place {per_link} contact candidates on its palmar faces")
+        raise BadInput(f"link {link}: could not place {per_link} contact candidates on its palmar faces")
     return np.concatenate(points)[:per_link], np.concatenate(normals)[:per_link]
 
 

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from ugg.conventions import POSE_JOINTS, POSE_ROT6D, POSE_TRANSLATION
+from ugg.errors import BadInput
 from ugg.hand.registry import Hand
 from ugg.hand.rotations import quaternion_to_matrix, rot6d_to_matrix
 
@@ -97,14 +98,14 @@ def kinematic_tree(hand: Hand, device: torch.device, dtype: torch.dtype) -> Kine
 def split_pose(hand: Hand, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(translation (B, 3), palm rotation matrix (B, 3, 3), joints (B, J)) of poses (B, hand.pose_dim)."""
     if pose.shape[-1] != hand.pose_dim:
-        raise ValueError(f"a {hand.id} hand pose has {hand.pose_dim} numbers, got shape {tuple(pose.shape)}")
+        raise BadInput(f"a {hand.id} hand pose has {hand.pose_dim} numbers, got shape {tuple(pose.shape)}")
     return pose[..., POSE_TRANSLATION], rot6d_to_matrix(pose[..., POSE_ROT6D]), pose[..., POSE_JOINTS]
 
 
 def link_frames_in_palm(hand: Hand, joints: torch.Tensor) -> LinkFrames:
     """Every link's frame in the palm frame for joint angles (B, hand.n_joints)."""
     if joints.shape[-1] != hand.n_joints:
-        raise ValueError(f"the {hand.id} hand has {hand.n_joints} joints, got shape {tuple(joints.shape)}")
+        raise BadInput(f"the {hand.id} hand has {hand.n_joints} joints, got shape {tuple(joints.shape)}")
     tree = kinematic_tree(hand, joints.device, joints.dtype)
     angle = joints[..., None, None]
     eye = torch.eye(3, dtype=joints.dtype, device=joints.device)

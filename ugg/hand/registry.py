@@ -26,6 +26,7 @@ from typing import ClassVar
 import numpy as np
 
 from ugg.conventions import N_ROT6D, N_TRANSLATION
+from ugg.errors import BadInput, UnknownName
 from ugg.hand.description import HandDescription, ParseSpec, parse_hand
 
 #: The hand of every command, table row and checkpoint that names none (today's behaviour).
@@ -74,11 +75,11 @@ def register_hand(hand_id: str):
 
     def register(spec: type[HandSpec]) -> type[HandSpec]:
         if not _ID.match(hand_id):
-            raise ValueError(f"hand id {hand_id!r}: lowercase letters, digits, '-' or '_', starting with a letter")
+            raise BadInput(f"hand id {hand_id!r}: lowercase letters, digits, '-' or '_', starting with a letter")
         if not (isinstance(spec, type) and issubclass(spec, HandSpec)):
             raise TypeError(f"hand {hand_id!r}: register a HandSpec subclass, got {spec!r}")
         if hand_id in _SPECS and _SPECS[hand_id] is not spec:
-            raise ValueError(f"hand {hand_id!r} is already registered ({_SPECS[hand_id].__qualname__})")
+            raise BadInput(f"hand {hand_id!r} is already registered ({_SPECS[hand_id].__qualname__})")
         _SPECS[hand_id] = spec
         return spec
 
@@ -141,10 +142,10 @@ class Hand:
             object.__setattr__(self, name, value)
         unknown = (set(self.spec.palmar_directions) | set(self.spec.fingertip_links)) - set(self.link_names)
         if unknown:
-            raise ValueError(f"hand {self.id!r}: palmar directions or fingertips name unknown links {sorted(unknown)}")
+            raise BadInput(f"hand {self.id!r}: palmar directions or fingertips name unknown links {sorted(unknown)}")
         unknown = set(self.spec.open_pose) - set(self.joint_names)
         if unknown:
-            raise ValueError(f"hand {self.id!r}: open pose names unknown joints {sorted(unknown)}")
+            raise BadInput(f"hand {self.id!r}: open pose names unknown joints {sorted(unknown)}")
 
     @property
     def digest(self) -> str:
@@ -183,7 +184,7 @@ def get_hand(hand: str | Hand) -> Hand:
     _load_builtins()
     if hand not in _HANDS:
         if hand not in _SPECS:
-            raise KeyError(f"unknown hand {hand!r}; known: {', '.join(hand_ids())}")
+            raise UnknownName(f"unknown hand {hand!r}; known: {', '.join(hand_ids())}")
         spec = _SPECS[hand]
         _HANDS[hand] = Hand(hand, spec, parse_hand(spec.mjcf_path(), spec.parse))
     return _HANDS[hand]
@@ -193,7 +194,7 @@ def check_hand_id(hand_id: str) -> str:
     """``hand_id`` when it is registered (no parsing), else ``KeyError`` naming the known ones."""
     _load_builtins()
     if hand_id not in _SPECS:
-        raise KeyError(f"unknown hand {hand_id!r}; known: {', '.join(hand_ids())}")
+        raise UnknownName(f"unknown hand {hand_id!r}; known: {', '.join(hand_ids())}")
     return hand_id
 
 

@@ -36,6 +36,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 import torch
 
+from ugg.errors import BadInput
 from ugg.hand.geometry import points_in_world, surface_points
 from ugg.hand.kinematics import forward_kinematics, kinematic_tree, split_pose
 from ugg.hand.registry import Hand
@@ -68,7 +69,7 @@ class SqueezeParams:
 
     def __post_init__(self):
         if self.method not in ("dls", "gradient"):
-            raise ValueError(f"unknown squeeze method {self.method!r}")
+            raise BadInput(f"unknown squeeze method {self.method!r}")
 
 
 class Contacts(NamedTuple):

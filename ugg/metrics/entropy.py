@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ugg.errors import BadInput
+
 #: Bins per joint range.
 ENTROPY_BINS = 100
 
@@ -48,11 +50,11 @@ def joint_angle_entropy(joints: np.ndarray, lower: np.ndarray, upper: np.ndarray
     joints = np.asarray(joints, dtype=np.float64)
     lower, upper = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
     if joints.ndim != 2 or joints.shape[1] != len(lower) or len(lower) != len(upper):
-        raise ValueError(f"joints must be (n, {len(lower)}), got {joints.shape}")
+        raise BadInput(f"joints must be (n, {len(lower)}), got {joints.shape}")
     if not len(joints):
-        raise ValueError("the joint-angle entropy needs at least one grasp")
+        raise BadInput("the joint-angle entropy needs at least one grasp")
     if bins < 1:
-        raise ValueError(f"bins must be at least 1, got {bins}")
+        raise BadInput(f"bins must be at least 1, got {bins}")
     entropies = np.empty(joints.shape[1])
     for j, (column, low, high) in enumerate(zip(joints.T, lower, upper)):
         counts, _ = np.histogram(np.clip(column, low, high), bins=bins, range=(low, high))

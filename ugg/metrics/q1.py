@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ugg.errors import BadInput
+
 
 @dataclass(frozen=True)
 class Q1Params:
@@ -47,7 +49,7 @@ class Q1Params:
 
     def __post_init__(self) -> None:
         if self.cone_edges < 3 or self.friction < 0 or self.contact_threshold < 0 or self.hand_points < 1:
-            raise ValueError(f"invalid Q1 params: {self}")
+            raise BadInput(f"invalid Q1 params: {self}")
 
 
 def tangent_frames(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

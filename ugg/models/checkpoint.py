@@ -30,6 +30,7 @@ import torch
 from safetensors.torch import load as _safetensors_load
 from safetensors.torch import save as _safetensors_save
 
+from ugg.errors import BadInput
 from ugg.files import atomic_write_bytes  # re-exported: the checkpoint writers import it from here
 
 #: Version of the config.json layout; a loader refuses any other.
@@ -43,7 +44,7 @@ REQUIRED_FIELDS = ("kind", "config", "metrics", "data_digests", "schema_version"
 _MAX_HEADER_BYTES = 100_000_000
 
 
-class CheckpointError(ValueError):
+class CheckpointError(BadInput):
     """A checkpoint that cannot be trusted or used; the message is one line naming the file and why."""
 
     def __init__(self, source: str, reason: str) -> None:
@@ -86,9 +87,9 @@ def checkpoint_files(tensors: dict[str, torch.Tensor], config: dict[str, Any]) -
     ``weights_sha256`` are filled in here.
     """
     if not isinstance(config.get("kind"), str) or not config["kind"]:
-        raise ValueError("a checkpoint config needs a non-empty 'kind'")
+        raise BadInput("a checkpoint config needs a non-empty 'kind'")
     if not isinstance(config.get("config"), dict):
-        raise ValueError("a checkpoint config needs the model's 'config' as a dict")
+        raise BadInput("a checkpoint config needs the model's 'config' as a dict")
     weights = safetensors_bytes(tensors)
     document = {"metrics": {}, "data_digests": {}, **config}
     document["schema_version"] = CHECKPOINT_SCHEMA_VERSION

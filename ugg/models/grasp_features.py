@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from ugg.conventions import TRANSLATION_RANGE_M
+from ugg.errors import BadInput
 
 
 class FourierPositionEncoding(nn.Module):
@@ -66,7 +67,7 @@ def keypoint_features(
     locally inside the surface. Differentiable in the pose and the points.
     """
     if normals is not None and not nearest:
-        raise ValueError("the signed distance (normals) is measured to the nearest point: pass nearest=True")
+        raise BadInput("the signed distance (normals) is measured to the nearest point: pass nearest=True")
     from ugg.hand.geometry import keypoints, points_in_world
     from ugg.hand.kinematics import forward_kinematics
     positions, facing = points_in_world(forward_kinematics(hand, hand_pose), keypoints(hand))

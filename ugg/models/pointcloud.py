@@ -22,6 +22,8 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from ugg.errors import BadInput
+
 
 def farthest_point_sample(points: torch.Tensor, m: int) -> torch.Tensor:
     """Indices ``(B, m)`` of ``m`` farthest points of each cloud ``(B, N, 3)``.
@@ -31,10 +33,10 @@ def farthest_point_sample(points: torch.Tensor, m: int) -> torch.Tensor:
     coordinates and their order.
     """
     if points.ndim != 3 or points.shape[-1] != 3:
-        raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
+        raise BadInput(f"points must be (B, N, 3), got {tuple(points.shape)}")
     batch, n_points, _ = points.shape
     if not 0 < m <= n_points:
-        raise ValueError(f"cannot sample {m} of {n_points} points")
+        raise BadInput(f"cannot sample {m} of {n_points} points")
     chosen = torch.zeros(batch, m, dtype=torch.long, device=points.device)
     with torch.no_grad():
         # Channel-first with the three squares summed by hand: a reduction over a
@@ -56,9 +58,9 @@ def farthest_point_sample(points: torch.Tensor, m: int) -> torch.Tensor:
 def knn(query: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tensor:
     """Indices ``(B, M, k)`` of the ``k`` points ``(B, N, 3)`` nearest each query ``(B, M, 3)``, nearest first."""
     if query.shape[0] != points.shape[0] or query.shape[-1] != 3 or points.shape[-1] != 3:
-        raise ValueError(f"query {tuple(query.shape)} and points {tuple(points.shape)} must be (B, M, 3) and (B, N, 3)")
+        raise BadInput(f"query {tuple(query.shape)} and points {tuple(points.shape)} must be (B, M, 3) and (B, N, 3)")
     if not 0 < k <= points.shape[1]:
-        raise ValueError(f"cannot take {k} neighbours of {points.shape[1]} points")
+        raise BadInput(f"cannot take {k} neighbours of {points.shape[1]} points")
     distances = torch.cdist(query, points)
     return torch.topk(distances, k, dim=-1, largest=False, sorted=True).indices
 
@@ -155,7 +157,7 @@ class PointTokenizer(nn.Module):
         passing it gives the same tokens without the FPS and kNN work.
         """
         if (features is None) != (self.in_features == 0):
-            raise ValueError(f"this tokenizer takes {self.in_features} per-point features, got {features is not None}")
+            raise BadInput(f"this tokenizer takes {self.in_features} per-point features, got {features is not None}")
         if grouping is None:
             grouping = self.group(points)
         centres = gather_points(points, grouping.centre_index)
@@ -202,7 +204,7 @@ class PointUpsampler(nn.Module):
     ) -> torch.Tensor:
         """Per-point features ``(B, N, width)`` for ``points (B, N, 3)``."""
         if (skip is None) != (self.skip_features == 0):
-            raise ValueError(f"this upsampler takes {self.skip_features} skip features, got {skip is not None}")
+            raise BadInput(f"this upsampler takes {self.skip_features} skip features, got {skip is not None}")
         k = min(self.k, centres.shape[1])
         nearest = knn(points, centres, k)
         distance = (group_points(centres, nearest) - points.unsqueeze(2)).norm(dim=-1)

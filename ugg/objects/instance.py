@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ugg.errors import BadInput
+
 
 @dataclass(frozen=True, eq=False)
 class ObjectInstance:
@@ -28,6 +30,6 @@ class ObjectInstance:
 
     def __post_init__(self) -> None:
         if self.points.shape != self.normals.shape or self.points.ndim != 2 or self.points.shape[1] != 3:
-            raise ValueError(f"{self.object_id}: points and normals must both be (N, 3)")
+            raise BadInput(f"{self.object_id}: points and normals must both be (N, 3)")
         if not self.parts:
-            raise ValueError(f"{self.object_id}: no convex parts")
+            raise BadInput(f"{self.object_id}: no convex parts")

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from ugg.conventions import N_POINTS, NORMALISE_MARGIN, OBJECT_ID_HEX
+from ugg.errors import BadInput
 from ugg.objects.sources import MeshSource
 
 if TYPE_CHECKING:
@@ -33,7 +34,7 @@ _OBJECT_ID_DOMAIN = b"ugg-normalised-mesh-v1\n"
 _POINT_SEED_DOMAIN = "ugg-surface-points-v1"
 
 
-class MeshError(ValueError):
+class MeshError(BadInput):
     """A mesh that cannot become an object; the message names the file and why."""
 
     def __init__(self, path: str | os.PathLike[str], reason: str):
@@ -208,7 +209,7 @@ def sample_surface_points(
     double_area = np.sqrt(cross[:, 0] * cross[:, 0] + cross[:, 1] * cross[:, 1] + cross[:, 2] * cross[:, 2])
     cumulative = np.cumsum(double_area)
     if len(cumulative) == 0 or not cumulative[-1] > 0:
-        raise ValueError("cannot sample points on a mesh with zero surface area")
+        raise BadInput("cannot sample points on a mesh with zero surface area")
     rng = np.random.default_rng(seed)
     uniform = rng.random((n, 3))
     # Zero-area faces occupy no interval of the cumulative areas, so they are
@@ -272,7 +273,7 @@ def read_obj_exact(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray
                     elif fields[0] == "f":
                         corners = [_obj_index(token, len(vertices)) for token in fields[1:]]
                         if len(corners) < 3:
-                            raise ValueError("a face needs at least 3 corners")
+                            raise BadInput("a face needs at least 3 corners")
                         triangles.extend((corners[0], corners[i], corners[i + 1]) for i in range(1, len(corners) - 1))
                 except (ValueError, IndexError) as error:
                     raise MeshError(path, f"line {number}: {error}") from error

@@ -12,6 +12,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from ugg.errors import BadInput
+
 #: File extensions read as meshes (lower case; matched case-insensitively).
 MESH_EXTENSIONS: tuple[str, ...] = (".obj", ".stl", ".ply", ".off", ".glb")
 
@@ -103,8 +105,8 @@ def resolve_objects(spec: str) -> list[MeshSource]:
     if path.exists():
         return _resolve_path(path)
     if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+:", text):
-        raise ValueError(f"{spec!r}: unknown form; accepted: {ACCEPTED_FORMS}")
-    raise ValueError(f"{spec!r}: no such file or folder {str(path)!r}; accepted: {ACCEPTED_FORMS}")
+        raise BadInput(f"{spec!r}: unknown form; accepted: {ACCEPTED_FORMS}")
+    raise BadInput(f"{spec!r}: no such file or folder {str(path)!r}; accepted: {ACCEPTED_FORMS}")
 
 
 def _resolve_builtin(text: str) -> list[MeshSource]:
@@ -118,19 +120,19 @@ def _resolve_builtin(text: str) -> list[MeshSource]:
         known = {source.name for source in sources}
         unknown = [name for name in names if name not in known]
         if not names or unknown:
-            raise ValueError(f"{text!r}: expected 'builtin:N' (a whole number) or 'builtin:NAME,...' of built-in names"
+            raise BadInput(f"{text!r}: expected 'builtin:N' (a whole number) or 'builtin:NAME,...' of built-in names"
                              f"{'; unknown: ' + ', '.join(unknown[:5]) if unknown else ''}; accepted: {ACCEPTED_FORMS}")
         return [source for source in sources if source.name in set(names)]
     count = int(count_text)
     if not 1 <= count <= len(sources):
-        raise ValueError(f"{text!r}: N must be between 1 and {len(sources)} (the builtin meshes available)")
+        raise BadInput(f"{text!r}: N must be between 1 and {len(sources)} (the builtin meshes available)")
     return sources[:count]
 
 
 def _resolve_path(path: Path) -> list[MeshSource]:
     if path.is_file():
         if path.suffix.lower() not in MESH_EXTENSIONS:
-            raise ValueError(f"{str(path)!r}: unsupported mesh type {path.suffix!r}; expected one of {MESH_EXTENSIONS}")
+            raise BadInput(f"{str(path)!r}: unsupported mesh type {path.suffix!r}; expected one of {MESH_EXTENSIONS}")
         absolute = path.resolve()
         return [MeshSource(uri=absolute.as_uri(), path=str(absolute), name=absolute.stem)]
     folder = path.resolve()
@@ -139,7 +141,7 @@ def _resolve_path(path: Path) -> list[MeshSource]:
         key=lambda found: found.relative_to(folder).as_posix(),
     )
     if not files:
-        raise ValueError(f"{str(path)!r}: no meshes ({' '.join(MESH_EXTENSIONS)}) in this folder or below")
+        raise BadInput(f"{str(path)!r}: no meshes ({' '.join(MESH_EXTENSIONS)}) in this folder or below")
     # The name keeps the sub-folder so that a/cup.obj and b/cup.obj stay apart.
     return [
         MeshSource(uri=found.as_uri(), path=str(found), name=found.relative_to(folder).with_suffix("").as_posix())
@@ -152,17 +154,17 @@ def _resolve_dexgraspnet(directory: str) -> list[MeshSource]:
     already normalised to the unit sphere and already split into CoACD pieces."""
     meshdata = Path(directory).expanduser()
     if not meshdata.is_dir():
-        raise ValueError(f"'dexgraspnet:{directory}': no such folder {str(meshdata)!r}")
+        raise BadInput(f"'dexgraspnet:{directory}': no such folder {str(meshdata)!r}")
     codes = sorted(entry.name for entry in meshdata.iterdir() if entry.is_dir())
     missing = [code for code in codes if not (meshdata / code / "coacd" / "decomposed.obj").is_file()]
     if missing:
-        raise ValueError(
+        raise BadInput(
             f"'dexgraspnet:{directory}': {len(missing)} object folder(s) lack coacd/decomposed.obj: "
             + ", ".join(missing[:5])
             + (" …" if len(missing) > 5 else "")
         )
     if not codes:
-        raise ValueError(f"'dexgraspnet:{directory}': no object folders in {str(meshdata)!r}")
+        raise BadInput(f"'dexgraspnet:{directory}': no object folders in {str(meshdata)!r}")
     return [
         MeshSource(
             uri=f"dexgraspnet:{code}",

@@ -29,6 +29,7 @@ differently from ``seed-v2``'s. seed-v2 is commit e991b39's ``ugg/seed``.
 
 from __future__ import annotations
 
+from ugg.errors import BadInput
 from ugg.generators.base import Candidates, Generator
 from ugg.objects.instance import ObjectInstance
 from ugg.seed.params import SeedParams
@@ -45,7 +46,7 @@ class SeedGenerator(Generator):
 
     def __init__(self, params: SeedParams | None = None, *, num_threads: int = 1, hand: str = "shadow"):
         if num_threads < 1:
-            raise ValueError(f"num_threads must be at least 1, got {num_threads}")
+            raise BadInput(f"num_threads must be at least 1, got {num_threads}")
         self.params = SeedParams() if params is None else params
         self.num_threads = num_threads
         #: The registered hand (``ugg.hand.registry``) whose grasps this generator optimises.
@@ -54,7 +55,7 @@ class SeedGenerator(Generator):
     def sample(self, obj: ObjectInstance, n: int, seed: int) -> Candidates:
         """``n`` optimised grasps of ``obj`` with their contact anchors (see the module docstring)."""
         if n < 0 or seed < 0:
-            raise ValueError(f"n and seed must be non-negative, got n={n}, seed={seed}")
+            raise BadInput(f"n and seed must be non-negative, got n={n}, seed={seed}")
         from ugg.hand.registry import get_hand
         from ugg.seed.synthesis import synthesise
         from ugg.torch_threads import torch_threads

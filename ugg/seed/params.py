@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from ugg.errors import BadInput
+
 
 @dataclass(frozen=True)
 class EnergyWeights:
@@ -35,7 +37,7 @@ class AdamRestarts:
 
     def __post_init__(self) -> None:
         if self.restarts < 1 or not self.learning_rate > 0:
-            raise ValueError(f"invalid Adam restarts: {self}")
+            raise BadInput(f"invalid Adam restarts: {self}")
 
 
 @dataclass(frozen=True)
@@ -72,4 +74,4 @@ class SeedParams:
 
     def __post_init__(self) -> None:
         if self.iterations < 0 or self.batch_size < 1 or self.n_contacts < 1:
-            raise ValueError(f"invalid seed params: {self}")
+            raise BadInput(f"invalid seed params: {self}")

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ugg.errors import BadInput
 from ugg.hand.distance import (
     approximate_primitive_distances,
     placed_union_distance,
@@ -45,7 +46,7 @@ def spatial_clusters(points: np.ndarray, size: int) -> list[np.ndarray]:
     ``size`` when ``size`` is a power of two.
     """
     if size < 1:
-        raise ValueError(f"cluster size must be at least 1, got {size}")
+        raise BadInput(f"cluster size must be at least 1, got {size}")
     groups, pending = [], [np.arange(len(points))]
     while pending:
         members = pending.pop()

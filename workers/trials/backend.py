@@ -16,6 +16,8 @@ protocol: not on the batch it came in, the slot it got or the order of jobs.
 
 from __future__ import annotations
 
+from ugg.errors import BadInput
+
 import math
 import time
 from abc import ABC, abstractmethod
@@ -167,10 +169,10 @@ def register_backend(backend_id: str, *, engine: str, current: bool = False):
     def register(backend_class: type[TrialBackend]) -> type[TrialBackend]:
         protocol = backend_class.protocol_class.PROTOCOL_ID
         if backend_id in REGISTERED:
-            raise ValueError(f"trial backend {backend_id!r} is registered twice "
+            raise BadInput(f"trial backend {backend_id!r} is registered twice "
                              f"({REGISTERED[backend_id].backend_class.__qualname__}, {backend_class.__qualname__})")
         if current and any(e.current and (e.engine, e.protocol) == (engine, protocol) for e in REGISTERED.values()):
-            raise ValueError(f"{engine!r} already has a current backend for {protocol!r}")
+            raise BadInput(f"{engine!r} already has a current backend for {protocol!r}")
         backend_class.name = backend_id
         REGISTERED[backend_id] = BackendEntry(backend_id, engine, protocol, backend_class, current)
         return backend_class
@@ -209,11 +211,11 @@ class TrialBackend(ABC):
         self.hand = get_hand(hand)
         self.protocol = protocol if protocol is not None else self.protocol_class()
         if type(self.protocol) is not self.protocol_class:
-            raise ValueError(f"{type(self).__name__} runs {self.protocol_class.PROTOCOL_ID}, "
+            raise BadInput(f"{type(self).__name__} runs {self.protocol_class.PROTOCOL_ID}, "
                              f"not {self.protocol.id} ({type(self.protocol).__name__})")
         self.slots = self.default_slots if slots is None else slots
         if self.slots < 1:
-            raise ValueError(f"slots must be at least 1, got {self.slots}")
+            raise BadInput(f"slots must be at least 1, got {self.slots}")
         self._engine: SlotEngine | None = None
         self._engine_object: ObjectInstance | None = None
 
@@ -249,7 +251,7 @@ class TrialBackend(ABC):
     def run(self, obj: ObjectInstance, poses: np.ndarray) -> TrialLabels:
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] != self.hand.pose_dim:
-            raise ValueError(f"poses must be (n, {self.hand.pose_dim}) for the {self.hand.id} hand, got {poses.shape}")
+            raise BadInput(f"poses must be (n, {self.hand.pose_dim}) for the {self.hand.id} hand, got {poses.shape}")
         n = len(poses)
         errors: list[str | None] = [None if np.isfinite(p).all() else "error: non-finite hand pose" for p in poses]
         usable = [i for i in range(n) if errors[i] is None]

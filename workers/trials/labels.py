@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ugg.conventions import DIRECTIONS
+from ugg.errors import BadInput
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -87,7 +88,7 @@ class TrialLabels:
         for name, (shape, dtype) in expected.items():
             value = getattr(self, name)
             if value.shape != shape or value.dtype != dtype:
-                raise ValueError(f"{name}: expected {shape} {np.dtype(dtype)}, got {value.shape} {value.dtype}")
+                raise BadInput(f"{name}: expected {shape} {np.dtype(dtype)}, got {value.shape} {value.dtype}")
 
     def __len__(self) -> int:
         return len(self.status)

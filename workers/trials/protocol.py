@@ -27,6 +27,8 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+from ugg.errors import BadInput, UnknownName
+
 #: Squeeze methods of :func:`ugg.hand.squeeze` this protocol accepts; ``"none"`` skips the squeeze.
 SQUEEZE_METHODS: tuple[str, ...] = ("none", "gradient", "dls")
 
@@ -106,7 +108,7 @@ class GravityProtocolBase:
 
     def __post_init__(self) -> None:
         if self.squeeze_method not in SQUEEZE_METHODS:
-            raise ValueError(f"squeeze_method {self.squeeze_method!r}: expected one of {SQUEEZE_METHODS}")
+            raise BadInput(f"squeeze_method {self.squeeze_method!r}: expected one of {SQUEEZE_METHODS}")
         positive = ("friction", "object_density_kg_m3", "gravity_m_s2", "dt_s", "drive_stiffness",
                     "held_displacement_m", "penetration_threshold_m")
         non_negative = ("squeeze_depth_m", "squeeze_damping", "squeeze_gradient_gain", "squeeze_max_joint_step_rad",
@@ -117,17 +119,17 @@ class GravityProtocolBase:
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+                raise BadInput(f"{name} must be a positive finite number, got {value!r}")
         for name in non_negative:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+                raise BadInput(f"{name} must be a non-negative finite number, got {value!r}")
         for name in at_least_one:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+                raise BadInput(f"{name} must be an integer >= 1, got {value!r}")
         if self.rest_offset_m >= self.contact_offset_m and self.contact_offset_m > 0:
-            raise ValueError("rest_offset_m must be smaller than contact_offset_m")
+            raise BadInput("rest_offset_m must be smaller than contact_offset_m")
 
     #: The protocol id of the class: the ``protocol`` column of every row it labels.
     PROTOCOL_ID: ClassVar[str]
@@ -163,11 +165,11 @@ class GravityProtocolBase:
         data = json.loads(text)
         protocol_id = data.pop("id", None)
         if protocol_id != cls.PROTOCOL_ID:
-            raise ValueError(f"protocol id {protocol_id!r}: {cls.__name__} implements {cls.PROTOCOL_ID!r}")
+            raise BadInput(f"protocol id {protocol_id!r}: {cls.__name__} implements {cls.PROTOCOL_ID!r}")
         names = {f.name for f in dataclasses.fields(cls)}
         unknown, missing = sorted(set(data) - names), sorted(names - set(data))
         if unknown or missing:
-            raise ValueError(f"{cls.PROTOCOL_ID} parameters: unknown {unknown}, missing {missing}")
+            raise BadInput(f"{cls.PROTOCOL_ID} parameters: unknown {unknown}, missing {missing}")
         return cls(**data)
 
 
@@ -219,7 +221,7 @@ class GravityProtocolV2(GravityProtocolBase):
         super().__post_init__()
         for name in ("mjcf_joint_armature", "mjcf_joint_damping"):
             if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
+                raise BadInput(f"{name} must be a bool, got {getattr(self, name)!r}")
 
     def joint_dynamics(self) -> MjcfJointDynamics:
         return MjcfJointDynamics(armature=self.mjcf_joint_armature, damping=self.mjcf_joint_damping)
@@ -240,7 +242,7 @@ PROTOCOLS: dict[str, type[GravityProtocolBase]] = {
 def protocol_class(protocol_id: str) -> type[GravityProtocolBase]:
     """The class of ``protocol_id``; ``KeyError`` listing the known ids."""
     if protocol_id not in PROTOCOLS:
-        raise KeyError(f"unknown trial protocol {protocol_id!r}; known: {', '.join(PROTOCOLS)}")
+        raise UnknownName(f"unknown trial protocol {protocol_id!r}; known: {', '.join(PROTOCOLS)}")
     return PROTOCOLS[protocol_id]
 
 
@@ -253,5 +255,5 @@ def protocol_from_json(text: str) -> GravityProtocolBase:
     """The protocol of a ``protocol_params`` value, of the class its ``"id"`` names."""
     protocol_id = json.loads(text).get("id")
     if protocol_id not in PROTOCOLS:
-        raise ValueError(f"protocol id {protocol_id!r}: known ids are {', '.join(PROTOCOLS)}")
+        raise BadInput(f"protocol id {protocol_id!r}: known ids are {', '.join(PROTOCOLS)}")
     return PROTOCOLS[protocol_id].from_json(text)

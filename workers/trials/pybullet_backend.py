@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ugg.conventions import DIRECTIONS
+from ugg.errors import BadInput
 from ugg.objects.instance import ObjectInstance
 from workers.trials.backend import SlotEngine, SlotStart, SlotState, TrialBackend, register_backend
 from workers.trials.protocol import GravityProtocolBase, GravityProtocolV1, GravityProtocolV2
@@ -127,7 +128,7 @@ class PybulletGravityBackend(TrialBackend):
     def __init__(self, protocol: GravityProtocolBase | None = None, **options):
         super().__init__(protocol, **options)
         if self.protocol.joint_dynamics().damping:
-            raise ValueError(f"{self.name}: Bullet applies joint damping explicitly, unstable on the bare finger "
+            raise BadInput(f"{self.name}: Bullet applies joint damping explicitly, unstable on the bare finger "
                              "links at the protocol's step; use mjcf_joint_damping=False")
 
     def _make_engine(self) -> SlotEngine:
@@ -271,7 +272,7 @@ class PybulletEngine(SlotEngine):
             hulls = [h for h in hulls if h.volume > 0]
         volume = sum(h.volume for h in hulls)
         if not volume > 0:
-            raise ValueError(f"{obj.object_id}: the convex parts enclose no volume")
+            raise BadInput(f"{obj.object_id}: the convex parts enclose no volume")
         self._mass = self.protocol.object_density_kg_m3 * volume
         com = sum(h.volume * h.center_mass for h in hulls) / volume
         # trimesh's moments are for unit density (mass = volume): about the object origin here.

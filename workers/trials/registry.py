@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import importlib
 
+from ugg.errors import BadInput, UnknownName
 from workers.trials.backend import REGISTERED, BackendEntry
 from workers.trials.protocol import PROTOCOL_ID, GravityProtocolBase, protocol_by_id, protocol_class
 
@@ -78,14 +79,14 @@ def resolve_backend(name: str, protocol: str | None = None) -> str:
         protocol_class(protocol)  # KeyError for an unknown protocol id
         if name in table:
             if protocol not in table[name]:
-                raise KeyError(f"no {name} backend runs {protocol!r}")
+                raise UnknownName(f"no {name} backend runs {protocol!r}")
             return table[name][protocol]
     resolved = aliases().get(name, name)
     entries = registered()
     if resolved not in entries:
-        raise KeyError(f"unknown trial backend {name!r}; known: {', '.join(backend_names())}")
+        raise UnknownName(f"unknown trial backend {name!r}; known: {', '.join(backend_names())}")
     if protocol is not None and entries[resolved].protocol != protocol:
-        raise ValueError(f"backend {resolved!r} runs {entries[resolved].protocol!r}, not {protocol!r}")
+        raise BadInput(f"backend {resolved!r} runs {entries[resolved].protocol!r}, not {protocol!r}")
     return resolved
 
 
@@ -119,4 +120,4 @@ def protocol_json_for(backend: str, protocol: str | None = None) -> str:
     try:
         return default_protocol_json(resolve_backend(backend, protocol))
     except KeyError as exc:
-        raise ValueError(exc.args[0]) from None
+        raise BadInput(exc.args[0]) from None
