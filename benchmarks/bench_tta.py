@@ -5,7 +5,8 @@ every catalogued (object, scale) of ROOT among ``--objects`` gets ``--candidates
 grasps from the same sampling seed, so the specs that differ only in their TTA
 settings adapt the very same raw samples; each grasp is labelled by the default
 SAPIEN protocol in this process. Prints success, success_all6, mean max
-penetration, CPU seconds (all, and sampling's per grasp) and success by scale per spec; with two or more specs,
+penetration, joint-angle entropy, CPU seconds (all, and sampling's per grasp), the yield (successful
+grasps per CPU second of sampling + labelling, both in this process) and success by scale per spec; with two or more specs,
 each against the first slot by slot (grasps gained and lost, the two-sided
 sign test's p). ``--json`` also keeps every slot's labels. Objects are named as in ``builtin:NAME,...``;
 pass held-out ones (a generator's ``config.json`` lists its split).
@@ -37,6 +38,8 @@ def main() -> None:
     import torch
 
     from ugg.generators import make_generator
+    from ugg.hand.registry import get_hand
+    from ugg.metrics.entropy import joint_angle_entropy
     from workers.catalogue import load_instance, object_refs
     from workers.dataset import Dataset
     from workers.storage import Root
@@ -65,7 +68,10 @@ def main() -> None:
         poses = [generator.sample_range(obj, 0, args.candidates, seed=args.seed).hand_poses for obj in objects]
         sample_cpu_s = time.process_time() - start
         labels = [backend.run(obj, pose) for obj, pose in zip(objects, poses)]
+        cpu_s = time.process_time() - start
         success = np.concatenate([label.success for label in labels]).astype(bool)
+        hand = get_hand(generator.hand_id)
+        entropy = joint_angle_entropy(np.concatenate(poses)[:, 9:], hand.joint_lower, hand.joint_upper)
         slot_scales = np.concatenate([np.full(len(label.success), ref.scale) for ref, label in zip(refs, labels)])
         row = {
             "spec": spec,
@@ -73,8 +79,10 @@ def main() -> None:
             "success": float(np.mean(success)),
             "success_all6": float(np.mean(np.concatenate([label.success_all6 for label in labels]))),
             "mean_max_penetration_mm": 1000 * float(np.nanmean(np.concatenate([label.max_penetration_m for label in labels]))),
-            "cpu_s": time.process_time() - start,
+            "entropy_nats": entropy.mean_nats,
+            "cpu_s": cpu_s,
             "sample_cpu_s_per_grasp": sample_cpu_s / len(success),
+            "successes_per_cpu_s": float(np.sum(success)) / cpu_s,
             "success_by_scale": {f"{s:g}": float(np.mean(success[np.isclose(slot_scales, s)])) for s in scales},
         }
         if first_success is None:
