@@ -187,16 +187,40 @@ def hand_rounds(dataset: Dataset, rounds: Sequence[int] | None, hand: str) -> li
     return chosen
 
 
+def _held_out_ids(dataset: Dataset, objects: Sequence[str], tokens: Sequence[str]) -> set[str]:
+    """The object ids that ``tokens`` (ids or catalogue names) stand for: an id with rows or in the
+    catalogue stands for itself, a name for every catalogued object of that name."""
+    catalogue = dataset.catalogue(["object_id", "name"])
+    names: dict[str, set[str]] = {}
+    for object_id, name in zip(catalogue.column("object_id").to_pylist(), catalogue.column("name").to_pylist()):
+        names.setdefault(name, set()).add(object_id)
+    known = set(objects) | {i for ids in names.values() for i in ids}
+    held: set[str] = set()
+    for token in tokens:
+        if token in known:
+            held.add(token)
+        elif token in names:
+            held |= names[token]
+        else:
+            shown = sorted(names)[:8]
+            raise BadInput(f"held-out object {token!r} is neither an object id nor a catalogued name of "
+                           f"{dataset.root.public_uri} (names: {', '.join(shown)}{', ...' if len(names) > 8 else ''})")
+    return held
+
+
 def split_objects(dataset: Dataset, rounds: Sequence[int] | None, seed: int, fraction: float,
                   held_out: Sequence[str] = ()) -> Split:
     """The train/validation split of the objects that have rows in ``rounds``.
 
     ``held_out`` names the validation objects outright (a loop's or an
-    evaluation's held-out list); otherwise a seeded hash picks ``fraction`` of them.
+    evaluation's held-out list), by object id or catalogue name; a token that is
+    neither raises ``BadInput`` (a held-out list that silently held out nothing
+    would train on the objects meant for testing). Otherwise a seeded hash picks
+    ``fraction`` of them.
     """
     objects = sorted(set(dataset.grasps(rounds, ["object_id"]).column("object_id").to_pylist()))
     if held_out:
-        held = tuple(sorted(set(held_out)))
+        held = tuple(sorted(_held_out_ids(dataset, objects, held_out)))
         return Split(tuple(o for o in objects if o not in set(held)), held, seed, fraction)
     validation = tuple(o for o in objects if in_validation(o, seed, fraction))
     if objects and not validation and fraction > 0:

@@ -117,7 +117,7 @@ def train_disc(ctx: CliContext, root: str, rounds: str | None, label_column: str
 @click.option("--steps", type=click.IntRange(min=1), default=None, metavar="N",
               help="Diffusion steps (the hand VAE trains N/2, the object VAE N/4); default: the preset's.")
 @click.option("--batch-size", type=click.IntRange(min=2), default=32, show_default=True)
-@click.option("--held-out", default=None, metavar="ID,ID,...", help="Hold out exactly these object ids instead.")
+@click.option("--held-out", default=None, metavar="ID,ID,...", help="Hold out exactly these objects instead (ids or catalogue names).")
 @click.option("--init-from", default=None, metavar="DIR",
               help="Warm-start from this generator checkpoint (same preset); its VAEs and latent statistics are kept.")
 @click.option("--retrain-vaes", is_flag=True, help="With --init-from: train the VAEs again and measure new latent statistics.")

@@ -83,3 +83,18 @@ def test_rows_with_an_error_status_are_left_out_and_counted(labelled_root, tmp_p
     assert len(kept) == total - 1
     assert counts["positives"] == int(pc.sum(pc.cast(Dataset.open(root).grasps(
         columns=["success"], filter=pc.field("status") == "ok").column("success"), pa.int64())).as_py() or 0)
+
+
+def test_held_out_objects_are_ids_or_catalogue_names_and_anything_else_is_refused(small_labelled_root):
+    from ugg.errors import BadInput
+    from workers.training_data import split_objects
+
+    dataset = Dataset.open(str(small_labelled_root))
+    catalogue = dataset.catalogue(["object_id", "name"])
+    by_name = dict(zip(catalogue.column("name").to_pylist(), catalogue.column("object_id").to_pylist()))
+    name, object_id = sorted(by_name.items())[0]
+    by_id = split_objects(dataset, [0], seed=0, fraction=0.5, held_out=(object_id,))
+    assert by_id.validation_objects == (object_id,) and object_id not in by_id.train_objects
+    assert split_objects(dataset, [0], seed=0, fraction=0.5, held_out=(name,)) == by_id
+    with pytest.raises(BadInput, match="'teddy' is neither an object id nor a catalogued name"):
+        split_objects(dataset, [0], seed=0, fraction=0.5, held_out=("teddy",))
