@@ -59,6 +59,7 @@ from schemas.layout import (
 )
 from schemas.loop_manifest import LOOP_STEPS, LoopManifest, LoopRound, StepRecord, digest_of
 from ugg.errors import BadInput
+from ugg.hand.registry import DEFAULT_HAND
 from workers.storage import Root, public_uri
 
 #: Discriminator metrics copied into the loop manifest (the rest stay in the checkpoint's config.json).
@@ -114,7 +115,7 @@ class LoopRequest:
             "protocol": self.protocol, "seed": self.seed, "gen_steps": self.gen_steps,
             "gen_batch_size": self.gen_batch_size, "disc_epochs": self.disc_epochs, "sampling": self.sampling,
             # Recorded only for another hand than the default, so a ShadowHand loop's inputs stay what they were.
-            **({"hand": self.hand} if self.hand != "shadow" else {}),
+            **({"hand": self.hand} if self.hand != DEFAULT_HAND else {}),
         }
 
 

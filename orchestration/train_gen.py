@@ -259,7 +259,9 @@ def train_gen(request: GenTrainRequest, log: Callable[[str], None] = print,
     key_parts = [sorted(digests.items()), split.to_dict(), request.preset, steps, request.seed, request.batch_size, init_sha]
     if grasp_fraction or keep_vaes:  # earlier requests keep their default folder names
         key_parts += [grasp_fraction, keep_vaes]
-    if request.hand != "shadow":
+    from ugg.hand.registry import DEFAULT_HAND
+
+    if request.hand != DEFAULT_HAND:  # the default hand's requests keep their folder names
         key_parts += [request.hand]
     data_key = hashlib.sha256(json.dumps(key_parts).encode()).hexdigest()[:12]
     location = request.out or default_out(dataset, f"{request.preset}-{data_key}")

@@ -43,6 +43,19 @@ def repeating_batches(obj, poses, anchors, batch_size: int):
     return source
 
 
+def train_joints_generator(obj, poses, anchors, root, *, object_steps: int, diffusion_steps: int, **config):
+    """A generator of a preset without hand VAE trained on the grasps (batches of 4): the object VAE
+    for ``object_steps``, then the diffusion for ``diffusion_steps`` with half its steps at grasp mode's
+    condition; ``config`` are the ``TrainConfig`` fields (the preset, the hand, rates). Returns its folder."""
+    from ugg.gen.training import TrainConfig, train_diffusion, train_object_vae
+
+    batches = repeating_batches(obj, poses, anchors, 4)
+    train_object_vae(TrainConfig(**config, steps=object_steps), batches, root / "object")
+    train_diffusion(TrainConfig(**config, steps=diffusion_steps, grasp_fraction=0.5), batches, root / "gen",
+                    hand_vae_dir=None, object_vae_dir=root / "object")
+    return root / "gen"
+
+
 def touching_grasps(count: int = 8, seed: int = 0):
     """(object points (N, 3), poses (count, 31), anchors (count, 5, 3)) as torch float32: the
     ``box_with_grasps`` palms each backed out along their placement direction until no object

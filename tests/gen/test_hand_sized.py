@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from tests.gen.fixtures import repeating_batches
+from tests.gen.fixtures import repeating_batches, train_joints_generator
 from tests.seed.objects import box_object
 from ugg.gen.config import preset
-from ugg.gen.training import TrainConfig, train_diffusion, train_hand_vae, train_object_vae, warm_start_tensors
+from ugg.gen.training import TrainConfig, train_hand_vae, warm_start_tensors
 from ugg.hand.registry import get_hand
 from ugg.models.checkpoint import CheckpointError
 from ugg.seed.anchors import contact_anchors
@@ -36,13 +36,8 @@ def leap_data():
 
 @pytest.fixture(scope="module")
 def leap_generator(leap_data, tmp_path_factory):
-    obj, poses, anchors = leap_data
-    batches = repeating_batches(obj, poses, anchors, 4)
-    root = tmp_path_factory.mktemp("leap-gen")
-    train_object_vae(TrainConfig(preset="tiny-v2", **FAST, steps=5), batches, root / "object")
-    train_diffusion(TrainConfig(preset="tiny-v2", **FAST, steps=10, grasp_fraction=0.5), batches, root / "gen",
-                    hand_vae_dir=None, object_vae_dir=root / "object")
-    return root / "gen"
+    return train_joints_generator(*leap_data, tmp_path_factory.mktemp("leap-gen"), object_steps=5, diffusion_steps=10,
+                                  preset="tiny-v2", **FAST)
 
 
 def test_presets_are_sized_by_the_hand_and_the_shadowhand_presets_are_unchanged():

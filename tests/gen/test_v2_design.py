@@ -9,13 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from tests.gen.fixtures import box_with_grasps, repeating_batches
+from tests.gen.fixtures import box_with_grasps, train_joints_generator
 from ugg.gen.codec import LatentCodec, LatentScales, LatentStatistics
 from ugg.gen.config import preset
 from ugg.gen.denoiser import ANCHORS, HAND, OBJECT, Modalities, UViTDenoiser
 from ugg.gen.diffusion import diffusion_loss, make_scheduler
 from ugg.gen.geometry import EstimateGeometry
-from ugg.gen.training import TrainConfig, train_diffusion, train_object_vae
 from ugg.models.grasp_features import keypoint_features
 from ugg.hand.registry import get_hand
 
@@ -33,13 +32,7 @@ def data():
 
 @pytest.fixture(scope="module")
 def trained(data, tmp_path_factory):
-    obj, poses, anchors = data
-    batches = repeating_batches(obj, poses, anchors, 4)
-    root = tmp_path_factory.mktemp("v2")
-    train_object_vae(TrainConfig(**FAST, steps=10), batches, root / "object")
-    train_diffusion(TrainConfig(**FAST, steps=10, grasp_fraction=0.5), batches, root / "gen", hand_vae_dir=None,
-                    object_vae_dir=root / "object")
-    return root / "gen"
+    return train_joints_generator(*data, tmp_path_factory.mktemp("v2"), object_steps=10, diffusion_steps=10, **FAST)
 
 
 def _codec() -> LatentCodec:
